@@ -1,0 +1,40 @@
+"""The ``sb3-modt`` command line: one sub-command per task, each living beside the code it drives.
+
+Every sub-command module exposes ``configure_parser(parser)`` and ``main(args) -> int``; they are
+imported only when their sub-command runs, so ``sb3-modt datasets`` does not pay for Ray or Matplotlib.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "train": ("sb3_modt.zoo.train", "train an algorithm from an rl-zoo-style config"),
+    "enjoy": ("sb3_modt.zoo.enjoy", "run a trained model in its environment"),
+    "collect": ("sb3_modt.data.collect", "collect a D4RL-style dataset on a Gymnasium env"),
+    "datasets": ("sb3_modt.data.registry", "list the datasets available on this machine"),
+    "benchmark": ("sb3_modt.benchmark.cli", "run a benchmark suite and render its tables"),
+    "attention": ("sb3_modt.attention", "draw the attention maps of a trained model"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="sb3-modt", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = next((arg for arg in argv if not arg.startswith("-")), None)
+    for name, (module_name, help_text) in COMMANDS.items():
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.configure_parser(sub_parser)
+            sub_parser.set_defaults(_main=module.main)
+    args = parser.parse_args(argv)
+    return int(args._main(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
