@@ -1,0 +1,455 @@
+"""Offline trajectories in memory, and the window sampler that feeds the transformers.
+
+Episodes are stored back to back in flat arrays (D4RL's layout) with an offset table, so a batch of
+windows is one fancy-indexing gather: no per-sample Python loop on the training hot path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_modt.data.regions import ordinal_regions
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One trajectory, a read-only view into the dataset's flat arrays."""
+
+    observations: np.ndarray  # (T, obs_dim)
+    actions: np.ndarray  # (T, act_dim)
+    rewards: np.ndarray  # (T,)
+    returns_to_go: np.ndarray  # (T,)  g_t = sum_{t' >= t} r_t'
+    terminated: bool  # ended in a terminal state (False: time limit or cut off)
+    next_observations: np.ndarray | None = None  # (T, obs_dim) when the source had them
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.returns_to_go[0])
+
+
+@dataclass
+class WindowBatch:
+    """A batch of ``B`` windows of ``K`` steps, right-padded, as NumPy arrays.
+
+    ``mask[b, k]`` is True where step ``k`` of window ``b`` is real data; padded steps hold zeros.
+    ``next_returns[b, k]`` is ``g_{t+1} = g_t - r_t``, the target of the next-return head.
+    ``next_observations`` is ``s_{t+1}`` with ``next_mask`` telling where it is known.
+    """
+
+    observations: np.ndarray  # (B, K, obs_dim)
+    actions: np.ndarray  # (B, K, act_dim), scaled to [-1, 1]
+    rewards: np.ndarray  # (B, K)
+    returns_to_go: np.ndarray  # (B, K)
+    next_returns: np.ndarray  # (B, K)
+    next_observations: np.ndarray  # (B, K, obs_dim)
+    next_mask: np.ndarray  # (B, K) bool
+    timesteps: np.ndarray  # (B, K) int64, step index inside the episode
+    mask: np.ndarray  # (B, K) bool
+    regions: np.ndarray | None = None  # (B, K, n_bins * act_dim) float32 ordinal codes (MO-TRDT)
+
+
+def _as_float_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+        if array.dtype == object:
+            raise TypeError("object array")
+        array = array.astype(np.float32, copy=False)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: cannot be cast to float32 ({error})") from error
+    if ndim is not None and array.ndim != ndim:
+        raise ValueError(f"{name}: expected {ndim} dimensions, got shape {array.shape}")
+    return array
+
+
+def _as_bool_array(name: str, value: Any, length: int) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+        if array.dtype == object:
+            raise TypeError("object array")
+        array = array.reshape(-1).astype(bool)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: cannot be cast to bool ({error})") from error
+    if len(array) != length:
+        raise ValueError(f"{name}: length {len(array)} does not match observations length {length}")
+    return array
+
+
+class TrajectoryDataset:
+    """Episodes of ``(observation, action, reward)`` with the statistics the algorithms need.
+
+    Build one with :meth:`from_arrays` (flat D4RL-style arrays) or :meth:`from_episodes`; loaders for
+    files live in :mod:`sb3_modt.data.sources`.
+
+    :param observations: ``(N, obs_dim)`` observations of all episodes, back to back
+    :param actions: ``(N, act_dim)`` actions
+    :param rewards: ``(N,)`` rewards
+    :param episode_ends: ``(E,)`` exclusive end index of each episode in the flat arrays
+    :param terminated: ``(E,)`` whether each episode ended in a terminal state
+    :param next_observations: optional ``(N, obs_dim)`` next observations
+    :param action_space: the action space; by default a Box over the data's own bounds, widened to
+        ``[-1, 1]`` when every action already lies there (the MuJoCo convention)
+    :param observation_space: the observation space; by default an unbounded Box
+    :param env_id: the Gymnasium id of the environment that produced the data, for evaluation
+    :param name: a short name for logs and tables
+    :param ref_min_score: return of a random policy, for normalized scores
+    :param ref_max_score: return of an expert policy, for normalized scores
+    :param metadata: free-form provenance (the dataset card)
+    """
+
+    def __init__(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        episode_ends: np.ndarray,
+        terminated: np.ndarray,
+        next_observations: np.ndarray | None = None,
+        action_space: spaces.Box | None = None,
+        observation_space: spaces.Box | None = None,
+        env_id: str | None = None,
+        name: str | None = None,
+        ref_min_score: float | None = None,
+        ref_max_score: float | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        observations = _as_float_array("observations", observations)
+        if observations.ndim == 1:
+            observations = observations[:, None]
+        if observations.ndim != 2:
+            raise ValueError(f"observations: expected shape (N, obs_dim), got {observations.shape}")
+        n = len(observations)
+        if n == 0:
+            raise ValueError("observations: the dataset is empty (0 transitions)")
+        actions = _as_float_array("actions", actions)
+        if actions.ndim == 1:
+            actions = actions[:, None]
+        rewards = _as_float_array("rewards", rewards).reshape(-1) if np.ndim(rewards) == 2 else _as_float_array(
+            "rewards", rewards, ndim=1
+        )
+        for key, array in (("actions", actions), ("rewards", rewards)):
+            if len(array) != n:
+                raise ValueError(f"{key}: length {len(array)} does not match observations length {n}")
+        if next_observations is not None:
+            next_observations = _as_float_array("next_observations", next_observations)
+            if next_observations.shape != observations.shape:
+                raise ValueError(
+                    f"next_observations: shape {next_observations.shape} does not match observations {observations.shape}"
+                )
+        episode_ends = np.asarray(episode_ends, dtype=np.int64).reshape(-1)
+        if len(episode_ends) == 0 or episode_ends[-1] != n or np.any(np.diff(episode_ends) <= 0) or episode_ends[0] <= 0:
+            raise ValueError(f"episode_ends: must be strictly increasing positive indices ending at {n}")
+        self.episode_ends = episode_ends
+        self.episode_starts = np.concatenate([[0], episode_ends[:-1]]).astype(np.int64)
+        self.episode_lengths = episode_ends - self.episode_starts
+        self.terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+        if len(self.terminated) != len(episode_ends):
+            raise ValueError(f"terminated: {len(self.terminated)} flags for {len(episode_ends)} episodes")
+
+        self._check_finite("observations", observations)
+        self._check_finite("actions", actions)
+        self._check_finite("rewards", rewards)
+        if next_observations is not None:
+            self._check_finite("next_observations", next_observations)
+
+        if action_space is None:
+            low, high = actions.min(axis=0), actions.max(axis=0)
+            if low.min() >= -1.0 and high.max() <= 1.0:
+                low, high = -np.ones_like(low), np.ones_like(high)
+            high = np.where(high > low, high, low + 1e-6)
+            action_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        if not isinstance(action_space, spaces.Box) or action_space.shape != actions.shape[1:]:
+            raise ValueError(f"action_space: {action_space} does not match actions of shape {actions.shape[1:]}")
+        if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
+            raise ValueError(f"action_space: bounds must be finite, got {action_space}")
+        outside = (actions < action_space.low - 1e-5) | (actions > action_space.high + 1e-5)
+        if outside.any():
+            index = int(np.argwhere(outside.any(axis=1))[0, 0])
+            raise ValueError(
+                f"actions: transition {index} (episode {self._episode_of(index)}) is outside the declared bounds "
+                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]: {actions[index].tolist()}"
+            )
+        if observation_space is None:
+            observation_space = spaces.Box(-np.inf, np.inf, shape=observations.shape[1:], dtype=np.float32)
+        if observation_space.shape != observations.shape[1:]:
+            raise ValueError(
+                f"observation_space: shape {observation_space.shape} does not match observations {observations.shape[1:]}"
+            )
+
+        self.observations = observations
+        self.actions = actions
+        self.rewards = rewards
+        self.next_observations = next_observations
+        self.action_space: spaces.Box = action_space
+        self.observation_space: spaces.Box = observation_space
+        self.env_id = env_id
+        self.name = name or (env_id or "dataset")
+        self.ref_min_score = ref_min_score
+        self.ref_max_score = ref_max_score
+        self.metadata: dict[str, Any] = dict(metadata or {})
+
+        # Returns-to-go by a reversed cumulative sum inside each episode (float64 to keep long sums exact).
+        cumulative = np.cumsum(rewards[::-1], dtype=np.float64)[::-1]
+        tail = np.append(cumulative, 0.0)[episode_ends]
+        self.returns_to_go = (cumulative - np.repeat(tail, self.episode_lengths)).astype(np.float32)
+        self.timesteps = np.arange(n, dtype=np.int64) - np.repeat(self.episode_starts, self.episode_lengths)
+        self.state_mean = observations.mean(axis=0).astype(np.float32)
+        self.state_std = (observations.std(axis=0) + 1e-6).astype(np.float32)
+        self._scaled_actions: np.ndarray | None = None
+        self._regions: dict[int, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_arrays(
+        cls,
+        observations: Any,
+        actions: Any,
+        rewards: Any,
+        terminals: Any,
+        timeouts: Any | None = None,
+        next_observations: Any | None = None,
+        **kwargs: Any,
+    ) -> TrajectoryDataset:
+        """Split flat D4RL-style arrays into episodes at ``terminals | timeouts``.
+
+        A trailing run of steps with neither flag is kept as a truncated (not terminated) episode.
+        """
+        n = len(np.asarray(observations))
+        terminals = _as_bool_array("terminals", terminals, n)
+        timeouts = np.zeros(n, dtype=bool) if timeouts is None else _as_bool_array("timeouts", timeouts, n)
+        ends = np.flatnonzero(terminals | timeouts) + 1
+        if n > 0 and (len(ends) == 0 or ends[-1] != n):
+            ends = np.append(ends, n)
+        terminated = terminals[ends - 1] if n > 0 else np.zeros(0, dtype=bool)
+        return cls(observations, actions, rewards, ends, terminated, next_observations=next_observations, **kwargs)
+
+    @classmethod
+    def from_episodes(cls, episodes: Iterable[Mapping[str, Any]], **kwargs: Any) -> TrajectoryDataset:
+        """Build from a list of dicts with ``observations``, ``actions``, ``rewards`` and optionally
+        ``terminated`` (bool, default False) and ``next_observations``."""
+        episodes = list(episodes)
+        if not episodes:
+            raise ValueError("episodes: the dataset is empty (0 episodes)")
+        for i, episode in enumerate(episodes):
+            for key in ("observations", "actions", "rewards"):
+                if key not in episode:
+                    raise ValueError(f"episodes[{i}]: missing required key {key!r}")
+            if len(episode["rewards"]) == 0:
+                raise ValueError(f"episodes[{i}]: empty episode")
+            for key in ("observations", "actions"):
+                if len(episode[key]) != len(episode["rewards"]):
+                    raise ValueError(
+                        f"episodes[{i}].{key}: length {len(episode[key])} does not match rewards length "
+                        f"{len(episode['rewards'])}"
+                    )
+        lengths = np.array([len(e["rewards"]) for e in episodes])
+        has_next = all("next_observations" in e for e in episodes)
+        return cls(
+            np.concatenate([np.asarray(e["observations"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]),
+            np.concatenate([np.asarray(e["actions"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]),
+            np.concatenate([np.asarray(e["rewards"], dtype=np.float32).reshape(-1) for e in episodes]),
+            np.cumsum(lengths),
+            np.array([bool(e.get("terminated", False)) for e in episodes]),
+            next_observations=(
+                np.concatenate([np.asarray(e["next_observations"], dtype=np.float32) for e in episodes]) if has_next else None
+            ),
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ views
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def num_transitions(self) -> int:
+        return len(self.rewards)
+
+    @property
+    def episode_returns(self) -> np.ndarray:
+        return self.returns_to_go[self.episode_starts]
+
+    def episode(self, index: int) -> Episode:
+        start, end = int(self.episode_starts[index]), int(self.episode_ends[index])
+        return Episode(
+            observations=self.observations[start:end],
+            actions=self.actions[start:end],
+            rewards=self.rewards[start:end],
+            returns_to_go=self.returns_to_go[start:end],
+            terminated=bool(self.terminated[index]),
+            next_observations=None if self.next_observations is None else self.next_observations[start:end],
+        )
+
+    @property
+    def episodes(self) -> list[Episode]:
+        return [self.episode(i) for i in range(self.num_episodes)]
+
+    def subset(self, episode_indices: Sequence[int] | np.ndarray, name: str | None = None) -> TrajectoryDataset:
+        """A new dataset holding the given episodes, with the same spaces and reference scores."""
+        episode_indices = np.asarray(episode_indices, dtype=np.int64)
+        if len(episode_indices) == 0:
+            raise ValueError("subset: no episodes selected")
+        rows = np.concatenate([np.arange(self.episode_starts[i], self.episode_ends[i]) for i in episode_indices])
+        return TrajectoryDataset(
+            self.observations[rows],
+            self.actions[rows],
+            self.rewards[rows],
+            np.cumsum(self.episode_lengths[episode_indices]),
+            self.terminated[episode_indices],
+            next_observations=None if self.next_observations is None else self.next_observations[rows],
+            action_space=self.action_space,
+            observation_space=self.observation_space,
+            env_id=self.env_id,
+            name=name or self.name,
+            ref_min_score=self.ref_min_score,
+            ref_max_score=self.ref_max_score,
+            metadata=self.metadata,
+        )
+
+    def top_fraction(self, fraction: float) -> TrajectoryDataset:
+        """The episodes with the highest returns, for %BC (the paper's 10%BC is ``top_fraction(0.1)``).
+
+        Exactly ``ceil(fraction * num_episodes)`` episodes are kept (at least one); among equal returns
+        at the boundary, the earlier episode in the dataset wins, so the selection is deterministic.
+        """
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"fraction: must be in (0, 1], got {fraction}")
+        count = max(1, int(np.ceil(fraction * self.num_episodes - 1e-9)))
+        # A stable sort on the negated returns keeps dataset order among ties.
+        order = np.argsort(-self.episode_returns.astype(np.float64), kind="stable")
+        keep = np.sort(order[:count])
+        return self.subset(keep, name=f"{self.name}-top{fraction:g}")
+
+    def describe(self) -> Any:
+        """A one-row pandas DataFrame summarizing the dataset."""
+        import pandas as pd
+
+        from sb3_modt.data.scores import normalized_score
+
+        returns = self.episode_returns.astype(np.float64)
+        try:
+            normalized = float(np.mean(normalized_score(self, returns)))
+        except ValueError:
+            normalized = float("nan")
+        return pd.DataFrame(
+            [
+                {
+                    "name": self.name,
+                    "env_id": self.env_id,
+                    "episodes": self.num_episodes,
+                    "transitions": self.num_transitions,
+                    "return_mean": returns.mean(),
+                    "return_std": returns.std(),
+                    "return_min": returns.min(),
+                    "return_max": returns.max(),
+                    "normalized_mean": normalized,
+                    "length_mean": float(self.episode_lengths.mean()),
+                    "length_min": int(self.episode_lengths.min()),
+                    "length_max": int(self.episode_lengths.max()),
+                    "terminated": int(self.terminated.sum()),
+                }
+            ]
+        ).set_index("name")
+
+    def __repr__(self) -> str:
+        return (
+            f"TrajectoryDataset(name={self.name!r}, env_id={self.env_id!r}, episodes={self.num_episodes}, "
+            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, act_dim={self.actions.shape[1]})"
+        )
+
+    # ------------------------------------------------------------------ training views
+    @property
+    def scaled_actions(self) -> np.ndarray:
+        """Actions mapped linearly from the action-space bounds to ``[-1, 1]``."""
+        if self._scaled_actions is None:
+            low, high = self.action_space.low, self.action_space.high
+            self._scaled_actions = np.clip(2.0 * (self.actions - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)
+        return self._scaled_actions
+
+    def regions(self, n_bins: int) -> np.ndarray:
+        """Ordinal action-region codes ``(N, n_bins * act_dim)`` (MO-TRDT), computed once per ``n_bins``."""
+        if n_bins not in self._regions:
+            self._regions[n_bins] = ordinal_regions(self.scaled_actions, n_bins)
+        return self._regions[n_bins]
+
+    def _check_finite(self, key: str, array: np.ndarray) -> None:
+        finite = np.isfinite(array)
+        if not finite.all():
+            index = int(np.argwhere(~finite.reshape(len(array), -1).all(axis=1))[0, 0])
+            raise ValueError(
+                f"{key}: non-finite value at transition {index} (episode {self._episode_of(index)}): {array[index]!r}"
+            )
+
+    def _episode_of(self, index: int) -> int:
+        return int(np.searchsorted(self.episode_ends, index, side="right"))
+
+
+@dataclass
+class WindowSampler:
+    """Draws windows of ``context_len`` steps: episodes in proportion to their length, start uniform.
+
+    Windows that run past the end of their episode are right-padded (zeros, ``mask`` False). With a
+    causal transformer, right padding means a real token never attends to a padded one, so no
+    attention mask is needed and no fully-masked softmax row can produce NaN.
+
+    :param dataset: the trajectories
+    :param context_len: ``K``, steps per window
+    :param n_bins: when set, also return MO-TRDT's ordinal action-region codes
+    :param seed: seed of the sampler's own generator (its state is saved with the model)
+    """
+
+    dataset: TrajectoryDataset
+    context_len: int
+    n_bins: int | None = None
+    seed: int | None = None
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.context_len < 1:
+            raise ValueError(f"context_len: must be >= 1, got {self.context_len}")
+        self.rng = np.random.default_rng(self.seed)
+        data = self.dataset
+        self._probabilities = data.episode_lengths / data.episode_lengths.sum()
+        self._offsets = np.arange(self.context_len, dtype=np.int64)
+        # Flat "next" arrays: s_{t+1} inside an episode, the stored next observation at its last step.
+        n = data.num_transitions
+        next_index = np.minimum(np.arange(1, n + 1), n - 1)
+        self._next_obs = data.observations[next_index].copy()
+        self._has_next = np.ones(n, dtype=bool)
+        last = data.episode_ends - 1
+        if data.next_observations is not None:
+            self._next_obs[last] = data.next_observations[last]
+        else:
+            self._has_next[last] = False
+        self._regions = data.regions(self.n_bins) if self.n_bins else None
+
+    def sample(self, batch_size: int) -> WindowBatch:
+        data = self.dataset
+        episodes = self.rng.choice(data.num_episodes, size=batch_size, p=self._probabilities)
+        lengths = data.episode_lengths[episodes]
+        starts = (self.rng.random(batch_size) * lengths).astype(np.int64)  # uniform in [0, length)
+        steps = starts[:, None] + self._offsets  # (B, K) step index inside the episode
+        mask = steps < lengths[:, None]
+        rows = data.episode_starts[episodes][:, None] + np.minimum(steps, lengths[:, None] - 1)  # (B, K)
+        maskf = mask.astype(np.float32)
+        rewards = data.rewards[rows] * maskf
+        returns = data.returns_to_go[rows] * maskf
+        return WindowBatch(
+            observations=data.observations[rows] * maskf[..., None],
+            actions=data.scaled_actions[rows] * maskf[..., None],
+            rewards=rewards,
+            returns_to_go=returns,
+            next_returns=returns - rewards,
+            next_observations=self._next_obs[rows] * maskf[..., None],
+            next_mask=mask & self._has_next[rows],
+            timesteps=np.where(mask, steps, 0),
+            mask=mask,
+            regions=None if self._regions is None else self._regions[rows] * maskf[..., None],
+        )
