@@ -1,0 +1,158 @@
+"""Behaviour cloning and %BC, the paper's non-transformer baselines, in the same offline framework.
+
+BC regresses the dataset's actions on its states with an MLP (MSE, tanh output). %BC (Chen et al.,
+2021) does the same on the highest-return fraction of the trajectories: the paper's 10%BC is
+``BC(..., top_fraction=0.1)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from torch import nn
+
+from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.heads import masked_mean
+from sb3_modt.common.transformer import ACTIVATIONS
+from sb3_modt.data.dataset import TrajectoryDataset
+
+
+class BCPolicy(BasePolicy):
+    """An MLP from normalized states to actions in ``[-1, 1]``.
+
+    :param observation_space: observation space
+    :param action_space: Box action space
+    :param lr_schedule: learning-rate schedule
+    :param net_arch: hidden layer widths
+    :param activation: nonlinearity
+    :param dropout: dropout after each hidden layer
+    :param state_mean: dataset mean of the observations
+    :param state_std: dataset standard deviation of the observations
+    :param optimizer_class: optimizer (Adam)
+    :param optimizer_kwargs: its keyword arguments
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | tuple[int, ...] = (256, 256),
+        activation: str = "relu",
+        dropout: float = 0.1,
+        state_mean: Any = None,
+        state_std: Any = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        obs_dim, act_dim = int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
+        self._kwargs = {"net_arch": list(net_arch), "activation": activation, "dropout": dropout}
+        self.register_buffer("state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32))
+        self.register_buffer("state_std", th.as_tensor(np.ones(obs_dim) if state_std is None else state_std, dtype=th.float32))
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for hidden in net_arch:
+            layers += [nn.Linear(width, hidden), ACTIVATIONS[activation](), nn.Dropout(dropout)]
+            width = hidden
+        layers += [nn.Linear(width, act_dim), nn.Tanh()]
+        self.net = nn.Sequential(*layers)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), **self._kwargs}
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:  # type: ignore[override]
+        return self.net((observations - self.state_mean) / self.state_std)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self(observation.float())
+
+
+class BC(OfflineAlgorithm):
+    """Behaviour cloning (BC) and its filtered variant %BC.
+
+    :param policy: ``"MlpPolicy"``
+    :param env: optional evaluation env
+    :param dataset: the offline trajectories
+    :param top_fraction: train only on this fraction of highest-return trajectories (0.1 for 10%BC)
+    :param learning_rate: Adam learning rate
+    :param batch_size: transitions per update
+    :param warmup_steps: linear learning-rate warmup, in updates
+    :param weight_decay: weight decay
+    :param max_grad_norm: gradient-norm clip
+    :param precision: ``"fp32"`` or ``"bf16"``
+    :param policy_kwargs: ``net_arch``, ``activation``, ``dropout``
+    :param tensorboard_log: tensorboard folder
+    :param verbose: verbosity
+    :param seed: random seed
+    :param device: torch device
+    :param _init_setup_model: build the network now
+    """
+
+    policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": BCPolicy}
+    policy: BCPolicy
+
+    def __init__(
+        self,
+        policy: str | type[BCPolicy],
+        env: GymEnv | str | None = None,
+        dataset: TrajectoryDataset | None = None,
+        top_fraction: float | None = None,
+        learning_rate: float | str = 1e-4,
+        batch_size: int = 256,
+        warmup_steps: int = 0,
+        weight_decay: float = 1e-4,
+        max_grad_norm: float = 0.25,
+        precision: str = "fp32",
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.top_fraction = top_fraction
+        if dataset is not None and top_fraction is not None:
+            dataset = dataset.top_fraction(top_fraction)
+        super().__init__(
+            policy, env=env, dataset=dataset, learning_rate=learning_rate, batch_size=batch_size,
+            warmup_steps=warmup_steps, weight_decay=weight_decay, max_grad_norm=max_grad_norm, precision=precision,
+            policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device,
+            _init_setup_model=_init_setup_model,
+        )  # fmt: skip
+        if _init_setup_model:
+            self._setup_model()
+
+    def _make_policy(self) -> BCPolicy:
+        kwargs = dict(self.policy_kwargs)
+        if self.dataset is not None:
+            kwargs.setdefault("state_mean", self.dataset.state_mean)
+            kwargs.setdefault("state_std", self.dataset.state_std)
+        return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
+
+    def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        predicted = self.policy(batch["observations"][:, 0])  # (B, act_dim)
+        action_mse = masked_mean((predicted - batch["actions"][:, 0]).pow(2).mean(dim=-1, keepdim=True), batch["mask"])
+        return action_mse, {"action_mse": action_mse}
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+        reward: Any = None,
+    ) -> tuple[np.ndarray, None]:
+        """Actions for one observation or a batch; BC is memoryless, so ``state`` stays None."""
+        obs, single = self._check_observation(observation)
+        self.policy.set_training_mode(False)
+        with th.inference_mode():
+            scaled = self.policy(th.from_numpy(obs).to(self.device)).cpu().numpy()
+        actions = self._unscale_action(scaled)
+        return (actions[0] if single else actions), None

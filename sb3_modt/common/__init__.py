@@ -1,0 +1,1 @@
+"""Shared parts: transformer, heads, policy, inference context, the offline algorithm base."""

@@ -1,0 +1,579 @@
+"""``OfflineAlgorithm``: a Stable-Baselines3 ``BaseAlgorithm`` trained from a dataset, not an env.
+
+It keeps SB3's contracts (``learn`` / ``predict`` / ``save`` / ``load``, callbacks, the logger, the
+progress bar) and changes what offline training must change:
+
+- the spaces come from the dataset when no env is given (``BaseAlgorithm`` only reads them from an env);
+- a "timestep" is one gradient update, so ``learn(total_timesteps)`` counts updates and callbacks fire
+  once per update;
+- the model file holds JSON and tensors only: spaces, schedules and settings are written as plain data
+  and ``load`` never unpickles, unless the caller opts in for a file made by other SB3 tools.
+
+Subclasses supply the policy and the loss: ``_make_policy()`` and ``_loss_terms(batch)``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import io
+import json
+import os
+import pathlib
+import tempfile
+import time
+import zipfile
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import stable_baselines3
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import configure_logger, get_system_info
+
+from sb3_modt.data.dataset import TrajectoryDataset, WindowBatch, WindowSampler
+
+SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
+
+FORMAT_VERSION = 1
+PRECISIONS = ("fp32", "bf16")
+
+
+# ---------------------------------------------------------------------- schedules and spaces as JSON
+def make_lr_schedule(learning_rate: float | str) -> Callable[[float], float]:
+    """A float is constant; ``"lin_<x>"`` decays linearly from ``x`` to 0 over ``learn()`` (rl-zoo's notation)."""
+    if isinstance(learning_rate, str):
+        if not learning_rate.startswith("lin_"):
+            raise ValueError(f"learning_rate: {learning_rate!r} is neither a number nor 'lin_<value>'")
+        initial = float(learning_rate[4:])
+        return lambda progress_remaining: progress_remaining * initial
+    if callable(learning_rate):
+        raise ValueError("learning_rate: pass a float or 'lin_<value>' (a callable cannot be saved as plain data)")
+    value = float(learning_rate)
+    return lambda _: value
+
+
+def _finite_or_str(values: np.ndarray) -> list[Any]:
+    return [v if np.isfinite(v) else str(v) for v in values.astype(np.float64).reshape(-1).tolist()]
+
+
+def space_to_json(space: spaces.Space) -> dict[str, Any]:
+    if not isinstance(space, spaces.Box):
+        raise ValueError(f"only Box spaces are supported, got {space}")
+    return {
+        "type": "Box",
+        "shape": list(space.shape),
+        "dtype": str(space.dtype),
+        "low": _finite_or_str(space.low),
+        "high": _finite_or_str(space.high),
+    }
+
+
+def space_from_json(data: dict[str, Any]) -> spaces.Box:
+    if data.get("type") != "Box":
+        raise ValueError(f"unsupported space type {data.get('type')!r}")
+    shape = tuple(int(s) for s in data["shape"])
+    dtype = np.dtype(data["dtype"])
+    low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)
+    high = np.array([float(v) for v in data["high"]], dtype=np.float64).reshape(shape).astype(dtype)
+    return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+
+
+def _contains_pickle(value: Any) -> bool:
+    if isinstance(value, dict):
+        return ":serialized:" in value or any(_contains_pickle(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_contains_pickle(v) for v in value)
+    return False
+
+
+class _UpdateCounterEnv:
+    """Stands in for ``training_env`` when there is none: one callback step is one update (``num_envs = 1``)."""
+
+    num_envs = 1
+
+
+# ---------------------------------------------------------------------- the algorithm
+class OfflineAlgorithm(BaseAlgorithm):
+    """Base of every sb3-modt algorithm: spaces from the data, an update loop, JSON-only model files.
+
+    :param policy: the policy class or its alias
+    :param env: optional evaluation env (its spaces must match the dataset's)
+    :param dataset: the offline trajectories; needed to train, not to act
+    :param learning_rate: a float, or ``"lin_<x>"`` for a linear decay to 0
+    :param batch_size: windows per update
+    :param warmup_steps: linear learning-rate warmup, in updates
+    :param weight_decay: optimizer weight decay
+    :param max_grad_norm: gradient-norm clip
+    :param precision: ``"fp32"`` or ``"bf16"`` (autocast; on CPUs with AVX-512 BF16 / AMX, or CUDA)
+    :param policy_kwargs: keyword arguments of the policy
+    :param tensorboard_log: tensorboard folder, or None
+    :param verbose: 0 silent, 1 training information
+    :param seed: seed of the parameters, the sampler and dropout
+    :param device: ``"auto"``, ``"cpu"``, ``"cuda"``...
+    :param _init_setup_model: build the networks now (``load`` builds them itself)
+    """
+
+    policy: Any
+    # Names of the constructor arguments that are not settings (not written to the model file).
+    _not_settings: ClassVar[tuple[str, ...]] = (
+        "self", "policy", "env", "dataset", "device", "_init_setup_model", "tensorboard_log", "verbose", "policy_kwargs",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        policy: str | type,
+        env: GymEnv | str | None = None,
+        dataset: TrajectoryDataset | None = None,
+        learning_rate: float | str = 1e-4,
+        batch_size: int = 256,
+        warmup_steps: int = 10_000,
+        weight_decay: float = 1e-3,
+        max_grad_norm: float = 0.25,
+        precision: str = "fp32",
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy=policy,  # type: ignore[arg-type]
+            env=env,
+            learning_rate=learning_rate,  # type: ignore[arg-type]
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            supported_action_spaces=(spaces.Box,),
+        )
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")
+        self.dataset = dataset
+        self.batch_size = batch_size
+        self.warmup_steps = warmup_steps
+        self.weight_decay = weight_decay
+        self.max_grad_norm = max_grad_norm
+        self.precision = precision
+        self.dataset_info: dict[str, Any] = {}
+        self.sampler: WindowSampler | None = None
+        if dataset is not None:
+            self._adopt_dataset(dataset)
+        elif env is None and _init_setup_model:
+            raise ValueError("dataset: give a dataset (to train) or an env (to act), got neither")
+
+    # ------------------------------------------------------------------ set-up
+    def _adopt_dataset(self, dataset: TrajectoryDataset) -> None:
+        if not isinstance(dataset, TrajectoryDataset):
+            raise ValueError(f"dataset: expected a TrajectoryDataset, got {type(dataset).__name__}")
+        if self.env is not None:
+            for what, env_space, data_space in (
+                ("observation", self.env.observation_space, dataset.observation_space),
+                ("action", self.env.action_space, dataset.action_space),
+            ):
+                if env_space.shape != data_space.shape:
+                    raise ValueError(
+                        f"dataset: {what} shape {data_space.shape} of dataset {dataset.name!r} does not match "
+                        f"the env's {what} shape {env_space.shape}"
+                    )
+            action_space = self.env.action_space
+        else:
+            action_space = dataset.action_space
+            self.observation_space = dataset.observation_space
+            self.action_space = action_space
+            self.n_envs = 1
+        self.dataset_info = {
+            "name": dataset.name,
+            "env_id": dataset.env_id,
+            "ref_min_score": dataset.ref_min_score,
+            "ref_max_score": dataset.ref_max_score,
+        }
+        if not (np.allclose(dataset.action_space.low, action_space.low) and np.allclose(dataset.action_space.high, action_space.high)):
+            raise ValueError(
+                f"dataset: action bounds [{dataset.action_space.low.tolist()}, {dataset.action_space.high.tolist()}] of "
+                f"dataset {dataset.name!r} differ from the env's [{action_space.low.tolist()}, {action_space.high.tolist()}]"
+            )
+        self.dataset = dataset
+
+    @property
+    def env_id(self) -> str | None:
+        if self.env is not None and self.env.get_attr("spec")[0] is not None:
+            return self.env.get_attr("spec")[0].id
+        return self.dataset_info.get("env_id")
+
+    def _setup_model(self) -> None:
+        self.lr_schedule = make_lr_schedule(self.learning_rate)
+        self.set_random_seed(self.seed)
+        self.policy = self._make_policy().to(self.device)
+        for group in self.policy.optimizer.param_groups:
+            group["weight_decay"] = self.weight_decay
+        if self.dataset is not None:
+            self.sampler = self._make_sampler(self.dataset)
+
+    def _make_policy(self) -> Any:
+        raise NotImplementedError
+
+    def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
+        return WindowSampler(dataset, context_len=1, seed=self.seed)
+
+    def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """The weighted total loss and its named terms for one batch."""
+        raise NotImplementedError
+
+    def set_dataset(self, dataset: TrajectoryDataset) -> None:
+        """Attach (or replace) the training data, e.g. after ``load`` to continue training."""
+        self._adopt_dataset(dataset)
+        self.sampler = self._make_sampler(dataset)
+
+    # ------------------------------------------------------------------ training
+    def _current_learning_rate(self) -> float:
+        warmup = min(1.0, (self._n_updates + 1) / self.warmup_steps) if self.warmup_steps > 0 else 1.0
+        return self.lr_schedule(self._current_progress_remaining) * warmup
+
+    def _batch_to_tensors(self, batch: WindowBatch) -> dict[str, th.Tensor]:
+        return {
+            key: th.from_numpy(value).to(self.device, non_blocking=True)
+            for key, value in vars(batch).items()
+            if value is not None
+        }
+
+    def train(self, gradient_steps: int = 1) -> dict[str, float]:
+        """Run ``gradient_steps`` updates (no callbacks); returns the mean of each loss term."""
+        if self.sampler is None:
+            raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
+        self.policy.set_training_mode(True)
+        totals: dict[str, float] = defaultdict(float)
+        autocast = th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16")
+        for _ in range(gradient_steps):
+            learning_rate = self._current_learning_rate()
+            for group in self.policy.optimizer.param_groups:
+                group["lr"] = learning_rate
+            batch = self._batch_to_tensors(self.sampler.sample(self.batch_size))
+            with autocast:
+                loss, terms = self._loss_terms(batch)
+            if not th.isfinite(loss):
+                bad = [name for name, value in terms.items() if not th.isfinite(value)]
+                raise FloatingPointError(
+                    f"non-finite loss at update {self._n_updates + 1}: term(s) {bad or ['loss']} "
+                    f"({ {k: float(v) for k, v in terms.items()} }); no weight was changed"
+                )
+            self.policy.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+            self._n_updates += 1
+            totals["loss"] += float(loss.detach())
+            for name, value in terms.items():
+                totals[name] += float(value.detach())
+        means = {name: value / max(gradient_steps, 1) for name, value in totals.items()}
+        means["learning_rate"] = learning_rate if gradient_steps else self._current_learning_rate()
+        return means
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's set-up without the env reset: offline training never steps an env."""
+        self.start_time = time.time_ns()
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        self._learning = True
+        callback = self._init_callback(callback, progress_bar)
+        return total_timesteps, callback
+
+    def learn(
+        self: SelfOfflineAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 100,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOfflineAlgorithm:
+        """Train for ``total_timesteps`` gradient updates.
+
+        :param total_timesteps: number of gradient updates
+        :param callback: SB3 callback(s), called once per update
+        :param log_interval: updates between two logger dumps
+        :param tb_log_name: name of the tensorboard run
+        :param reset_num_timesteps: False continues the step count and the learning-rate schedule
+        :param progress_bar: show a progress bar over updates
+        """
+        if self.sampler is None:
+            raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
+        self._learning = False
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        window: dict[str, float] = defaultdict(float)
+        window_start, window_updates = time.perf_counter(), 0
+        while self.num_timesteps < total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            for name, value in self.train(1).items():
+                window[name] += value
+            self.num_timesteps += 1
+            window_updates += 1
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+                elapsed = time.perf_counter() - window_start
+                self._dump_logs(window, window_updates, elapsed)
+                window, window_start, window_updates = defaultdict(float), time.perf_counter(), 0
+        callback.on_training_end()
+        self._learning = False
+        return self
+
+    def get_env(self) -> Any:
+        """The env; while ``learn`` runs without one, a stand-in with ``num_envs = 1`` so that SB3 callbacks
+        (progress bar, checkpoints) count one step per gradient update."""
+        if self.env is None and getattr(self, "_learning", False):
+            return _UpdateCounterEnv()
+        return self.env
+
+    def _dump_logs(self, window: dict[str, float], updates: int, elapsed: float) -> None:
+        for name, value in window.items():
+            self.logger.record(f"train/{name}", value / max(updates, 1))
+        self.logger.record("train/n_updates", self._n_updates)
+        self.logger.record("time/updates_per_s", updates / max(elapsed, 1e-9))
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    # ------------------------------------------------------------------ inference helpers
+    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
+        """As float32 (n, *obs_shape), and whether a single observation was given."""
+        obs = np.asarray(observation, dtype=np.float32)
+        shape = tuple(self.observation_space.shape)
+        if obs.shape == shape:
+            obs, single = obs[None], True
+        elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
+            single = False
+        else:
+            raise ValueError(
+                f"observation: shape {obs.shape} matches neither the observation space {shape} "
+                f"nor a batch (n_envs, {', '.join(map(str, shape))})"
+            )
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation: contains non-finite values (rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})")
+        return obs.reshape(len(obs), -1), single
+
+    def _unscale_action(self, scaled: np.ndarray) -> np.ndarray:
+        low, high = self.action_space.low, self.action_space.high
+        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(self.action_space.dtype)
+
+    # ------------------------------------------------------------------ save / load
+    def _settings(self) -> dict[str, Any]:
+        names = [
+            name
+            for cls in type(self).__mro__
+            if issubclass(cls, OfflineAlgorithm) and "__init__" in vars(cls)
+            for name in inspect.signature(cls.__init__).parameters
+        ]
+        settings = {}
+        for name in dict.fromkeys(names):
+            if name in self._not_settings or name.startswith("_") or not hasattr(self, name):
+                continue
+            value = getattr(self, name)
+            if isinstance(value, tuple):
+                value = list(value)
+            settings[name] = value
+        return settings
+
+    def _json_data(self) -> dict[str, Any]:
+        policy_kwargs = dict(self.policy_kwargs)
+        for key in ("state_mean", "state_std"):
+            policy_kwargs.pop(key, None)  # restored from the policy's buffers
+        data = {
+            "format": "sb3-modt",
+            "format_version": FORMAT_VERSION,
+            "algorithm": type(self).__name__,
+            "sb3_modt_version": _package_version(),
+            "policy_class": self.policy_class.__name__,
+            "settings": self._settings(),
+            "policy_kwargs": policy_kwargs,
+            "observation_space": space_to_json(self.observation_space),
+            "action_space": space_to_json(self.action_space),
+            "num_timesteps": int(self.num_timesteps),
+            "n_updates": int(self._n_updates),
+            "dataset_info": self.dataset_info,
+            "sampler_rng": None if self.sampler is None else self.sampler.rng.bit_generator.state,
+        }
+        try:
+            json.dumps(data)
+        except TypeError as error:
+            raise ValueError(f"save: a setting cannot be written as plain data ({error}); settings={data['settings']}") from error
+        return data
+
+    def save(  # type: ignore[override]
+        self, path: str | pathlib.Path | io.BufferedIOBase, include_optimizer: bool = False
+    ) -> None:
+        """Write the model as a zip of JSON and tensors (SB3's layout); atomically when ``path`` is a file.
+
+        :param path: file path (``.zip`` is added when missing) or a writable binary file object
+        :param include_optimizer: also store the optimizer, the RNG states and the sampler state, so that
+            ``learn(..., reset_num_timesteps=False)`` after ``load`` continues exactly
+        """
+        data = self._json_data()
+
+        def tensors(obj: Any) -> bytes:
+            buffer = io.BytesIO()
+            th.save(obj, buffer)
+            return buffer.getvalue()
+
+        entries = {
+            "data": json.dumps(data, indent=2).encode(),
+            "policy.pth": tensors(self.policy.state_dict()),
+            "_stable_baselines3_version": stable_baselines3.__version__.encode(),
+            "system_info.txt": get_system_info(print_info=False)[1].encode(),
+        }
+        if include_optimizer:
+            entries["policy.optimizer.pth"] = tensors(self.policy.optimizer.state_dict())
+            entries["pytorch_variables.pth"] = tensors({"torch_rng_state": th.get_rng_state()})
+
+        def write(stream: Any) -> None:
+            with zipfile.ZipFile(stream, mode="w", compression=zipfile.ZIP_DEFLATED) as archive:
+                for name, payload in entries.items():
+                    archive.writestr(name, payload)
+
+        if isinstance(path, io.BufferedIOBase):
+            write(path)
+            return
+        target = pathlib.Path(path)
+        if target.suffix != ".zip":
+            target = target.with_name(target.name + ".zip")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        try:
+            with os.fdopen(handle, "wb") as stream:
+                write(stream)
+                stream.flush()
+                os.fsync(stream.fileno())
+            os.replace(temporary, target)
+        except BaseException:
+            pathlib.Path(temporary).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfOfflineAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        dataset: TrajectoryDataset | None = None,
+        allow_pickle: bool = False,
+        **kwargs: Any,
+    ) -> SelfOfflineAlgorithm:
+        """Load a model saved by :meth:`save`; never unpickles unless ``allow_pickle=True``.
+
+        :param path: the zip file
+        :param env: optional env to attach (spaces must match)
+        :param device: where to put the networks
+        :param dataset: optional dataset to continue training on
+        :param allow_pickle: accept a file whose ``data`` holds cloudpickled objects (made by plain SB3
+            tools) and hand it to SB3's own loader; only for files you trust, loading them can run code
+        :param kwargs: settings to override
+        """
+        name = str(path) if not isinstance(path, io.BufferedIOBase) else "<stream>"
+        if isinstance(path, (str, pathlib.Path)) and not pathlib.Path(path).exists() and pathlib.Path(f"{path}.zip").exists():
+            path = f"{path}.zip"
+            name = str(path)
+        try:
+            with zipfile.ZipFile(path) as archive:
+                files = {info.filename: info for info in archive.infolist()}
+                if "data" not in files or "policy.pth" not in files:
+                    raise ValueError(f"{name}: not a model file (missing 'data' or 'policy.pth'), found {sorted(files)}")
+                data = json.loads(archive.read("data"))
+                payloads = {key: archive.read(key) for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth") if key in files}
+        except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise ValueError(f"{name}: truncated or corrupt model file ({error})") from error
+        if not isinstance(data, dict):
+            raise ValueError(f"{name}: 'data' is not a JSON object")
+        if data.get("format") != "sb3-modt":
+            if _contains_pickle(data):
+                if not allow_pickle:
+                    raise ValueError(
+                        f"{name}: the file holds pickled Python objects, and loading them can run arbitrary code; "
+                        "sb3-modt refuses such files. Pass allow_pickle=True only for a file you trust."
+                    )
+                return super().load(path, env=env, device=device, **kwargs)  # type: ignore[misc]
+            raise ValueError(f"{name}: not an sb3-modt model file")
+        if data.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"{name}: model format version {data.get('format_version')} is not supported "
+                f"(this sb3-modt reads version {FORMAT_VERSION})"
+            )
+        if data.get("algorithm") != cls.__name__:
+            raise ValueError(f"{name}: the file holds a {data.get('algorithm')} model, not a {cls.__name__}")
+        try:
+            settings = {**data["settings"], **kwargs}
+            model = cls(
+                policy=data["policy_class"],
+                env=env,
+                device=device,
+                policy_kwargs=data["policy_kwargs"],
+                _init_setup_model=False,
+                **settings,
+            )
+            model.observation_space = space_from_json(data["observation_space"])
+            model.action_space = space_from_json(data["action_space"])
+        except (KeyError, TypeError) as error:
+            raise ValueError(f"{name}: incompatible model file ({error!r})") from error
+        if env is None:
+            model.n_envs = 1
+        else:
+            model._check_env_spaces(env, name)
+        model.dataset_info = data.get("dataset_info", {})
+        if dataset is not None:
+            model._adopt_dataset(dataset)
+        model._setup_model()
+        model.num_timesteps = int(data.get("num_timesteps", 0))
+        model._n_updates = int(data.get("n_updates", 0))
+
+        def tensors(key: str) -> Any:
+            return th.load(io.BytesIO(payloads[key]), map_location=model.device, weights_only=True)
+
+        try:
+            model.policy.load_state_dict(tensors("policy.pth"))
+            if "policy.optimizer.pth" in payloads:
+                model.policy.optimizer.load_state_dict(tensors("policy.optimizer.pth"))
+            if "pytorch_variables.pth" in payloads:
+                th.set_rng_state(tensors("pytorch_variables.pth")["torch_rng_state"].cpu())
+        except (RuntimeError, KeyError, ValueError) as error:
+            raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
+        if model.sampler is not None and data.get("sampler_rng") is not None:
+            model.sampler.rng.bit_generator.state = data["sampler_rng"]
+        return model
+
+    def _check_env_spaces(self, env: GymEnv, name: str) -> None:
+        assert self.env is not None
+        for what, mine, theirs in (
+            ("observation", self.observation_space, self.env.observation_space),
+            ("action", self.action_space, self.env.action_space),
+        ):
+            if mine.shape != theirs.shape:
+                raise ValueError(f"env: {what} shape {theirs.shape} does not match the model's {mine.shape} ({name})")
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "dataset", "sampler"]
+
+
+def _package_version() -> str:
+    return (pathlib.Path(__file__).parents[1] / "version.txt").read_text().strip()

@@ -1,0 +1,259 @@
+"""``TransformerPolicy``: token embeddings, the causal transformer and the prediction heads.
+
+One policy serves DT, ODT-O, MO-DT and MO-TRDT. Per time step it embeds the tokens
+
+- ``(g_t, s_t, a_t)`` (DT, MO-DT), or
+- ``(g_t, s_t, ā_t, a_t)`` when ``n_bins`` is set (MO-TRDT, with the ordinal action region ``ā_t``),
+
+interleaves them into one sequence, and reads each prediction from the hidden state of the last token
+its target may depend on (paper §4, causal order inside a step):
+
+=========================  ==========================  ======================================
+prediction                 read from token             sees
+=========================  ==========================  ======================================
+action ``a_t``             ``s_t``                     ``g_<=t, s_<=t, (ā_<t), a_<t``
+region ``ā_t``             ``s_t``                     same as the action: ``a_t`` never sees ``ā_t``
+next return ``g_{t+1}``    ``a_t``                     everything up to ``a_t`` (§4.3)
+state ``s_t``              ``g_t`` (paper's ρ)         ``g_<=t, s_<t, a_<t``
+or next state ``s_{t+1}``  ``a_t`` (``state_from="action"``, online-dt's choice)
+=========================  ==========================  ======================================
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.heads import BernoulliHead, make_head
+from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
+
+
+def _default_optimizer() -> type[th.optim.Optimizer]:
+    from pytorch_optimizer import Lamb
+
+    return Lamb
+
+
+class TransformerPolicy(BasePolicy):
+    """Decision-transformer policy with action, state, return and (optionally) region heads.
+
+    :param observation_space: observation space
+    :param action_space: Box action space; actions are modelled scaled to ``[-1, 1]``
+    :param lr_schedule: learning-rate schedule (used for the optimizer's initial rate)
+    :param context_len: ``K``, the number of time steps in a context
+    :param embed_dim: width of the transformer
+    :param n_layer: number of blocks
+    :param n_head: attention heads per block
+    :param dropout: dropout rate
+    :param activation: MLP nonlinearity (``"relu"`` in the paper)
+    :param n_bins: action-region bins per dimension; enables MO-TRDT's region tokens and head
+    :param action_head: ``"gaussian"`` (tanh-squashed, MO-DT / ODT-O) or ``"deterministic"`` (DT)
+    :param head: kind of the state and return heads, ``"gaussian"`` or ``"deterministic"`` (Fig. 4a)
+    :param state_from: ``"return"`` (predict ``s_t`` from the ``g_t`` token, the paper's ρ) or
+        ``"action"`` (predict ``s_{t+1}`` from the ``a_t`` token)
+    :param timestep_embedding: add a learned embedding of the episode step to every token (off in the paper)
+    :param max_timestep: largest episode step the timestep embedding distinguishes
+    :param state_mean: dataset mean of the observations, for normalization
+    :param state_std: dataset standard deviation of the observations
+    :param reward_scale: factor applied to returns before embedding them
+    :param optimizer_class: optimizer (LAMB from ``pytorch_optimizer`` by default, as in the paper)
+    :param optimizer_kwargs: its keyword arguments
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        context_len: int = 20,
+        embed_dim: int = 256,
+        n_layer: int = 4,
+        n_head: int = 4,
+        dropout: float = 0.1,
+        activation: str = "relu",
+        n_bins: int | None = None,
+        action_head: str = "gaussian",
+        head: str = "gaussian",
+        state_from: str = "return",
+        timestep_embedding: bool = False,
+        max_timestep: int = 1000,
+        state_mean: np.ndarray | list[float] | None = None,
+        state_std: np.ndarray | list[float] | None = None,
+        reward_scale: float = 1e-3,
+        optimizer_class: type[th.optim.Optimizer] | None = None,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class or _default_optimizer(),
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
+        if state_from not in ("return", "action"):
+            raise ValueError(f"state_from: {state_from!r} is not 'return' or 'action'")
+        obs_dim = int(np.prod(observation_space.shape))
+        act_dim = int(np.prod(action_space.shape))
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.context_len = context_len
+        self.n_bins = n_bins
+        self.region_dim = None if n_bins is None else n_bins * act_dim
+        self.tokens_per_step = 3 if n_bins is None else 4
+        self.action_head_kind, self.head_kind, self.state_from = action_head, head, state_from
+        self.max_timestep = max_timestep
+        self.reward_scale = reward_scale
+        self.config = TransformerConfig(embed_dim, n_layer, n_head, dropout, activation)
+        self._kwargs = dict(
+            context_len=context_len, embed_dim=embed_dim, n_layer=n_layer, n_head=n_head, dropout=dropout,
+            activation=activation, n_bins=n_bins, action_head=action_head, head=head, state_from=state_from,
+            timestep_embedding=timestep_embedding, max_timestep=max_timestep, reward_scale=reward_scale,
+        )  # fmt: skip
+
+        mean = np.zeros(obs_dim) if state_mean is None else np.asarray(state_mean, dtype=np.float32)
+        std = np.ones(obs_dim) if state_std is None else np.asarray(state_std, dtype=np.float32)
+        self.register_buffer("state_mean", th.as_tensor(mean, dtype=th.float32))
+        self.register_buffer("state_std", th.as_tensor(std, dtype=th.float32))
+
+        # One linear embedding per token type, no positional embedding (paper appendix).
+        self.embed_return = nn.Linear(1, embed_dim)
+        self.embed_state = nn.Linear(obs_dim, embed_dim)
+        self.embed_action = nn.Linear(act_dim, embed_dim)
+        self.embed_region = nn.Linear(self.region_dim, embed_dim) if self.region_dim else None
+        self.embed_timestep = nn.Embedding(max_timestep + 1, embed_dim) if timestep_embedding else None
+        self.embed_ln = nn.LayerNorm(embed_dim)
+        self.transformer = CausalTransformer(self.config)
+
+        self.action_head = make_head(action_head, embed_dim, act_dim, squash=True)
+        self.state_head = make_head(head, embed_dim, obs_dim)
+        self.return_head = make_head(head, embed_dim, 1)
+        self.region_head = BernoulliHead(embed_dim, self.region_dim) if self.region_dim else None
+
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    # Token positions inside one step.
+    @property
+    def return_token(self) -> int:
+        return 0
+
+    @property
+    def state_token(self) -> int:
+        return 1
+
+    @property
+    def action_token(self) -> int:
+        return self.tokens_per_step - 1
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(self._kwargs)
+        return data
+
+    # ------------------------------------------------------------------ sequence building
+    def normalize_observations(self, observations: th.Tensor) -> th.Tensor:
+        return (observations - self.state_mean) / self.state_std
+
+    def embed(
+        self,
+        observations: th.Tensor,
+        returns: th.Tensor,
+        actions: th.Tensor,
+        timesteps: th.Tensor,
+        regions: th.Tensor | None = None,
+    ) -> th.Tensor:
+        """Interleave the tokens of ``K`` steps: (B, K, ...) inputs -> (B, K * tokens_per_step, C).
+
+        ``stack(dim=2)`` then ``reshape`` orders them ``g_1 s_1 (ā_1) a_1 g_2 ...``; a plain ``cat`` along
+        the sequence axis would give ``g_1 g_2 ... s_1 s_2 ...`` and silently break causality.
+        """
+        per_type = [self.embed_return(returns.unsqueeze(-1)), self.embed_state(observations)]
+        if self.embed_region is not None:
+            assert regions is not None, "MO-TRDT needs region codes"
+            per_type.append(self.embed_region(regions))
+        per_type.append(self.embed_action(actions))
+        tokens = th.stack(per_type, dim=2)  # (B, K, n, C)
+        if self.embed_timestep is not None:
+            tokens = tokens + self.embed_timestep(timesteps).unsqueeze(2)
+        batch, steps = returns.shape
+        return self.embed_ln(tokens.reshape(batch, steps * self.tokens_per_step, -1))  # (B, K * n, C)
+
+    def hidden_states(self, *inputs: th.Tensor | None) -> th.Tensor:
+        """Transformer output regrouped per step: (B, K, tokens_per_step, C)."""
+        tokens = self.embed(*inputs)  # type: ignore[arg-type]
+        hidden, _ = self.transformer(tokens)
+        batch, length, channels = hidden.shape
+        return hidden.view(batch, length // self.tokens_per_step, self.tokens_per_step, channels)
+
+    # ------------------------------------------------------------------ inference
+    def new_context(self, n_envs: int, target_return: float) -> DecisionContext:
+        return DecisionContext.empty(
+            n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target_return * self.reward_scale
+        )
+
+    @th.inference_mode()
+    def act(self, context: DecisionContext, observations: np.ndarray, deterministic: bool, predict_return: bool) -> np.ndarray:
+        """Append ``observations`` (n, obs_dim) to ``context``, choose actions in ``[-1, 1]`` (n, act_dim).
+
+        With ``predict_return`` the return head's ``g_{t+1}`` becomes each row's next return (MO-DT's
+        inference, paper §4.3); otherwise the caller sets ``context.next_return`` from the reward.
+        """
+        normalized = (observations - self.state_mean.cpu().numpy()) / self.state_std.cpu().numpy()
+        slot = context.push(normalized, self.max_timestep)
+        steps = int(context.length.max())
+        device = self.device
+        to_tensor = lambda array: th.from_numpy(np.ascontiguousarray(array[:, :steps])).to(device)  # noqa: E731
+        tokens = self.embed(
+            to_tensor(context.observations),
+            to_tensor(context.returns),
+            to_tensor(context.actions),
+            to_tensor(context.timesteps),
+            None if context.regions is None else to_tensor(context.regions),
+        )
+        # Cut after the longest row's s_t token: the current step's region and action are not known yet.
+        n_seen = (steps - 1) * self.tokens_per_step + self.state_token + 1
+        hidden, cache = self.transformer(tokens[:, :n_seen])
+        rows = th.arange(context.n_envs, device=device)
+        state_pos = th.from_numpy(slot).to(device) * self.tokens_per_step + self.state_token
+        at_state = hidden[rows, state_pos]  # (n, C)
+        head = self.action_head
+        actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
+        actions_np = actions.cpu().numpy()
+        context.actions[np.arange(context.n_envs), slot] = actions_np
+        new_tokens = [self.embed_action(actions)]
+        if self.region_dim is not None:
+            from sb3_modt.data.regions import ordinal_regions
+
+            codes = ordinal_regions(actions_np, self.n_bins)  # type: ignore[arg-type]
+            assert context.regions is not None and self.embed_region is not None
+            context.regions[np.arange(context.n_envs), slot] = codes
+            new_tokens.insert(0, self.embed_region(th.from_numpy(codes).to(device)))
+        if predict_return:
+            context.next_return = self._predict_next_return(new_tokens, cache, state_pos, context, slot)
+        return actions_np
+
+    def _predict_next_return(
+        self, new_tokens: list[th.Tensor], cache: Any, state_pos: th.Tensor, context: DecisionContext, slot: np.ndarray
+    ) -> np.ndarray:
+        """Feed the executed action's token(s) through the cached context and read ``g_{t+1}``."""
+        extra = th.stack(new_tokens, dim=1)  # (n, m, C): [ā_t,] a_t
+        if self.embed_timestep is not None:
+            step = th.from_numpy(context.timesteps[np.arange(context.n_envs), slot]).to(self.device)
+            extra = extra + self.embed_timestep(step).unsqueeze(1)
+        extra = self.embed_ln(extra)
+        n_cached, n_new = cache[0][0].shape[2], extra.shape[1]
+        # Row i may see its cached tokens up to its own s_t (shorter rows carry padding after it) ...
+        seen = th.arange(n_cached, device=self.device) <= state_pos[:, None]  # (n, n_cached)
+        # ... and the new tokens causally among themselves.
+        causal = th.ones(n_new, n_new, dtype=th.bool, device=self.device).tril()
+        mask = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal.expand(len(seen), -1, -1)], dim=2)
+        hidden, _ = self.transformer(extra, past=cache, attn_mask=mask[:, None])
+        return self.return_head.mode(hidden[:, -1]).squeeze(-1).float().cpu().numpy()
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        raise NotImplementedError("TransformerPolicy acts through its algorithm's predict(), which carries the context")

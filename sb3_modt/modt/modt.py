@@ -1,0 +1,291 @@
+"""MO-DT, the Multi-Objective Decision Transformer, and the DT / ODT-O baselines as its configurations.
+
+Ghanem, Ciblat and Ghogho, "Multi-Objective Decision Transformers for Offline Reinforcement Learning".
+DT (Chen et al., 2021) and ODT-O (the offline part of Online DT, Zheng et al., 2022) are the same model
+with the state and return objectives switched off.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.policies import TransformerPolicy
+from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
+from sb3_modt.data.scores import default_target_return
+
+RETURN_MODES = ("predicted", "subtract")
+
+
+class MODT(OfflineAlgorithm):
+    """Multi-Objective Decision Transformer (MO-DT).
+
+    Paper: Ghanem, Ciblat, Ghogho, "Multi-Objective Decision Transformers for Offline Reinforcement
+    Learning" (§4.1). A decision transformer trained to predict, besides the action, the next state and
+    the next return, each with a Gaussian head; at inference the next return is the model's own
+    prediction (§4.3), so no reward is needed to act.
+
+    :param policy: the policy, ``"TransformerPolicy"``
+    :param env: optional evaluation env (its spaces must match the dataset's)
+    :param dataset: the offline trajectories (needed to train)
+    :param learning_rate: 1e-4 (paper), or ``"lin_<x>"``
+    :param batch_size: 256 (paper)
+    :param context_len: ``K = 20`` (paper)
+    :param warmup_steps: linear warmup over 1e4 updates (paper)
+    :param weight_decay: 1e-3 (paper)
+    :param max_grad_norm: 0.25 (paper)
+    :param loss_weights: ``(λ0, λ1, λ2)`` of ``J_DT`` (action), ``J_1`` (state), ``J_2`` (return); 1/3 each
+    :param action_head: ``"gaussian"`` (tanh-squashed, the paper) or ``"deterministic"`` (DT's MSE)
+    :param head: ``"gaussian"`` or ``"deterministic"`` state and return heads (the paper's Fig. 4a)
+    :param state_from: ``"return"`` predicts ``s_t`` from the ``g_t`` token (the paper's ρ);
+        ``"action"`` predicts ``s_{t+1}`` from the ``a_t`` token (online-dt's code)
+    :param target_return: the initial return prompt; by default the paper's (Hopper 7200, Walker2d
+        10000, HalfCheetah 12000); required for other environments
+    :param reward_scale: returns are multiplied by this before embedding (1e-3, as DT does for MuJoCo)
+    :param return_mode: ``"predicted"`` (next return from the return head, §4.3) or ``"subtract"``
+        (``g_{t+1} = g_t - r_t``, DT's rule; ``predict`` then needs ``reward=``)
+    :param precision: ``"fp32"`` or ``"bf16"``
+    :param policy_kwargs: transformer size: ``embed_dim=256, n_layer=4, n_head=4, dropout=0.1,
+        activation="relu", timestep_embedding=False``
+    :param tensorboard_log: tensorboard folder
+    :param verbose: verbosity
+    :param seed: random seed
+    :param device: torch device
+    :param _init_setup_model: build the networks now
+    """
+
+    policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
+    policy: TransformerPolicy
+    n_loss_terms: ClassVar[int] = 3
+
+    def __init__(
+        self,
+        policy: str | type[TransformerPolicy],
+        env: GymEnv | str | None = None,
+        dataset: TrajectoryDataset | None = None,
+        learning_rate: float | str = 1e-4,
+        batch_size: int = 256,
+        context_len: int = 20,
+        warmup_steps: int = 10_000,
+        weight_decay: float = 1e-3,
+        max_grad_norm: float = 0.25,
+        loss_weights: Sequence[float] = (1 / 3, 1 / 3, 1 / 3),
+        action_head: str = "gaussian",
+        head: str = "gaussian",
+        state_from: str = "return",
+        target_return: float | None = None,
+        reward_scale: float = 1e-3,
+        return_mode: str = "predicted",
+        precision: str = "fp32",
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env=env,
+            dataset=dataset,
+            learning_rate=learning_rate,
+            batch_size=batch_size,
+            warmup_steps=warmup_steps,
+            weight_decay=weight_decay,
+            max_grad_norm=max_grad_norm,
+            precision=precision,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+        self.context_len = context_len
+        self.loss_weights = tuple(float(w) for w in loss_weights)
+        if len(self.loss_weights) != self.n_loss_terms or min(self.loss_weights) < 0:
+            raise ValueError(
+                f"loss_weights: expected {self.n_loss_terms} non-negative weights, got {list(loss_weights)}"
+            )
+        if return_mode not in RETURN_MODES:
+            raise ValueError(f"return_mode: {return_mode!r} is not one of {RETURN_MODES}")
+        if return_mode == "predicted" and self.loss_weights[2] == 0:
+            raise ValueError("return_mode: 'predicted' needs a trained return head, but loss_weights[2] (J_2) is 0")
+        self.action_head, self.head, self.state_from = action_head, head, state_from
+        self.reward_scale = reward_scale
+        self.return_mode = return_mode
+        self.target_return = target_return
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        if self.target_return is None:
+            self.target_return = default_target_return(self.env_id or self.dataset_info.get("name"))
+            if self.target_return is None:
+                raise ValueError(
+                    f"target_return: the paper gives no return prompt for {self.env_id or self.dataset_info.get('name')!r}; "
+                    "pass target_return= (e.g. about twice the best return in the dataset)"
+                )
+        super()._setup_model()
+
+    @property
+    def n_bins(self) -> int | None:
+        return None
+
+    def _make_policy(self) -> TransformerPolicy:
+        kwargs: dict[str, Any] = {
+            "context_len": self.context_len,
+            "n_bins": self.n_bins,
+            "action_head": self.action_head,
+            "head": self.head,
+            "state_from": self.state_from,
+            "reward_scale": self.reward_scale,
+            **self.policy_kwargs,
+        }
+        if self.dataset is not None:
+            kwargs.setdefault("state_mean", self.dataset.state_mean)
+            kwargs.setdefault("state_std", self.dataset.state_std)
+        return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
+
+    def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
+        return WindowSampler(dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed)
+
+    # ------------------------------------------------------------------ the loss
+    def _hidden(self, batch: dict[str, th.Tensor]) -> th.Tensor:
+        policy = self.policy
+        return policy.hidden_states(
+            policy.normalize_observations(batch["observations"]),
+            batch["returns_to_go"] * self.reward_scale,
+            batch["actions"],
+            batch["timesteps"],
+            batch.get("regions"),
+        )  # (B, K, tokens_per_step, C)
+
+    def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)``."""
+        terms = self._objectives(self._hidden(batch), batch)
+        total = sum(weight * term for weight, term in zip(self.loss_weights, terms.values()))
+        return total, terms  # type: ignore[return-value]
+
+    def _objectives(self, hidden: th.Tensor, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+        """Each objective, in the order of ``loss_weights``."""
+        policy, mask = self.policy, batch["mask"]
+        at_return, at_state, at_action = (hidden[:, :, i] for i in (policy.return_token, policy.state_token, policy.action_token))
+        # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
+        action_nll = policy.action_head.loss(at_state, batch["actions"], mask)
+        # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
+        # or -log ρ(s_{t+1} | ... a_t) at the a_t token.
+        if self.state_from == "return":
+            state_mask = mask.clone()
+            state_mask[:, 0] = False
+            state_nll = policy.state_head.loss(at_return, policy.normalize_observations(batch["observations"]), state_mask)
+        else:
+            target = policy.normalize_observations(batch["next_observations"])
+            state_nll = policy.state_head.loss(at_action, target, batch["next_mask"])
+        # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t), read at the a_t token.
+        return_nll = policy.return_head.loss(at_action, (batch["next_returns"] * self.reward_scale).unsqueeze(-1), mask)
+        return {"action_nll": action_nll, "state_nll": state_nll, "return_nll": return_nll}
+
+    # ------------------------------------------------------------------ acting
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: DecisionContext | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+        reward: np.ndarray | float | None = None,
+    ) -> tuple[np.ndarray, DecisionContext]:
+        """Choose actions, carrying each env's last ``context_len`` steps in ``state``.
+
+        :param observation: one observation, or a batch ``(n_envs, *obs_shape)``
+        :param state: the context returned by the previous call (None starts new episodes)
+        :param episode_start: ``(n_envs,)`` True where an episode starts (its context is reset to the
+            target return)
+        :param deterministic: the action head's mean instead of a sample
+        :param reward: the reward each env received for the previous action; needed only when
+            ``return_mode="subtract"`` (DT's ``g_{t+1} = g_t - r_t``)
+        :return: the actions, in the action space's bounds, and the updated context
+        """
+        obs, single = self._check_observation(observation)
+        n_envs = len(obs)
+        if state is None:
+            state = self.policy.new_context(n_envs, float(self.target_return))  # type: ignore[arg-type]
+            starts = np.ones(n_envs, dtype=bool)
+        else:
+            if not isinstance(state, DecisionContext) or state.n_envs != n_envs:
+                raise ValueError(
+                    f"state: expected the context returned by the previous predict() for {n_envs} env(s), got {state!r:.80}"
+                )
+            starts = np.zeros(n_envs, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n_envs)
+        if self.return_mode == "subtract":
+            self._subtract_rewards(state, starts, reward)
+        state.reset(starts)
+        self.policy.set_training_mode(False)
+        scaled = self.policy.act(state, obs, deterministic, predict_return=self.return_mode == "predicted")
+        actions = self._unscale_action(scaled)
+        return (actions[0] if single else actions), state
+
+    def _subtract_rewards(self, state: DecisionContext, starts: np.ndarray, reward: Any) -> None:
+        continuing = ~starts & (state.length > 0)
+        if not continuing.any():
+            return
+        if reward is None:
+            raise ValueError(
+                "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= (the reward "
+                "of the previous step); sb3_modt.evaluation.evaluate passes it, or use return_mode='predicted'"
+            )
+        rewards = np.broadcast_to(np.asarray(reward, dtype=np.float32).reshape(-1), (state.n_envs,))
+        last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
+        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(np.float32)
+
+
+class DT(MODT):
+    """Decision Transformer (Chen et al., 2021) as a configuration of MO-DT.
+
+    Deterministic (tanh) action head trained by MSE, action loss only, next return by reward
+    subtraction at inference. Same arguments as :class:`MODT`.
+    """
+
+    def __init__(
+        self,
+        policy: str | type[TransformerPolicy],
+        env: GymEnv | str | None = None,
+        dataset: TrajectoryDataset | None = None,
+        *,
+        loss_weights: Sequence[float] = (1.0, 0.0, 0.0),
+        action_head: str = "deterministic",
+        return_mode: str = "subtract",
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            policy, env, dataset, loss_weights=loss_weights, action_head=action_head, return_mode=return_mode, **kwargs
+        )
+
+
+class ODTO(MODT):
+    """ODT-O: the offline stage of Online Decision Transformer (Zheng et al., 2022) as a configuration of MO-DT.
+
+    Tanh-squashed Gaussian action head trained by negative log-likelihood, action loss only, next return
+    by reward subtraction at inference. Same arguments as :class:`MODT`.
+    """
+
+    def __init__(
+        self,
+        policy: str | type[TransformerPolicy],
+        env: GymEnv | str | None = None,
+        dataset: TrajectoryDataset | None = None,
+        *,
+        loss_weights: Sequence[float] = (1.0, 0.0, 0.0),
+        action_head: str = "gaussian",
+        return_mode: str = "subtract",
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            policy, env, dataset, loss_weights=loss_weights, action_head=action_head, return_mode=return_mode, **kwargs
+        )
