@@ -1,0 +1,361 @@
+"""The package's own dataset format: one compressed ``.npz`` of flat arrays plus a JSON dataset card.
+
+A dataset ``<stem>`` is two files side by side:
+
+``<stem>.npz`` (``np.savez_compressed``, read with ``allow_pickle=False``)
+    ===============================  ==========  ================================================
+    key                              dtype       shape / meaning
+    ===============================  ==========  ================================================
+    ``observations``                 float32     ``(N, obs_dim)``, episodes back to back
+    ``actions``                      float32     ``(N, act_dim)``, the actions executed
+    ``rewards``                      float32     ``(N,)``
+    ``terminals``                    bool        ``(N,)``, the episode ended in a terminal state
+    ``timeouts``                     bool        ``(N,)``, the episode was truncated (time limit)
+    ``final_next_observations``      float32     ``(E, obs_dim)``, the next observation of each
+                                                 episode's last step
+    ===============================  ==========  ================================================
+
+    Episodes end where ``terminals | timeouts``; the file's last episode may end with neither flag
+    (cut off by the collection budget, as in D4RL). Inside an episode the next observation of step
+    ``t`` is the observation of step ``t + 1``, so only each episode's final next observation is
+    stored (``E`` rows instead of ``N``): the files stay small and ``next_observations`` is rebuilt
+    exactly on load.
+
+``<stem>.json``, the dataset card
+    ``format`` (``"sb3-modt-dataset"``), ``format_version``, ``name``, ``env_id``, ``data_file``,
+    ``n_transitions``, ``n_episodes``, ``data_sha256`` (a hash of the array contents, checked on
+    load), ``action_low``/``action_high``, optional ``ref_min_score``/``ref_max_score``, and the
+    provenance written by :mod:`sb3_modt.data.collect` (versions, algorithm, steps, seed, return
+    statistics, behaviour-policy evaluation, the command that made it).
+
+    A card may instead declare its data as the concatenation of other datasets, stored once:
+    ``"concatenation_of": ["hopper-medium-mini.json", "hopper-expert-mini.json"]`` (paths relative
+    to the card); such a card has no ``.npz`` of its own and loads as the parts, in order.
+
+Writes are atomic: each file is written to a temporary file in the same folder and moved into place
+with ``os.replace``; the stale card is removed first and the new card written last, so a reader that
+finds a card always finds the complete data it describes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+import zlib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_modt.data.dataset import TrajectoryDataset
+
+FORMAT = "sb3-modt-dataset"
+FORMAT_VERSION = 1
+EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
+
+# key -> (dtype, ndim) of the stored arrays
+ARRAY_KEYS: dict[str, tuple[type, int]] = {
+    "observations": (np.float32, 2),
+    "actions": (np.float32, 2),
+    "rewards": (np.float32, 1),
+    "terminals": (np.bool_, 1),
+    "timeouts": (np.bool_, 1),
+    "final_next_observations": (np.float32, 2),
+}
+
+
+# ---------------------------------------------------------------------------------------------- paths
+def card_path_for(path: str | os.PathLike[str]) -> Path:
+    """The card of a dataset given its stem, its ``.npz`` or its ``.json``."""
+    path = Path(path)
+    if path.suffix in (".npz", ".json"):
+        path = path.with_suffix("")
+    return path.with_name(path.name + ".json")
+
+
+def embedded_names() -> list[str]:
+    """The names of the datasets shipped inside the package (``hopper-medium-mini``, ...)."""
+    return sorted(path.stem for path in EMBEDDED_DIR.glob("*.json"))
+
+
+def resolve_card(path_or_name: str | os.PathLike[str]) -> Path:
+    """The card path for a file path, a stem, or the name of an embedded dataset."""
+    card = card_path_for(path_or_name)
+    if not card.exists() and isinstance(path_or_name, str) and (EMBEDDED_DIR / f"{path_or_name}.json").exists():
+        card = EMBEDDED_DIR / f"{path_or_name}.json"
+    return card
+
+
+# ---------------------------------------------------------------------------------------------- arrays
+def compact_next_observations(
+    observations: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray, timeouts: np.ndarray
+) -> np.ndarray:
+    """The final next observation of each episode, after checking the others equal the following observation."""
+    ends = episode_ends(terminals, timeouts)
+    inside = np.ones(len(observations), dtype=bool)
+    inside[ends - 1] = False
+    rows = np.flatnonzero(inside)
+    if not np.array_equal(next_observations[rows], observations[rows + 1]):
+        bad = int(rows[np.flatnonzero(np.any(next_observations[rows] != observations[rows + 1], axis=-1))[0]])
+        raise ValueError(
+            f"next_observations: row {bad} differs from observations[{bad + 1}] inside an episode; "
+            "episodes must be stored back to back, each ending at terminals | timeouts"
+        )
+    return np.asarray(next_observations[ends - 1], dtype=np.float32)
+
+
+def episode_ends(terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
+    """Exclusive end index of each episode: at ``terminals | timeouts``, plus a trailing cut-off episode."""
+    n = len(terminals)
+    ends = np.flatnonzero(np.asarray(terminals, bool) | np.asarray(timeouts, bool)) + 1
+    if n and (len(ends) == 0 or ends[-1] != n):
+        ends = np.append(ends, n)
+    return ends.astype(np.int64)
+
+
+def expand_next_observations(observations: np.ndarray, final_next: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`compact_next_observations`."""
+    next_observations = np.empty_like(observations)
+    next_observations[:-1] = observations[1:]
+    next_observations[ends - 1] = final_next
+    return next_observations
+
+
+def data_hash(arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 over the stored arrays' dtypes, shapes and bytes (independent of zip timestamps)."""
+    digest = hashlib.sha256()
+    for key in ARRAY_KEYS:
+        array = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}:{array.dtype.str}:{array.shape};".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def dataset_stats(rewards: np.ndarray, terminals: np.ndarray, timeouts: np.ndarray) -> dict[str, Any]:
+    """Episode count and return statistics of flat arrays, as written in the cards."""
+    ends = episode_ends(terminals, timeouts)
+    starts = np.concatenate([[0], ends[:-1]])
+    returns = np.add.reduceat(np.asarray(rewards, dtype=np.float64), starts) if len(ends) else np.zeros(0)
+    lengths = ends - starts
+    return {
+        "n_transitions": int(len(rewards)),
+        "n_episodes": int(len(ends)),
+        "n_terminal_episodes": int(np.asarray(terminals, bool).sum()),
+        "episode_length_mean": float(lengths.mean()) if len(lengths) else 0.0,
+        "return_mean": float(returns.mean()) if len(returns) else 0.0,
+        "return_std": float(returns.std()) if len(returns) else 0.0,
+        "return_min": float(returns.min()) if len(returns) else 0.0,
+        "return_max": float(returns.max()) if len(returns) else 0.0,
+    }
+
+
+def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    missing = [key for key in ("observations", "actions", "rewards", "terminals", "timeouts") if key not in arrays]
+    if missing:
+        raise ValueError(f"save_dataset: missing arrays {missing}")
+    out = {
+        "observations": np.asarray(arrays["observations"], dtype=np.float32),
+        "actions": np.asarray(arrays["actions"], dtype=np.float32),
+        "rewards": np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
+        "terminals": np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
+        "timeouts": np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),
+    }
+    if out["observations"].ndim == 1:
+        out["observations"] = out["observations"][:, None]
+    if out["actions"].ndim == 1:
+        out["actions"] = out["actions"][:, None]
+    n = len(out["observations"])
+    for key in ("actions", "rewards", "terminals", "timeouts"):
+        if len(out[key]) != n:
+            raise ValueError(f"save_dataset: {key} has {len(out[key])} rows, observations has {n}")
+    if "final_next_observations" in arrays:
+        final = np.asarray(arrays["final_next_observations"], dtype=np.float32)
+    elif "next_observations" in arrays:
+        final = compact_next_observations(
+            out["observations"], np.asarray(arrays["next_observations"], dtype=np.float32), out["terminals"], out["timeouts"]
+        )
+    else:
+        raise ValueError("save_dataset: need next_observations or final_next_observations")
+    n_episodes = len(episode_ends(out["terminals"], out["timeouts"]))
+    if final.shape != (n_episodes, out["observations"].shape[1]):
+        raise ValueError(f"save_dataset: final_next_observations has shape {final.shape}, expected {(n_episodes, out['observations'].shape[1])}")
+    out["final_next_observations"] = final
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- writing
+def _atomic_replace(target: Path, write: Any) -> None:
+    """Write through ``write(handle)`` into a temporary file beside ``target``, then move it into place."""
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; datasets are shared like any file
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_card(card_path: Path, card: Mapping[str, Any]) -> None:
+    text = json.dumps(card, indent=2, sort_keys=False, default=_json_default) + "\n"
+    _atomic_replace(card_path, lambda handle: handle.write(text.encode()))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"dataset card: {type(value).__name__} is not JSON serializable")
+
+
+def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: Mapping[str, Any]) -> Path:
+    """Write ``<stem>.npz`` and its card ``<stem>.json`` atomically; returns the card path.
+
+    :param path: the dataset stem, or its ``.npz`` / ``.json`` path; the folder is created
+    :param arrays: ``observations``, ``actions``, ``rewards``, ``terminals``, ``timeouts`` and either
+        ``next_observations`` (``(N, obs_dim)``, compacted here) or ``final_next_observations``
+    :param card: provenance; the format fields, sizes and the data hash are added
+    """
+    card_path = card_path_for(path)
+    card_path.parent.mkdir(parents=True, exist_ok=True)
+    data_path = card_path.with_suffix(".npz")
+    stored = _prepare_arrays(arrays)
+    full_card = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": card.get("name", card_path.stem),
+        **dict(card),
+        "data_file": data_path.name,
+        "n_transitions": int(len(stored["rewards"])),
+        "n_episodes": int(len(stored["final_next_observations"])),
+        "observation_dim": int(stored["observations"].shape[1]),
+        "action_dim": int(stored["actions"].shape[1]),
+        "data_sha256": data_hash(stored),
+    }
+    card_path.unlink(missing_ok=True)  # a card only ever describes complete data
+    _atomic_replace(data_path, lambda handle: np.savez_compressed(handle, **stored))
+    _write_card(card_path, full_card)
+    return card_path
+
+
+def save_concatenation_card(path: str | os.PathLike[str], parts: Sequence[str | os.PathLike[str]], card: Mapping[str, Any]) -> Path:
+    """Write a card declaring its data as the concatenation of existing datasets (no data of its own).
+
+    :param path: the stem or ``.json`` path of the new card
+    :param parts: the parts' card paths, stored relative to the new card's folder
+    :param card: provenance of the combined dataset
+    """
+    card_path = card_path_for(path)
+    card_path.parent.mkdir(parents=True, exist_ok=True)
+    relative = []
+    for part in parts:
+        part_card = card_path_for(part)
+        if not part_card.exists():
+            raise ValueError(f"save_concatenation_card: part {part_card} does not exist")
+        relative.append(os.path.relpath(part_card.resolve(), card_path.parent.resolve()))
+    full_card = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": card.get("name", card_path.stem), **dict(card)}
+    full_card["concatenation_of"] = relative
+    _write_card(card_path, full_card)
+    return card_path
+
+
+# ---------------------------------------------------------------------------------------------- reading
+def read_card(card_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The parsed card, or a ValueError naming the file and what is wrong with it."""
+    card_path = Path(card_path)
+    if not card_path.exists():
+        raise ValueError(f"{card_path}: dataset card not found (a dataset is <stem>.npz plus its card <stem>.json)")
+    try:
+        card = json.loads(card_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{card_path}: dataset card is not valid JSON ({error})") from error
+    if not isinstance(card, dict) or card.get("format") != FORMAT:
+        raise ValueError(f"{card_path}: not an {FORMAT} card (format={card.get('format') if isinstance(card, dict) else None!r})")
+    if card.get("format_version", 0) > FORMAT_VERSION:
+        raise ValueError(f"{card_path}: format_version {card['format_version']} is newer than this package reads ({FORMAT_VERSION})")
+    return card
+
+
+def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The flat arrays (with full ``next_observations``) and the card of a dataset, concatenations included."""
+    card_path = resolve_card(path_or_card)
+    card = read_card(card_path)
+    if "concatenation_of" in card:
+        parts = [load_arrays(card_path.parent / part)[0] for part in card["concatenation_of"]]
+        if not parts:
+            raise ValueError(f"{card_path}: concatenation_of is empty")
+        for part in parts:
+            # A part's trailing cut-off episode must not run into the next part's first episode.
+            if not (part["terminals"][-1] or part["timeouts"][-1]):
+                part["timeouts"] = part["timeouts"].copy()
+                part["timeouts"][-1] = True
+        arrays = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+        return arrays, card
+    data_path = card_path.parent / card.get("data_file", card_path.with_suffix(".npz").name)
+    if not data_path.exists():
+        raise ValueError(f"{data_path}: data file named by the card {card_path.name} not found")
+    try:
+        with np.load(data_path, allow_pickle=False) as archive:
+            files = list(getattr(archive, "files", []))
+            missing = [key for key in ARRAY_KEYS if key not in files]
+            stored = {} if missing else {key: archive[key] for key in ARRAY_KEYS}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, TypeError, zlib.error, AttributeError) as error:
+        raise ValueError(f"{data_path}: corrupt or unreadable dataset file ({type(error).__name__}: {error})") from error
+    if missing:
+        raise ValueError(f"{data_path}: missing arrays {missing} (has {sorted(files)})")
+    for key, (dtype, ndim) in ARRAY_KEYS.items():
+        if stored[key].dtype != dtype or stored[key].ndim != ndim:
+            raise ValueError(f"{data_path}: {key} has dtype {stored[key].dtype} and shape {stored[key].shape}, expected {np.dtype(dtype)} with {ndim} dims")
+    if "data_sha256" in card and data_hash(stored) != card["data_sha256"]:
+        raise ValueError(f"{data_path}: contents do not match the card {card_path.name} (data_sha256 differs)")
+    ends = episode_ends(stored["terminals"], stored["timeouts"])
+    if len(stored["final_next_observations"]) != len(ends):
+        raise ValueError(f"{data_path}: {len(stored['final_next_observations'])} final next observations for {len(ends)} episodes")
+    arrays = {key: stored[key] for key in ("observations", "actions", "rewards", "terminals", "timeouts")}
+    arrays["next_observations"] = expand_next_observations(stored["observations"], stored["final_next_observations"], ends)
+    return arrays, card
+
+
+def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryDataset:
+    """Load a dataset in the package's format as a :class:`TrajectoryDataset`.
+
+    :param path_or_card: the card (``.json``), the data file (``.npz``), the stem, or the name of an
+        embedded dataset such as ``"hopper-medium-mini"``
+    """
+    arrays, card = load_arrays(path_or_card)
+    action_space = None
+    if "action_low" in card and "action_high" in card:
+        action_space = spaces.Box(
+            low=np.asarray(card["action_low"], dtype=np.float32), high=np.asarray(card["action_high"], dtype=np.float32), dtype=np.float32
+        )
+    return TrajectoryDataset.from_arrays(
+        arrays["observations"],
+        arrays["actions"],
+        arrays["rewards"],
+        arrays["terminals"],
+        timeouts=arrays["timeouts"],
+        next_observations=arrays["next_observations"],
+        action_space=action_space,
+        env_id=card.get("env_id"),
+        name=card.get("name", resolve_card(path_or_card).stem),
+        ref_min_score=card.get("ref_min_score"),
+        ref_max_score=card.get("ref_max_score"),
+        metadata=card,
+    )
