@@ -541,7 +541,7 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
             raise DatasetError(f"{file}: cannot read as parquet, the file is truncated or corrupt ({error})") from error
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     where = str(path)
-    done_key = "dones" if "dones" in table.column_names else "terminals"
+    done_key = "terminals" if "terminals" in table.column_names and "dones" not in table.column_names else "dones"
     for key in ("observations", "actions", "rewards", done_key):
         if key not in table.column_names:
             raise DatasetError(f"{where}: missing required column {key!r} (found columns: {table.column_names})")
@@ -666,7 +666,7 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
     first episode may lack its beginning) and split at ``dones``; with ``handle_timeout_termination``
     a done flagged as a timeout ends a truncated episode, otherwise every done counts as terminal.
     With ``optimize_memory_usage`` the buffer does not keep the last next-observation of an episode,
-    so ``next_observations`` is left out.
+    so ``next_observations`` is left out, and a wrapped buffer loses its oldest transition.
     """
     where = type(buffer).__name__
     if isinstance(buffer.observations, Mapping):
@@ -675,6 +675,9 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
     if size == 0:
         raise DatasetError(f"{where}: empty (0 transitions)")
     order = np.roll(np.arange(size), -int(buffer.pos)) if buffer.full else np.arange(size)
+    if buffer.full and getattr(buffer, "optimize_memory_usage", False):
+        # The oldest slot's observation was overwritten by the newest next-observation (SB3 skips it too).
+        order, size = order[1:], size - 1
     n_envs = buffer.observations.shape[1]
     dones = buffer.dones[order].astype(bool)  # (T, n_envs)
     timeouts = (
@@ -688,9 +691,10 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
         not getattr(buffer, "optimize_memory_usage", False) and getattr(buffer, "next_observations", None) is not None
     )
 
-    def columns(array: np.ndarray) -> np.ndarray:
-        # (T, n_envs, ...) -> env-major (n_envs * T, ...): each env's steps stay contiguous in time.
-        return np.swapaxes(array[order], 0, 1).reshape(n_envs * size, *array.shape[2:])
+    def columns(array: np.ndarray, ordered: bool = False) -> np.ndarray:
+        # (T, n_envs, ...) in time order -> env-major (n_envs * T, ...): each env's steps stay contiguous.
+        array = array if ordered else array[order]
+        return np.swapaxes(array, 0, 1).reshape(n_envs * size, *array.shape[2:])
 
     observations = columns(buffer.observations)
     if observations.ndim != 2:
@@ -705,8 +709,8 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
             observations,
             columns(buffer.actions).reshape(n_envs * size, -1),
             columns(buffer.rewards),
-            columns(terminals),
-            columns(timeouts),
+            columns(terminals, ordered=True),
+            columns(timeouts, ordered=True),
             next_observations=columns(buffer.next_observations) if keep_next else None,
             **options,
         )
@@ -732,15 +736,13 @@ def check_spaces(dataset: TrajectoryDataset, env: Any) -> None:
     else:
         observation_space, action_space = env.observation_space, env.action_space
     where = f"dataset {dataset.name!r}"
-    if not isinstance(action_space, spaces.Box):
-        raise DatasetError(
-            f"{where}: env {env_name!r} has action_space {action_space}; only Box action spaces are supported"
-        )
     if tuple(observation_space.shape or ()) != tuple(dataset.observations.shape[1:]):
         raise DatasetError(
             f"{where}: observations have shape {tuple(dataset.observations.shape[1:])} but env {env_name!r} has "
             f"observation_space of shape {observation_space.shape}"
         )
+    if not isinstance(action_space, spaces.Box):
+        raise DatasetError(f"{where}: env {env_name!r} has action_space {action_space}; only Box action spaces work")
     if tuple(action_space.shape) != tuple(dataset.actions.shape[1:]):
         raise DatasetError(
             f"{where}: actions have shape {tuple(dataset.actions.shape[1:])} but env {env_name!r} has "
@@ -749,8 +751,8 @@ def check_spaces(dataset: TrajectoryDataset, env: Any) -> None:
     low, high = dataset.actions.min(axis=0), dataset.actions.max(axis=0)
     if np.any(low < action_space.low - 1e-5) or np.any(high > action_space.high + 1e-5):
         raise DatasetError(
-            f"{where}: actions range over [{low.tolist()}, {high.tolist()}], outside env {env_name!r}'s action bounds "
-            f"[{action_space.low.tolist()}, {action_space.high.tolist()}]"
+            f"{where}: actions range over [{low.tolist()}, {high.tolist()}], outside the action bounds of env "
+            f"{env_name!r} [{action_space.low.tolist()}, {action_space.high.tolist()}]"
         )
 
 
