@@ -633,7 +633,9 @@ def _command(options: dict[str, Any]) -> str:
         if value is None or value is False:
             continue
         flag = "--" + key.replace("_", "-")
-        flags.append(flag if value is True else f"{flag} {shlex.quote(str(value))}")
+        text = str(value)
+        # argparse reads "--suffix -mini" as two options: a value starting with "-" is attached with "="
+        flags.append(flag if value is True else f"{flag}={shlex.quote(text)}" if text.startswith("-") else f"{flag} {shlex.quote(text)}")
     return "sb3-modt collect " + " ".join(flags)
 
 

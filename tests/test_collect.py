@@ -1,0 +1,267 @@
+"""D4RL-style collection and the package's dataset format, on a tiny PPO budget (seconds)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_modt.data import collect as collect_module
+from sb3_modt.data.collect import LEVELS, _TrainingRun, collect, replay_transitions, run_dir_for, thin_episodes
+from sb3_modt.data.storage import load_arrays, load_package_dataset, save_dataset
+
+ENV = "Hopper-v5"
+STEPS = 300
+TINY = dict(
+    steps=STEPS,
+    seed=0,
+    algo="ppo",
+    train_steps=2048,
+    eval_freq=512,
+    eval_episodes=2,
+    confirm_episodes=2,
+    medium_threshold=0.0,
+    medium_max_threshold=100.0,
+    algo_kwargs={"n_steps": 64},
+    progress=False,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("collect")
+    out, work = root / "datasets", root / "work"
+    cards = {level: collect(ENV, level, out=out, work_dir=work, **TINY) for level in LEVELS}
+    return {"out": out, "work": work, **cards}
+
+
+def _run(work: Path) -> _TrainingRun:
+    return _TrainingRun(ENV, "ppo", 0, work, eval_freq=512, eval_episodes=2, algo_kwargs={"n_steps": 64})
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_each_level_loads_with_d4rl_episode_structure(tiny: dict[str, Path], level: str) -> None:
+    dataset = load_package_dataset(tiny[level])
+    arrays, card = load_arrays(tiny[level])
+    expected = 2 * STEPS if level == "medium-expert" else STEPS
+    if level == "medium-replay":
+        assert 0 < dataset.num_transitions <= 2048
+    else:
+        assert dataset.num_transitions == expected
+    assert dataset.env_id == ENV and dataset.observations.shape[1] == 11 and dataset.actions.shape[1] == 3
+    # Episodes end exactly where terminals | timeouts, and a terminal is never also a timeout.
+    flagged = np.flatnonzero(arrays["terminals"] | arrays["timeouts"]) + 1
+    assert set(flagged) <= set(dataset.episode_ends)
+    assert not np.any(arrays["terminals"] & arrays["timeouts"])
+    assert dataset.terminated.sum() == arrays["terminals"].sum() == card["n_terminal_episodes"]
+    assert dataset.episode_lengths.max() <= 1000
+    # Inside an episode the next observation is the following observation; across episodes it is not.
+    inside = np.ones(dataset.num_transitions, dtype=bool)
+    inside[dataset.episode_ends - 1] = False
+    rows = np.flatnonzero(inside)
+    np.testing.assert_array_equal(dataset.next_observations[rows], dataset.observations[rows + 1])
+    ends = dataset.episode_ends[dataset.terminated] - 1
+    assert ends.size and not np.array_equal(dataset.next_observations[ends[0]], dataset.observations[min(ends[0] + 1, dataset.num_transitions - 1)])
+    assert np.all(np.abs(dataset.actions) <= 1.0)
+
+
+def test_card_matches_its_data(tiny: dict[str, Path]) -> None:
+    for level in LEVELS:
+        card = json.loads(tiny[level].read_text())
+        dataset = load_package_dataset(tiny[level])
+        assert card["level"] == level and card["env_id"] == ENV and card["env_version"] == 5
+        assert card["n_transitions"] == dataset.num_transitions
+        assert card["n_episodes"] == dataset.num_episodes
+        assert card["return_mean"] == pytest.approx(float(dataset.episode_returns.mean()), rel=1e-5)
+        assert card["return_min"] == pytest.approx(float(dataset.episode_returns.min()), rel=1e-5)
+        assert card["return_max"] == pytest.approx(float(dataset.episode_returns.max()), rel=1e-5)
+        assert {"gymnasium", "mujoco", "stable_baselines3", "numpy"} <= set(card["versions"])
+        assert "v2" in card["ref_scores_note"] and card["command"].startswith("sb3-modt collect --env Hopper-v5")
+        assert f"--level {level}" in card["command"]
+        assert "eval_return_mean" in json.dumps(card["behaviour_policy"])
+        assert dataset.metadata["name"] == card["name"] == f"hopper-{level}"
+        assert dataset.ref_max_score == pytest.approx(3234.3)
+
+
+def test_medium_expert_is_medium_then_expert_stored_once(tiny: dict[str, Path]) -> None:
+    card = json.loads(tiny["medium-expert"].read_text())
+    assert card["concatenation_of"] == ["hopper-medium.json", "hopper-expert.json"]
+    assert not tiny["medium-expert"].with_suffix(".npz").exists()
+    both, medium, expert = (load_package_dataset(tiny[level]) for level in ("medium-expert", "medium", "expert"))
+    np.testing.assert_array_equal(both.observations, np.concatenate([medium.observations, expert.observations]))
+    np.testing.assert_array_equal(both.actions, np.concatenate([medium.actions, expert.actions]))
+    np.testing.assert_array_equal(both.next_observations, np.concatenate([medium.next_observations, expert.next_observations]))
+    # The medium part's cut-off last episode stays its own episode.
+    assert both.num_episodes == medium.num_episodes + expert.num_episodes
+    assert set(card["behaviour_policy"]) == {"medium", "expert"}
+
+
+def test_random_level_samples_uniform_actions(tiny: dict[str, Path]) -> None:
+    dataset = load_package_dataset(tiny["random"])
+    assert dataset.actions.std(axis=0) == pytest.approx(np.full(3, 1 / np.sqrt(3)), abs=0.08)
+    assert json.loads(tiny["random"].read_text())["behaviour_policy"]["policy"] == "uniform random actions"
+
+
+def test_policy_levels_sample_the_stochastic_policy(tiny: dict[str, Path]) -> None:
+    run = _run(tiny["work"])
+    card = json.loads(tiny["medium"].read_text())
+    checkpoint = next(c for c in run.checkpoints if c["step"] == card["behaviour_policy"]["checkpoint_step"])
+    model = run.load_model(checkpoint)
+    dataset = load_package_dataset(tiny["medium"])
+    deterministic, _ = model.predict(dataset.observations[:50], deterministic=True)
+    assert not np.allclose(deterministic, dataset.actions[:50], atol=1e-3)
+
+
+def test_medium_replay_is_the_training_data_up_to_the_medium_checkpoint(tiny: dict[str, Path]) -> None:
+    card = json.loads(tiny["medium-replay"].read_text())
+    medium_step = card["behaviour_policy"]["medium"]["checkpoint_step"]
+    replay = replay_transitions(_run(tiny["work"]), medium_step)
+    # Only whole episodes finished before the checkpoint: at most the recorded steps, every one flagged.
+    assert len(replay["rewards"]) <= medium_step
+    assert (replay["terminals"] | replay["timeouts"])[-1]
+    assert card["behaviour_policy"]["replay_transitions_total"] == len(replay["rewards"]) > STEPS
+    # Longer than the budget, so thinned to whole episodes spread over training.
+    stored, _ = load_arrays(tiny["medium-replay"])
+    thinned, kept = thin_episodes(replay, STEPS)
+    assert card["behaviour_policy"]["thinned"] and card["n_episodes"] == kept
+    np.testing.assert_array_equal(stored["observations"], thinned["observations"])
+
+
+def test_thinning_keeps_whole_episodes_spread_in_time() -> None:
+    lengths = np.arange(1, 41)  # episodes grow longer, as during training
+    n = int(lengths.sum())
+    terminals = np.zeros(n, dtype=bool)
+    terminals[np.cumsum(lengths) - 1] = True
+    arrays = {"rewards": np.repeat(np.arange(40.0), lengths), "terminals": terminals, "timeouts": np.zeros(n, dtype=bool)}
+    thinned, kept = thin_episodes(arrays, n // 4)
+    assert abs(len(thinned["rewards"]) - n // 4) <= 40
+    episode_ids = np.unique(thinned["rewards"])
+    assert kept == len(episode_ids) and episode_ids.min() < 15 and episode_ids.max() > 30
+    for episode in episode_ids:  # whole episodes only
+        assert (thinned["rewards"] == episode).sum() == lengths[int(episode)]
+
+
+def test_same_seed_gives_the_same_dataset(tiny: dict[str, Path], tmp_path: Path) -> None:
+    again = collect(ENV, "expert", out=tmp_path / "out", work_dir=tmp_path / "work", **TINY)
+    first, second = json.loads(tiny["expert"].read_text()), json.loads(again.read_text())
+    assert first["data_sha256"] == second["data_sha256"]
+    assert first["behaviour_checkpoints"] == second["behaviour_checkpoints"]
+
+
+def test_existing_dataset_made_by_the_same_command_is_kept(tiny: dict[str, Path]) -> None:
+    before = tiny["medium"].stat().st_mtime_ns
+    assert collect(ENV, "medium", out=tiny["out"], work_dir=tiny["work"], **TINY) == tiny["medium"]
+    assert tiny["medium"].stat().st_mtime_ns == before
+
+
+def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    real_checkpoint = _TrainingRun.checkpoint
+    calls = {"n": 0}
+
+    def dying_checkpoint(self: _TrainingRun, model, chunk) -> None:  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt  # killed while training towards the third checkpoint
+        real_checkpoint(self, model, chunk)
+
+    monkeypatch.setattr(_TrainingRun, "checkpoint", dying_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path).train(2048, progress=False)
+    monkeypatch.setattr(_TrainingRun, "checkpoint", real_checkpoint)
+    interrupted = _run(tmp_path)
+    assert [c["step"] for c in interrupted.checkpoints] == [512, 1024]
+    kept = [dict(c) for c in interrupted.checkpoints]
+
+    trained = {"steps": 0}
+    real_learn = collect_module._algo_class("ppo").learn
+
+    def counting_learn(model, total_timesteps, **kwargs):  # type: ignore[no-untyped-def]
+        trained["steps"] += total_timesteps
+        assert model.num_timesteps == 1024  # continues from the checkpoint's policy, not from scratch
+        return real_learn(model, total_timesteps, **kwargs)
+
+    monkeypatch.setattr(collect_module._algo_class("ppo"), "learn", counting_learn)
+    resumed = _run(tmp_path)
+    resumed.train(2048, progress=False)
+    assert trained["steps"] == 1024
+    assert [c["step"] for c in resumed.checkpoints] == [512, 1024, 1536, 2048]
+    assert resumed.checkpoints[:2] == kept
+    assert resumed.checkpoints[2]["resumed_before"] and not resumed.checkpoints[3]["resumed_before"]
+    files = sorted(p.name for p in (run_dir_for(tmp_path, ENV, "ppo", 0) / "checkpoints").iterdir())
+    assert files == [f"model_{step:09d}.zip" for step in (512, 1024, 1536, 2048)]
+    # The replay data spans the interruption: the episodes cut by it end with a timeout, none is lost or merged.
+    replay = replay_transitions(resumed, 2048)
+    assert np.all(np.diff(np.flatnonzero(replay["terminals"] | replay["timeouts"])) <= 1000)
+
+
+def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sb3_modt.cli import main
+
+    code = main(["collect", "--env", ENV, "--level", "random", "--steps", "200", "--out", str(tmp_path), "--suffix=-tiny", "--no-progress"])
+    assert code == 0
+    assert "hopper-random-tiny: 200 transitions" in capsys.readouterr().out
+    assert load_package_dataset(tmp_path / "hopper-random-tiny.json").num_transitions == 200
+
+
+# ---------------------------------------------------------------------------------------------- storage
+def _arrays(n: int = 30) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((n + 1, 4)).astype(np.float32)
+    terminals = np.zeros(n, dtype=bool)
+    terminals[9] = True
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[19] = True
+    next_obs = obs[1:].copy()
+    next_obs[9] = 7.0  # terminal observation, not the next episode's first one
+    return {
+        "observations": obs[:n], "actions": rng.uniform(-1, 1, (n, 2)), "rewards": rng.standard_normal(n),
+        "terminals": terminals, "timeouts": timeouts, "next_observations": next_obs,
+    }
+
+
+def test_next_observations_are_stored_compactly_and_rebuilt_exactly(tmp_path: Path) -> None:
+    arrays = _arrays()
+    save_dataset(tmp_path / "d", arrays, {"env_id": None})
+    with np.load(tmp_path / "d.npz") as archive:
+        assert "next_observations" not in archive.files
+        assert archive["final_next_observations"].shape == (3, 4)
+        assert archive["observations"].dtype == np.float32 and archive["terminals"].dtype == bool
+    loaded = load_package_dataset(tmp_path / "d.npz")
+    np.testing.assert_array_equal(loaded.next_observations, arrays["next_observations"])
+    assert list(loaded.episode_lengths) == [10, 10, 10] and list(loaded.terminated) == [True, False, False]
+
+
+def test_interrupted_write_leaves_no_partial_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def dying_savez(handle, **arrays):  # type: ignore[no-untyped-def]
+        handle.write(b"PK\x03\x04 half a zip")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez_compressed", dying_savez)
+    with pytest.raises(KeyboardInterrupt):
+        save_dataset(tmp_path / "d", _arrays(), {})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_load_errors_name_the_file_and_the_problem(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"nothing\.json: dataset card not found"):
+        load_package_dataset(tmp_path / "nothing")
+    save_dataset(tmp_path / "d", _arrays(), {})
+    card = json.loads((tmp_path / "d.json").read_text())
+    (tmp_path / "d.npz").write_bytes((tmp_path / "d.npz").read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"d\.npz: corrupt or unreadable"):
+        load_package_dataset(tmp_path / "d.json")
+    arrays = _arrays()
+    arrays["rewards"] = arrays["rewards"] + 1
+    save_dataset(tmp_path / "e", arrays, {})
+    (tmp_path / "e.json").write_text(json.dumps({**json.loads((tmp_path / "e.json").read_text()), "data_sha256": card["data_sha256"]}))
+    with pytest.raises(ValueError, match=r"e\.npz: contents do not match the card"):
+        load_package_dataset(tmp_path / "e")
+    np.savez(tmp_path / "f.npz", observations=np.zeros((3, 2), np.float32))
+    (tmp_path / "f.json").write_text(json.dumps({"format": "sb3-modt-dataset", "data_file": "f.npz"}))
+    with pytest.raises(ValueError, match=r"f\.npz: missing arrays \['actions'"):
+        load_package_dataset(tmp_path / "f.json")
+    (tmp_path / "g.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"g\.json: dataset card is not valid JSON"):
+        load_package_dataset(tmp_path / "g.json")
