@@ -313,17 +313,32 @@ class TrajectoryDataset:
             metadata=self.metadata,
         )
 
-    def top_fraction(self, fraction: float) -> TrajectoryDataset:
-        """The episodes with the highest returns, for %BC (the paper's 10%BC is ``top_fraction(0.1)``).
+    def top_fraction(self, fraction: float, by: str = "timesteps") -> TrajectoryDataset:
+        """The highest-return episodes, for %BC (the paper's 10%BC is ``top_fraction(0.1)``).
 
-        Exactly ``ceil(fraction * num_episodes)`` episodes are kept (at least one); among equal returns
-        at the boundary, the earlier episode in the dataset wins, so the selection is deterministic.
+        ``by="timesteps"`` (default) follows the Decision Transformer's %BC: episodes are taken by
+        decreasing return while their total length stays within ``floor(fraction * num_transitions)``
+        steps; the best episode is always kept, and the boundary episode (the first one that would
+        exceed the budget) and all below it are left out. ``by="episodes"`` keeps exactly
+        ``ceil(fraction * num_episodes)`` episodes (at least one). Among equal returns the earlier
+        episode in the dataset comes first, so the selection is deterministic.
+
+        :param fraction: the fraction in ``(0, 1]``
+        :param by: ``"timesteps"`` or ``"episodes"``
         """
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"fraction: must be in (0, 1], got {fraction}")
-        count = max(1, int(np.ceil(fraction * self.num_episodes - 1e-9)))
         # A stable sort on the negated returns keeps dataset order among ties.
         order = np.argsort(-self.episode_returns.astype(np.float64), kind="stable")
+        if by == "timesteps":
+            # The 1e-9 absorbs float error in fraction * N (0.29 * 100 = 28.999999999999996).
+            budget = max(1, int(np.floor(fraction * self.num_transitions + 1e-9)))
+            covered = np.cumsum(self.episode_lengths[order])
+            count = max(1, int(np.searchsorted(covered, budget, side="right")))
+        elif by == "episodes":
+            count = max(1, int(np.ceil(fraction * self.num_episodes - 1e-9)))
+        else:
+            raise ValueError(f"by: must be 'timesteps' or 'episodes', got {by!r}")
         keep = np.sort(order[:count])
         return self.subset(keep, name=f"{self.name}-top{fraction:g}")
 
@@ -351,6 +366,7 @@ class TrajectoryDataset:
                     "return_max": returns.max(),
                     "normalized_mean": normalized,
                     "length_mean": float(self.episode_lengths.mean()),
+                    "length_std": float(self.episode_lengths.std()),
                     "length_min": int(self.episode_lengths.min()),
                     "length_max": int(self.episode_lengths.max()),
                     "terminated": int(self.terminated.sum()),

@@ -38,13 +38,21 @@ def reference_scores(
 ) -> tuple[float, float]:
     """The ``(ref_min, ref_max)`` pair for a dataset, an env, or an env id.
 
-    Priority: the explicit arguments, then the dataset's own reference scores (e.g. from Minari
-    metadata), then D4RL's table by environment family.
+    Priority: the explicit arguments, then the dataset's own reference scores (a
+    ``TrajectoryDataset``'s ``ref_min_score``/``ref_max_score``, which a Minari dataset's metadata
+    fills, or a ``MinariDataset``'s metadata), then D4RL's table by environment family.
     """
+    if (ref_min is None) != (ref_max is None):
+        raise ValueError(f"normalized_score: pass both ref_min and ref_max, got ref_min={ref_min}, ref_max={ref_max}")
     if ref_min is not None and ref_max is not None:
         pair = (float(ref_min), float(ref_max))
     else:
         own = (getattr(env_or_dataset, "ref_min_score", None), getattr(env_or_dataset, "ref_max_score", None))
+        # A MinariDataset keeps its reference scores in its metadata.
+        minari_metadata = getattr(getattr(env_or_dataset, "storage", None), "metadata", None)
+        if (own[0] is None or own[1] is None) and isinstance(minari_metadata, dict):
+            own = (minari_metadata.get("ref_min_score"), minari_metadata.get("ref_max_score"))
+            env_or_dataset = getattr(env_or_dataset, "id", env_or_dataset)  # "mujoco/hopper/medium-v0"
         if own[0] is not None and own[1] is not None:
             pair = (float(own[0]), float(own[1]))
         else:
