@@ -63,7 +63,9 @@ def test_each_level_loads_with_d4rl_episode_structure(tiny: dict[str, Path], lev
     rows = np.flatnonzero(inside)
     np.testing.assert_array_equal(dataset.next_observations[rows], dataset.observations[rows + 1])
     ends = dataset.episode_ends[dataset.terminated] - 1
-    assert ends.size and not np.array_equal(dataset.next_observations[ends[0]], dataset.observations[min(ends[0] + 1, dataset.num_transitions - 1)])
+    assert ends.size and not np.array_equal(
+        dataset.next_observations[ends[0]], dataset.observations[min(ends[0] + 1, dataset.num_transitions - 1)]
+    )
     assert np.all(np.abs(dataset.actions) <= 1.0)
 
 
@@ -92,7 +94,9 @@ def test_medium_expert_is_medium_then_expert_stored_once(tiny: dict[str, Path]) 
     both, medium, expert = (load_package_dataset(tiny[level]) for level in ("medium-expert", "medium", "expert"))
     np.testing.assert_array_equal(both.observations, np.concatenate([medium.observations, expert.observations]))
     np.testing.assert_array_equal(both.actions, np.concatenate([medium.actions, expert.actions]))
-    np.testing.assert_array_equal(both.next_observations, np.concatenate([medium.next_observations, expert.next_observations]))
+    np.testing.assert_array_equal(
+        both.next_observations, np.concatenate([medium.next_observations, expert.next_observations])
+    )
     # The medium part's cut-off last episode stays its own episode.
     assert both.num_episodes == medium.num_episodes + expert.num_episodes
     assert set(card["behaviour_policy"]) == {"medium", "expert"}
@@ -134,7 +138,11 @@ def test_thinning_keeps_whole_episodes_spread_in_time() -> None:
     n = int(lengths.sum())
     terminals = np.zeros(n, dtype=bool)
     terminals[np.cumsum(lengths) - 1] = True
-    arrays = {"rewards": np.repeat(np.arange(40.0), lengths), "terminals": terminals, "timeouts": np.zeros(n, dtype=bool)}
+    arrays = {
+        "rewards": np.repeat(np.arange(40.0), lengths),
+        "terminals": terminals,
+        "timeouts": np.zeros(n, dtype=bool),
+    }
     thinned, kept = thin_episodes(arrays, n // 4)
     assert abs(len(thinned["rewards"]) - n // 4) <= 40
     episode_ids = np.unique(thinned["rewards"])
@@ -199,7 +207,21 @@ def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, m
 def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sb3_modt.cli import main
 
-    code = main(["collect", "--env", ENV, "--level", "random", "--steps", "200", "--out", str(tmp_path), "--suffix=-tiny", "--no-progress"])
+    code = main(
+        [
+            "collect",
+            "--env",
+            ENV,
+            "--level",
+            "random",
+            "--steps",
+            "200",
+            "--out",
+            str(tmp_path),
+            "--suffix=-tiny",
+            "--no-progress",
+        ]
+    )
     assert code == 0
     assert "hopper-random-tiny: 200 transitions" in capsys.readouterr().out
     assert load_package_dataset(tmp_path / "hopper-random-tiny.json").num_transitions == 200
@@ -216,8 +238,12 @@ def _arrays(n: int = 30) -> dict[str, np.ndarray]:
     next_obs = obs[1:].copy()
     next_obs[9] = 7.0  # terminal observation, not the next episode's first one
     return {
-        "observations": obs[:n], "actions": rng.uniform(-1, 1, (n, 2)), "rewards": rng.standard_normal(n),
-        "terminals": terminals, "timeouts": timeouts, "next_observations": next_obs,
+        "observations": obs[:n],
+        "actions": rng.uniform(-1, 1, (n, 2)),
+        "rewards": rng.standard_normal(n),
+        "terminals": terminals,
+        "timeouts": timeouts,
+        "next_observations": next_obs,
     }
 
 
@@ -255,7 +281,9 @@ def test_load_errors_name_the_file_and_the_problem(tmp_path: Path) -> None:
     arrays = _arrays()
     arrays["rewards"] = arrays["rewards"] + 1
     save_dataset(tmp_path / "e", arrays, {})
-    (tmp_path / "e.json").write_text(json.dumps({**json.loads((tmp_path / "e.json").read_text()), "data_sha256": card["data_sha256"]}))
+    (tmp_path / "e.json").write_text(
+        json.dumps({**json.loads((tmp_path / "e.json").read_text()), "data_sha256": card["data_sha256"]})
+    )
     with pytest.raises(ValueError, match=r"e\.npz: contents do not match the card"):
         load_package_dataset(tmp_path / "e")
     np.savez(tmp_path / "f.npz", observations=np.zeros((3, 2), np.float32))

@@ -204,12 +204,18 @@ class _TrainingRun:
     def _load_state(self) -> dict[str, Any]:
         if self.state_path.exists():
             state = json.loads(self.state_path.read_text())
-            for key, value in (("env_id", self.env_id), ("algo", self.algo), ("seed", self.seed), ("n_envs", self.n_envs)):
+            for key, value in (
+                ("env_id", self.env_id),
+                ("algo", self.algo),
+                ("seed", self.seed),
+                ("n_envs", self.n_envs),
+            ):
                 if state.get(key) != value:
                     raise ValueError(f"{self.state_path}: run was made with {key}={state.get(key)!r}, not {value!r}")
             if state.get("algo_kwargs") != self.algo_kwargs:
                 raise ValueError(
-                    f"{self.state_path}: run was made with algo_kwargs={state.get('algo_kwargs')}, not {self.algo_kwargs}; "
+                    f"{self.state_path}: run was made with algo_kwargs={state.get('algo_kwargs')}, "
+                    f"not {self.algo_kwargs}; "
                     "use another work_dir or seed"
                 )
             return state
@@ -255,7 +261,9 @@ class _TrainingRun:
             if self.algo == "td3":
                 returns = _evaluate_noisy(model, env, episodes, seed)
             else:
-                returns, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=False, return_episode_rewards=True)
+                returns, _ = evaluate_policy(
+                    model, env, n_eval_episodes=episodes, deterministic=False, return_episode_rewards=True
+                )
         finally:
             env.close()
         return [float(value) for value in returns]
@@ -291,7 +299,14 @@ class _TrainingRun:
         }
         self.checkpoints.append(entry)
         self.save_state()  # last: the checkpoint exists only once the state names it
-        logger.info("%s step %d: eval return %.1f ± %.1f (%d episodes)", self.dir.name, step, entry["eval_mean"], entry["eval_std"], len(returns))
+        logger.info(
+            "%s step %d: eval return %.1f ± %.1f (%d episodes)",
+            self.dir.name,
+            step,
+            entry["eval_mean"],
+            entry["eval_std"],
+            len(returns),
+        )
 
     def _drop_stale_files(self) -> None:
         """Remove files of checkpoints that a killed run wrote but never recorded in the state."""
@@ -308,7 +323,10 @@ class _TrainingRun:
 
         torch.set_num_threads(1)
         if train_steps % self.n_envs or self.eval_freq % self.n_envs:
-            raise ValueError(f"train_steps ({train_steps}) and eval_freq ({self.eval_freq}) must be multiples of n_envs ({self.n_envs})")
+            raise ValueError(
+                f"train_steps ({train_steps}) and eval_freq ({self.eval_freq}) "
+                f"must be multiples of n_envs ({self.n_envs})"
+            )
         self.train_goal = train_steps
         if self.trained_steps >= train_steps:
             return
@@ -332,13 +350,21 @@ class _TrainingRun:
                 from stable_baselines3.common.noise import NormalActionNoise
 
                 n_actions = int(np.prod(env.action_space.shape))
-                kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), TD3_COLLECTION_NOISE * np.ones(n_actions))
+                kwargs["action_noise"] = NormalActionNoise(
+                    np.zeros(n_actions), TD3_COLLECTION_NOISE * np.ones(n_actions)
+                )
             if self.algo in ("sac", "td3"):
                 # medium-replay reads the recorded transitions, but a resumed run needs the whole buffer
                 kwargs.setdefault("buffer_size", max(1_000_000, train_steps))
             model = cls("MlpPolicy", env, seed=self.seed, device="cpu", verbose=0, **kwargs)
         self.save_state()
-        bar = tqdm(total=train_steps, initial=self.trained_steps, desc=f"train {self.algo} {self.env_id}", unit="step", disable=not progress)
+        bar = tqdm(
+            total=train_steps,
+            initial=self.trained_steps,
+            desc=f"train {self.algo} {self.env_id}",
+            unit="step",
+            disable=not progress,
+        )
         try:
             callback = _RecordAndCheckpoint(self, bar)
             model.learn(total_timesteps=train_steps - self.trained_steps, callback=callback, reset_num_timesteps=False)
@@ -363,7 +389,9 @@ def _evaluate_noisy(model: Any, env: Any, episodes: int, seed: int) -> list[floa
     obs = env.reset()
     while (counts < targets).any():
         actions, _ = model.predict(obs, deterministic=True)
-        actions = np.clip(actions + TD3_COLLECTION_NOISE * (high - low) / 2 * rng.standard_normal(actions.shape), low, high)
+        actions = np.clip(
+            actions + TD3_COLLECTION_NOISE * (high - low) / 2 * rng.standard_normal(actions.shape), low, high
+        )
         obs, rewards, dones, _ = env.step(actions)
         current += rewards
         for index in np.flatnonzero(dones):
@@ -376,7 +404,8 @@ def _evaluate_noisy(model: Any, env: Any, episodes: int, seed: int) -> list[floa
 
 # ---------------------------------------------------------------------------------------------- level selection
 def _confirm(run: _TrainingRun, checkpoint: dict[str, Any], episodes: int) -> dict[str, Any]:
-    """A longer evaluation of a checkpoint (cached in the run's state), to pick levels on more than one noisy reading."""
+    """A longer evaluation of a checkpoint (cached in the run's state): levels are picked on more than one
+    noisy reading."""
     key = str(checkpoint["step"])
     cached = run.state["confirmations"].get(key)
     if cached is None or len(cached["returns"]) < episodes:
@@ -479,9 +508,18 @@ def rollout(
     obs, _ = env.reset(seed=seed)
     for t in tqdm(range(steps), desc=desc, unit="step", disable=not progress, mininterval=1.0):
         action = env.action_space.sample() if policy is None else policy(obs)
-        action = np.clip(np.asarray(action, dtype=np.float32).reshape(env.action_space.shape), env.action_space.low, env.action_space.high)
+        action = np.clip(
+            np.asarray(action, dtype=np.float32).reshape(env.action_space.shape),
+            env.action_space.low,
+            env.action_space.high,
+        )
         next_obs, reward, terminated, truncated, _ = env.step(action)
-        observations[t], actions[t], rewards[t], next_observations[t] = np.ravel(obs), np.ravel(action), reward, np.ravel(next_obs)
+        observations[t], actions[t], rewards[t], next_observations[t] = (
+            np.ravel(obs),
+            np.ravel(action),
+            reward,
+            np.ravel(next_obs),
+        )
         terminals[t], timeouts[t] = terminated, truncated and not terminated
         obs = env.reset()[0] if terminated or truncated else next_obs
     env.close()
@@ -635,7 +673,13 @@ def _command(options: dict[str, Any]) -> str:
         flag = "--" + key.replace("_", "-")
         text = str(value)
         # argparse reads "--suffix -mini" as two options: a value starting with "-" is attached with "="
-        flags.append(flag if value is True else f"{flag}={shlex.quote(text)}" if text.startswith("-") else f"{flag} {shlex.quote(text)}")
+        flags.append(
+            flag
+            if value is True
+            else f"{flag}={shlex.quote(text)}"
+            if text.startswith("-")
+            else f"{flag} {shlex.quote(text)}"
+        )
     return "sb3-modt collect " + " ".join(flags)
 
 
@@ -647,10 +691,16 @@ def _checkpoint_summary(run: _TrainingRun, chosen: dict[str, Any]) -> dict[str, 
         "eval_return_mean": chosen["confirm"]["mean"],
         "eval_return_std": chosen["confirm"]["std"],
         "eval_episodes": len(chosen["confirm"]["returns"]),
-        "eval_actions": "sampled from the stochastic policy" if run.algo != "td3" else "deterministic plus N(0, 0.1) noise",
+        "eval_actions": "sampled from the stochastic policy"
+        if run.algo != "td3"
+        else "deterministic plus N(0, 0.1) noise",
         "level_score": chosen["score"],
         "level_score_scale": chosen["score_scale"],
-        **{f"eval_{k}": v for k, v in _score_fields(run.env_id, chosen["confirm"]["mean"]).items() if k.startswith("d4rl")},
+        **{
+            f"eval_{k}": v
+            for k, v in _score_fields(run.env_id, chosen["confirm"]["mean"]).items()
+            if k.startswith("d4rl")
+        },
     }
 
 
@@ -715,10 +765,21 @@ def collect(
     out = Path(out)
     stem = out / f"{prefix}-{level}{suffix}"
     options: dict[str, Any] = {
-        "env": env_id, "level": level, "steps": steps, "seed": seed, "out": str(out), "algo": algo,
-        "train_steps": train_steps, "medium_threshold": round(medium_threshold, 4),
-        "medium_max_threshold": medium_max_threshold, "eval_freq": eval_freq, "eval_episodes": eval_episodes,
-        "confirm_episodes": confirm_episodes, "n_envs": n_envs, "prefix": prefix, "suffix": suffix or None,
+        "env": env_id,
+        "level": level,
+        "steps": steps,
+        "seed": seed,
+        "out": str(out),
+        "algo": algo,
+        "train_steps": train_steps,
+        "medium_threshold": round(medium_threshold, 4),
+        "medium_max_threshold": medium_max_threshold,
+        "eval_freq": eval_freq,
+        "eval_episodes": eval_episodes,
+        "confirm_episodes": confirm_episodes,
+        "n_envs": n_envs,
+        "prefix": prefix,
+        "suffix": suffix or None,
         "work_dir": str(work_dir),
     }
     if algo_kwargs:
@@ -768,7 +829,9 @@ def collect(
         arrays = rollout(env_id, steps, seed + 10_000, policy=None, desc=f"collect {stem.name}", progress=progress)
         card["behaviour_policy"] = {"policy": "uniform random actions"}
     else:
-        run = _TrainingRun(env_id, algo, seed, work_dir, eval_freq, eval_episodes, n_envs=n_envs, algo_kwargs=algo_kwargs)
+        run = _TrainingRun(
+            env_id, algo, seed, work_dir, eval_freq, eval_episodes, n_envs=n_envs, algo_kwargs=algo_kwargs
+        )
         run.train(train_steps, progress=progress)
         chosen = select_checkpoints(run, medium_threshold, medium_max_threshold, confirm_episodes)
         if level == "medium-replay":
@@ -778,7 +841,7 @@ def collect(
             arrays, kept = thin_episodes(replay, steps)
             card["behaviour_policy"] = {
                 "policy": f"every policy of the {algo} training run up to the medium checkpoint",
-                "replay_transitions_total": int(len(replay["rewards"])),
+                "replay_transitions_total": len(replay["rewards"]),
                 "replay_episodes_total": int(total_episodes),
                 "thinned": bool(len(arrays["rewards"]) < len(replay["rewards"])),
                 "medium": _checkpoint_summary(run, medium),
@@ -787,7 +850,14 @@ def collect(
             chosen_level = chosen[level]
             model = run.load_model(chosen_level)
             level_seed = seed + 10_000 * (LEVELS.index(level) + 1)
-            arrays = rollout(env_id, steps, level_seed, policy=_policy_fn(run, model, level_seed), desc=f"collect {stem.name}", progress=progress)
+            arrays = rollout(
+                env_id,
+                steps,
+                level_seed,
+                policy=_policy_fn(run, model, level_seed),
+                desc=f"collect {stem.name}",
+                progress=progress,
+            )
             card["behaviour_policy"] = {"policy": f"{algo} checkpoint", **_checkpoint_summary(run, chosen_level)}
         card["behaviour_algo"] = algo
         card["behaviour_algo_kwargs"] = run.algo_kwargs
@@ -802,13 +872,34 @@ def collect(
     if level == "random":
         card["behaviour_policy"]["eval_return_mean"] = card["return_mean"]
     path = save_dataset(card_path, arrays, card)
-    logger.info("%s: %d transitions, %d episodes, return %.1f", path, card["n_transitions"], card["n_episodes"], card["return_mean"])
+    logger.info(
+        "%s: %d transitions, %d episodes, return %.1f",
+        path,
+        card["n_transitions"],
+        card["n_episodes"],
+        card["return_mean"],
+    )
     return path
 
 
 _COLLECT_ARGS = (
-    "env_id", "steps", "seed", "out", "algo", "train_steps", "medium_threshold", "medium_max_threshold", "work_dir",
-    "eval_freq", "eval_episodes", "confirm_episodes", "n_envs", "algo_kwargs", "prefix", "suffix", "progress",
+    "env_id",
+    "steps",
+    "seed",
+    "out",
+    "algo",
+    "train_steps",
+    "medium_threshold",
+    "medium_max_threshold",
+    "work_dir",
+    "eval_freq",
+    "eval_episodes",
+    "confirm_episodes",
+    "n_envs",
+    "algo_kwargs",
+    "prefix",
+    "suffix",
+    "progress",
 )
 
 
@@ -841,13 +932,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="datasets", help="folder of the datasets")
     parser.add_argument("--algo", default="sac", choices=ALGOS, help="behaviour algorithm (D4RL used SAC)")
     parser.add_argument("--train-steps", type=int, default=1_000_000, help="behaviour-policy training steps")
-    parser.add_argument("--medium-threshold", type=float, default=100.0 / 3.0, help="lowest D4RL-normalized eval of medium")
-    parser.add_argument("--medium-max-threshold", type=float, default=70.0, help="highest D4RL-normalized eval of medium")
-    parser.add_argument("--eval-freq", type=int, default=None, help="steps between checkpoints (default train-steps/40)")
+    parser.add_argument(
+        "--medium-threshold", type=float, default=100.0 / 3.0, help="lowest D4RL-normalized eval of medium"
+    )
+    parser.add_argument(
+        "--medium-max-threshold", type=float, default=70.0, help="highest D4RL-normalized eval of medium"
+    )
+    parser.add_argument(
+        "--eval-freq", type=int, default=None, help="steps between checkpoints (default train-steps/40)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per periodic evaluation")
     parser.add_argument("--confirm-episodes", type=int, default=30, help="episodes of the confirming evaluation")
     parser.add_argument("--n-envs", type=int, default=None, help="training envs (PPO 8, SAC/TD3 1)")
-    parser.add_argument("--algo-kwargs", type=json.loads, default=None, help='JSON constructor arguments, e.g. \'{"n_steps": 512}\'')
+    parser.add_argument(
+        "--algo-kwargs", type=json.loads, default=None, help="JSON constructor arguments, e.g. '{\"n_steps\": 512}'"
+    )
     parser.add_argument("--prefix", default=None, help="file-name prefix (default from the env id)")
     parser.add_argument("--suffix", default="", help="file-name suffix, e.g. -mini")
     parser.add_argument("--work-dir", default="collect_work", help="resumable training runs live here")
@@ -860,11 +959,25 @@ def main(args: argparse.Namespace) -> int:
     levels = LEVELS if args.level == "all" else (args.level,)
     for level in levels:
         path = collect(
-            args.env, level, steps=args.steps, seed=args.seed, out=args.out, algo=args.algo, train_steps=args.train_steps,
-            medium_threshold=args.medium_threshold, medium_max_threshold=args.medium_max_threshold, work_dir=args.work_dir,
-            eval_freq=args.eval_freq, eval_episodes=args.eval_episodes, confirm_episodes=args.confirm_episodes,
-            n_envs=args.n_envs, algo_kwargs=args.algo_kwargs, prefix=args.prefix, suffix=args.suffix,
-            progress=not args.no_progress, overwrite=args.overwrite,
+            args.env,
+            level,
+            steps=args.steps,
+            seed=args.seed,
+            out=args.out,
+            algo=args.algo,
+            train_steps=args.train_steps,
+            medium_threshold=args.medium_threshold,
+            medium_max_threshold=args.medium_max_threshold,
+            work_dir=args.work_dir,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+            confirm_episodes=args.confirm_episodes,
+            n_envs=args.n_envs,
+            algo_kwargs=args.algo_kwargs,
+            prefix=args.prefix,
+            suffix=args.suffix,
+            progress=not args.no_progress,
+            overwrite=args.overwrite,
         )
         card = json.loads(path.read_text())
         normalized = card.get("d4rl_normalized_return_mean")

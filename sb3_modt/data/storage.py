@@ -143,8 +143,8 @@ def dataset_stats(rewards: np.ndarray, terminals: np.ndarray, timeouts: np.ndarr
     returns = np.add.reduceat(np.asarray(rewards, dtype=np.float64), starts) if len(ends) else np.zeros(0)
     lengths = ends - starts
     return {
-        "n_transitions": int(len(rewards)),
-        "n_episodes": int(len(ends)),
+        "n_transitions": len(rewards),
+        "n_episodes": len(ends),
         "n_terminal_episodes": int(np.asarray(terminals, bool).sum()),
         "episode_length_mean": float(lengths.mean()) if len(lengths) else 0.0,
         "return_mean": float(returns.mean()) if len(returns) else 0.0,
@@ -177,13 +177,19 @@ def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
         final = np.asarray(arrays["final_next_observations"], dtype=np.float32)
     elif "next_observations" in arrays:
         final = compact_next_observations(
-            out["observations"], np.asarray(arrays["next_observations"], dtype=np.float32), out["terminals"], out["timeouts"]
+            out["observations"],
+            np.asarray(arrays["next_observations"], dtype=np.float32),
+            out["terminals"],
+            out["timeouts"],
         )
     else:
         raise ValueError("save_dataset: need next_observations or final_next_observations")
     n_episodes = len(episode_ends(out["terminals"], out["timeouts"]))
     if final.shape != (n_episodes, out["observations"].shape[1]):
-        raise ValueError(f"save_dataset: final_next_observations has shape {final.shape}, expected {(n_episodes, out['observations'].shape[1])}")
+        raise ValueError(
+            f"save_dataset: final_next_observations has shape {final.shape}, "
+            f"expected {(n_episodes, out['observations'].shape[1])}"
+        )
     out["final_next_observations"] = final
     return out
 
@@ -243,8 +249,8 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         "name": card.get("name", card_path.stem),
         **dict(card),
         "data_file": data_path.name,
-        "n_transitions": int(len(stored["rewards"])),
-        "n_episodes": int(len(stored["final_next_observations"])),
+        "n_transitions": len(stored["rewards"]),
+        "n_episodes": len(stored["final_next_observations"]),
         "observation_dim": int(stored["observations"].shape[1]),
         "action_dim": int(stored["actions"].shape[1]),
         "data_sha256": data_hash(stored),
@@ -255,7 +261,9 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
     return card_path
 
 
-def save_concatenation_card(path: str | os.PathLike[str], parts: Sequence[str | os.PathLike[str]], card: Mapping[str, Any]) -> Path:
+def save_concatenation_card(
+    path: str | os.PathLike[str], parts: Sequence[str | os.PathLike[str]], card: Mapping[str, Any]
+) -> Path:
     """Write a card declaring its data as the concatenation of existing datasets (no data of its own).
 
     :param path: the stem or ``.json`` path of the new card
@@ -270,7 +278,12 @@ def save_concatenation_card(path: str | os.PathLike[str], parts: Sequence[str | 
         if not part_card.exists():
             raise ValueError(f"save_concatenation_card: part {part_card} does not exist")
         relative.append(os.path.relpath(part_card.resolve(), card_path.parent.resolve()))
-    full_card = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": card.get("name", card_path.stem), **dict(card)}
+    full_card = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": card.get("name", card_path.stem),
+        **dict(card),
+    }
     full_card["concatenation_of"] = relative
     _write_card(card_path, full_card)
     return card_path
@@ -287,9 +300,13 @@ def read_card(card_path: str | os.PathLike[str]) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ValueError(f"{card_path}: dataset card is not valid JSON ({error})") from error
     if not isinstance(card, dict) or card.get("format") != FORMAT:
-        raise ValueError(f"{card_path}: not an {FORMAT} card (format={card.get('format') if isinstance(card, dict) else None!r})")
+        raise ValueError(
+            f"{card_path}: not an {FORMAT} card (format={card.get('format') if isinstance(card, dict) else None!r})"
+        )
     if card.get("format_version", 0) > FORMAT_VERSION:
-        raise ValueError(f"{card_path}: format_version {card['format_version']} is newer than this package reads ({FORMAT_VERSION})")
+        raise ValueError(
+            f"{card_path}: format_version {card['format_version']} is newer than this package reads ({FORMAT_VERSION})"
+        )
     return card
 
 
@@ -317,19 +334,28 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
             missing = [key for key in ARRAY_KEYS if key not in files]
             stored = {} if missing else {key: archive[key] for key in ARRAY_KEYS}
     except (zipfile.BadZipFile, OSError, EOFError, ValueError, TypeError, zlib.error, AttributeError) as error:
-        raise ValueError(f"{data_path}: corrupt or unreadable dataset file ({type(error).__name__}: {error})") from error
+        raise ValueError(
+            f"{data_path}: corrupt or unreadable dataset file ({type(error).__name__}: {error})"
+        ) from error
     if missing:
         raise ValueError(f"{data_path}: missing arrays {missing} (has {sorted(files)})")
     for key, (dtype, ndim) in ARRAY_KEYS.items():
         if stored[key].dtype != dtype or stored[key].ndim != ndim:
-            raise ValueError(f"{data_path}: {key} has dtype {stored[key].dtype} and shape {stored[key].shape}, expected {np.dtype(dtype)} with {ndim} dims")
+            raise ValueError(
+                f"{data_path}: {key} has dtype {stored[key].dtype} and shape {stored[key].shape}, "
+                f"expected {np.dtype(dtype)} with {ndim} dims"
+            )
     if "data_sha256" in card and data_hash(stored) != card["data_sha256"]:
         raise ValueError(f"{data_path}: contents do not match the card {card_path.name} (data_sha256 differs)")
     ends = episode_ends(stored["terminals"], stored["timeouts"])
     if len(stored["final_next_observations"]) != len(ends):
-        raise ValueError(f"{data_path}: {len(stored['final_next_observations'])} final next observations for {len(ends)} episodes")
+        raise ValueError(
+            f"{data_path}: {len(stored['final_next_observations'])} final next observations for {len(ends)} episodes"
+        )
     arrays = {key: stored[key] for key in ("observations", "actions", "rewards", "terminals", "timeouts")}
-    arrays["next_observations"] = expand_next_observations(stored["observations"], stored["final_next_observations"], ends)
+    arrays["next_observations"] = expand_next_observations(
+        stored["observations"], stored["final_next_observations"], ends
+    )
     return arrays, card
 
 
@@ -343,7 +369,9 @@ def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryData
     action_space = None
     if "action_low" in card and "action_high" in card:
         action_space = spaces.Box(
-            low=np.asarray(card["action_low"], dtype=np.float32), high=np.asarray(card["action_high"], dtype=np.float32), dtype=np.float32
+            low=np.asarray(card["action_low"], dtype=np.float32),
+            high=np.asarray(card["action_high"], dtype=np.float32),
+            dtype=np.float32,
         )
     return TrajectoryDataset.from_arrays(
         arrays["observations"],
