@@ -212,6 +212,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.lr_schedule = make_lr_schedule(self.learning_rate)
         self.set_random_seed(self.seed)
         self.policy = self._make_policy().to(self.device)
+        self._torch_rng_state = th.get_rng_state()
         for group in self.policy.optimizer.param_groups:
             group["weight_decay"] = self.weight_decay
         if self.dataset is not None:
@@ -248,9 +249,19 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Run ``gradient_steps`` updates (no callbacks); returns the mean of each loss term."""
         if self.sampler is None:
             raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
+        # Dropout draws from the model's own torch generator state, so that two models in one process
+        # (or a model saved and loaded mid-run) follow the same random stream as one run alone.
+        with th.random.fork_rng(devices=[]):
+            th.set_rng_state(self._torch_rng_state)
+            means = self._train(gradient_steps)
+            self._torch_rng_state = th.get_rng_state()
+        return means
+
+    def _train(self, gradient_steps: int) -> dict[str, float]:
         self.policy.set_training_mode(True)
         totals: dict[str, float] = defaultdict(float)
         autocast = th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16")
+        learning_rate = self._current_learning_rate()
         for _ in range(gradient_steps):
             learning_rate = self._current_learning_rate()
             for group in self.policy.optimizer.param_groups:
@@ -273,7 +284,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             for name, value in terms.items():
                 totals[name] += float(value.detach())
         means = {name: value / max(gradient_steps, 1) for name, value in totals.items()}
-        means["learning_rate"] = learning_rate if gradient_steps else self._current_learning_rate()
+        means["learning_rate"] = learning_rate
         return means
 
     def _setup_learn(
@@ -406,7 +417,9 @@ class OfflineAlgorithm(BaseAlgorithm):
             "format_version": FORMAT_VERSION,
             "algorithm": type(self).__name__,
             "sb3_modt_version": _package_version(),
-            "policy_class": self.policy_class.__name__,
+            "policy_class": next(
+                (alias for alias, cls in self.policy_aliases.items() if cls is self.policy_class), self.policy_class.__name__
+            ),
             "settings": self._settings(),
             "policy_kwargs": policy_kwargs,
             "observation_space": space_to_json(self.observation_space),
@@ -446,7 +459,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         }
         if include_optimizer:
             entries["policy.optimizer.pth"] = tensors(self.policy.optimizer.state_dict())
-            entries["pytorch_variables.pth"] = tensors({"torch_rng_state": th.get_rng_state()})
+            entries["pytorch_variables.pth"] = tensors({"torch_rng_state": self._torch_rng_state})
 
         def write(stream: Any) -> None:
             with zipfile.ZipFile(stream, mode="w", compression=zipfile.ZIP_DEFLATED) as archive:
@@ -555,7 +568,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             if "policy.optimizer.pth" in payloads:
                 model.policy.optimizer.load_state_dict(tensors("policy.optimizer.pth"))
             if "pytorch_variables.pth" in payloads:
-                th.set_rng_state(tensors("pytorch_variables.pth")["torch_rng_state"].cpu())
+                model._torch_rng_state = tensors("pytorch_variables.pth")["torch_rng_state"].cpu()
         except (RuntimeError, KeyError, ValueError) as error:
             raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
         if model.sampler is not None and data.get("sampler_rng") is not None:

@@ -1,0 +1,35 @@
+"""Shared fixtures: tiny synthetic datasets and tiny model settings, so each test runs in seconds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_modt.data import TrajectoryDataset
+
+TINY = {"embed_dim": 16, "n_layer": 2, "n_head": 2, "dropout": 0.0}
+TINY_KWARGS = {"batch_size": 8, "context_len": 4, "warmup_steps": 5, "policy_kwargs": TINY, "seed": 0}
+
+
+def toy_arrays(n_episodes: int = 12, length: int = 25, obs_dim: int = 11, act_dim: int = 3, seed: int = 0) -> dict:
+    """Episodes in which the action is a fixed smooth function of the state (learnable)."""
+    rng = np.random.default_rng(seed)
+    weights = rng.normal(size=(obs_dim, act_dim)) / np.sqrt(obs_dim)
+    n = n_episodes * length
+    observations = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    actions = np.tanh(observations @ weights).astype(np.float32)
+    rewards = (1.0 + actions.sum(axis=1)).astype(np.float32)
+    terminals = np.zeros(n, dtype=bool)
+    terminals[length - 1 :: length] = True
+    return {"observations": observations, "actions": actions, "rewards": rewards, "terminals": terminals}
+
+
+@pytest.fixture
+def toy_dataset() -> TrajectoryDataset:
+    return TrajectoryDataset.from_arrays(**toy_arrays(), env_id="Hopper-v5", name="toy-hopper")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    th.set_num_threads(1)

@@ -1,0 +1,224 @@
+"""MODT, MOTRDT, DT, ODTO and BC as SB3 algorithms: learn, predict, save/load, callbacks, errors."""
+
+from __future__ import annotations
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from conftest import TINY, TINY_KWARGS, toy_arrays
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback, ProgressBarCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
+from sb3_modt.data import TrajectoryDataset
+from sb3_modt.evaluation import OfflineEvalCallback, evaluate
+
+TRANSFORMERS = [MODT, MOTRDT, DT, ODTO]
+MODEL_LIST = [*TRANSFORMERS, BC]
+
+
+def make(cls, dataset, **kwargs):
+    if cls is BC:
+        settings = {"batch_size": 8, "seed": 0, "policy_kwargs": {"net_arch": [16]}, **kwargs}
+        return BC("MlpPolicy", dataset=dataset, **settings)
+    return cls("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, **kwargs})
+
+
+def parameters(model) -> list[th.Tensor]:
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+def rollout(model, observations: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Actions of a predict loop over (steps, n_envs, obs_dim) with the given episode starts."""
+    state, actions = None, []
+    for obs, start in zip(observations, starts):
+        action, state = model.predict(obs, state=state, episode_start=start, reward=np.ones(len(obs)))
+        actions.append(action)
+    return np.stack(actions)
+
+
+@pytest.mark.parametrize("cls", MODEL_LIST, ids=lambda c: c.__name__)
+def test_loss_decreases_on_a_learnable_toy_dataset(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset, batch_size=32, learning_rate=3e-3, warmup_steps=1)
+    first = model.train(5)["loss"]
+    model.train(150)
+    last = model.train(10)["loss"]
+    assert last < first - 0.1, (first, last)
+
+
+@pytest.mark.parametrize(("cls", "weight_index", "head"), [
+    (MODT, 1, "state_head"), (MODT, 2, "return_head"), (MOTRDT, 3, "region_head"), (MOTRDT, 0, "action_head"),
+])  # fmt: skip
+def test_a_zero_loss_weight_removes_that_heads_gradient(cls, weight_index, head, toy_dataset) -> None:
+    for weight, expect_gradient in ((0.0, False), (0.5, True)):
+        weights = [0.5] * cls.n_loss_terms
+        weights[weight_index] = weight
+        model = make(cls, toy_dataset, loss_weights=weights, return_mode="predicted" if weights[2] else "subtract")
+        loss, _ = model._loss_terms(model._batch_to_tensors(model.sampler.sample(8)))
+        loss.backward()
+        gradient = getattr(model.policy, head).linear.weight.grad
+        has_gradient = gradient is not None and bool(gradient.abs().sum() > 0)
+        assert has_gradient == expect_gradient
+
+
+@pytest.mark.parametrize("cls", MODEL_LIST, ids=lambda c: c.__name__)
+def test_save_then_load_gives_the_same_actions(cls, toy_dataset, tmp_path) -> None:
+    model = make(cls, toy_dataset)
+    model.train(3)
+    observations = np.random.default_rng(0).normal(size=(6, 2, 11)).astype(np.float32)
+    starts = np.zeros((6, 2), dtype=bool)
+    starts[0] = True
+    before = rollout(model, observations, starts)
+    model.save(tmp_path / "model")
+    loaded = cls.load(tmp_path / "model.zip")
+    np.testing.assert_array_equal(rollout(loaded, observations, starts), before)
+    assert loaded.num_timesteps == model.num_timesteps and loaded._n_updates == 3
+
+
+@pytest.mark.parametrize("cls", MODEL_LIST, ids=lambda c: c.__name__)
+def test_the_same_seed_gives_identical_parameters(cls, toy_dataset) -> None:
+    dropout = {} if cls is BC else {"policy_kwargs": {**TINY, "dropout": 0.1}}
+    a, b = make(cls, toy_dataset, seed=7, **dropout), make(cls, toy_dataset, seed=7, **dropout)
+    a.train(4)
+    b.train(4)
+    for p, q in zip(parameters(a), parameters(b)):
+        th.testing.assert_close(p, q, rtol=0, atol=0)
+    c = make(cls, toy_dataset, seed=8, **dropout)
+    assert not all(th.equal(p, q) for p, q in zip(parameters(a), parameters(c)))
+
+
+@pytest.mark.parametrize("cls", TRANSFORMERS, ids=lambda c: c.__name__)
+def test_batched_predict_equals_per_env_predict(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset, context_len=3)
+    rng = np.random.default_rng(1)
+    observations = rng.normal(size=(7, 3, 11)).astype(np.float32)
+    starts = np.zeros((7, 3), dtype=bool)
+    starts[0] = True
+    starts[2, 1] = True  # env 1 restarts mid-way: its context is shorter than the others'
+    starts[5, 2] = True
+    batched = rollout(model, observations, starts)
+    for env in range(3):
+        alone = rollout(model, observations[:, env : env + 1], starts[:, env : env + 1])
+        np.testing.assert_allclose(batched[:, env], alone[:, 0], rtol=1e-4, atol=1e-5)
+
+
+def test_predicted_next_return_comes_from_the_return_head(toy_dataset) -> None:
+    model = make(MODT, toy_dataset)
+    obs = np.zeros((2, 11), dtype=np.float32)
+    _, state = model.predict(obs)
+    assert state.returns[:, 0] == pytest.approx(7.2)  # the Hopper prompt 7200, scaled by 1e-3
+    assert not np.allclose(state.next_return, 7.2)  # replaced by the return head's g_2
+    _, state = model.predict(obs, state=state, episode_start=np.array([False, True]))
+    assert state.returns[0, 1] == state.next_return[0] or state.length[0] == 2
+    assert state.length.tolist() == [2, 1]
+
+
+def test_reward_subtraction_needs_the_reward_and_uses_it(toy_dataset) -> None:
+    model = make(DT, toy_dataset)
+    obs = np.zeros((1, 11), dtype=np.float32)
+    _, state = model.predict(obs)
+    with pytest.raises(ValueError, match="reward: return_mode='subtract'"):
+        model.predict(obs, state=state, episode_start=np.zeros(1, dtype=bool))
+    _, state = model.predict(obs, state=state, episode_start=np.zeros(1, dtype=bool), reward=np.array([500.0]))
+    assert state.returns[0, 1] == pytest.approx(7.2 - 0.5)
+
+
+def test_single_observation_gives_a_single_action(toy_dataset) -> None:
+    model = make(MOTRDT, toy_dataset)
+    action, state = model.predict(np.zeros(11, dtype=np.float32))
+    assert action.shape == (3,) and state.n_envs == 1
+    assert np.all(np.abs(action) <= 1.0)
+
+
+def test_wrong_observation_shape_names_both_shapes(toy_dataset) -> None:
+    model = make(MODT, toy_dataset)
+    with pytest.raises(ValueError, match=r"shape \(4, 7\) matches neither the observation space \(11,\)"):
+        model.predict(np.zeros((4, 7)))
+    with pytest.raises(ValueError, match="non-finite"):
+        model.predict(np.full(11, np.nan))
+
+
+def test_env_and_dataset_with_different_shapes_are_refused() -> None:
+    dataset = TrajectoryDataset.from_arrays(**toy_arrays(obs_dim=5), env_id="Hopper-v5")
+    with pytest.raises(ValueError, match=r"observation shape \(5,\).*env's observation shape \(11,\)"):
+        MODT("TransformerPolicy", env=gym.make("Hopper-v5"), dataset=dataset, **TINY_KWARGS)
+
+
+def test_target_return_is_required_outside_the_papers_environments() -> None:
+    dataset = TrajectoryDataset.from_arrays(**toy_arrays(), env_id="Pendulum-v1")
+    with pytest.raises(ValueError, match="target_return"):
+        MODT("TransformerPolicy", dataset=dataset, **TINY_KWARGS)
+    MODT("TransformerPolicy", dataset=dataset, target_return=100.0, **TINY_KWARGS)
+
+
+def test_learn_counts_updates_logs_the_paper_terms_and_continues(toy_dataset, tmp_path) -> None:
+    model = make(MOTRDT, toy_dataset)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(6, log_interval=3)
+    assert model.num_timesteps == 6 and model._n_updates == 6
+    with open(tmp_path / "progress.csv") as handle:
+        keys = set(next(csv.reader(handle)))
+    assert {"train/loss", "train/action_nll", "train/state_nll", "train/return_nll", "train/region_bce",
+            "train/learning_rate", "time/updates_per_s"} <= keys  # fmt: skip
+    model.learn(4, reset_num_timesteps=False)
+    assert model.num_timesteps == 10
+
+
+def test_warmup_raises_the_learning_rate_linearly(toy_dataset) -> None:
+    model = make(MODT, toy_dataset, learning_rate=1e-3, warmup_steps=10)
+    rates = [model.train(1)["learning_rate"] for _ in range(12)]
+    np.testing.assert_allclose(rates[:10], np.arange(1, 11) * 1e-4)
+    assert rates[-1] == pytest.approx(1e-3)
+
+
+def test_sb3_callbacks_work_without_an_env(toy_dataset, tmp_path) -> None:
+    model = make(MODT, toy_dataset)
+    checkpoints = CheckpointCallback(save_freq=4, save_path=str(tmp_path), name_prefix="modt")
+    model.learn(8, callback=[checkpoints, ProgressBarCallback()])
+    saved = sorted(p.name for p in tmp_path.glob("modt_*.zip"))
+    assert saved == ["modt_4_steps.zip", "modt_8_steps.zip"]
+    assert MODT.load(tmp_path / saved[-1]).num_timesteps == 8
+
+
+def test_eval_callbacks_on_a_real_mujoco_env(toy_dataset, tmp_path) -> None:
+    eval_env = DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=20)])
+    model = MODT("TransformerPolicy", env=eval_env, dataset=toy_dataset, **TINY_KWARGS)
+    sb3_eval = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=3, log_path=str(tmp_path / "sb3"), verbose=0)
+    ours = OfflineEvalCallback(eval_env, n_eval_episodes=1, eval_freq=3, log_path=str(tmp_path))
+    model.learn(3, callback=[sb3_eval, ours])
+    assert len(sb3_eval.evaluations_results) == 1 and len(ours.evaluations_normalized) == 1
+    assert np.load(tmp_path / "evaluations.npz")["normalized_scores"].shape == (1,)
+
+
+@pytest.mark.parametrize("cls", [MODT, MOTRDT], ids=lambda c: c.__name__)
+def test_evaluate_policy_runs_on_a_real_mujoco_env(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset)
+    mean, _ = evaluate_policy(model, gym.make("Hopper-v5", max_episode_steps=30), n_eval_episodes=2)
+    assert np.isfinite(mean)
+
+
+@pytest.mark.parametrize("cls", [DT, BC], ids=lambda c: c.__name__)
+def test_vectorized_evaluation_reports_normalized_scores(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset)
+    result = evaluate(model, DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=15)] * 2), n_episodes=3)
+    assert len(result.returns) == 3 and result.normalized is not None
+    np.testing.assert_allclose(result.normalized, 100 * (result.returns + 20.272305) / (3234.3 + 20.272305))
+
+
+def test_bf16_training_follows_the_fp32_loss_curve(toy_dataset) -> None:
+    curves = {}
+    for precision in ("fp32", "bf16"):
+        model = make(MODT, toy_dataset, precision=precision, batch_size=32, learning_rate=3e-3, warmup_steps=1)
+        curves[precision] = [model.train(20)["loss"] for _ in range(6)]
+    assert curves["bf16"][-1] < curves["bf16"][0] - 0.1
+    np.testing.assert_allclose(curves["bf16"], curves["fp32"], atol=0.25 * abs(curves["fp32"][0]) + 0.3)
+
+
+def test_model_without_dataset_or_env_is_refused() -> None:
+    with pytest.raises(ValueError, match="dataset: give a dataset"):
+        MODT("TransformerPolicy", policy_kwargs=TINY)
