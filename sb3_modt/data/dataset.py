@@ -82,6 +82,17 @@ def _as_bool_array(name: str, value: Any, length: int) -> np.ndarray:
     return array
 
 
+def _mean_std(array: np.ndarray, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
+    """Column mean and standard deviation in float64, over row chunks: no temporary the size of
+    ``array`` (``array.std`` would make one, a 1M-transition file's peak memory hinges on it)."""
+    mean = array.mean(axis=0, dtype=np.float64)
+    squares = np.zeros_like(mean)
+    for start in range(0, len(array), chunk):
+        deviation = array[start : start + chunk] - mean
+        squares += np.einsum("ij,ij->j", deviation, deviation)
+    return mean, np.sqrt(squares / len(array))
+
+
 class TrajectoryDataset:
     """Episodes of ``(observation, action, reward)`` with the statistics the algorithms need.
 
@@ -200,8 +211,9 @@ class TrajectoryDataset:
         tail = np.append(cumulative, 0.0)[episode_ends]
         self.returns_to_go = (cumulative - np.repeat(tail, self.episode_lengths)).astype(np.float32)
         self.timesteps = np.arange(n, dtype=np.int64) - np.repeat(self.episode_starts, self.episode_lengths)
-        self.state_mean = observations.mean(axis=0).astype(np.float32)
-        self.state_std = (observations.std(axis=0) + 1e-6).astype(np.float32)
+        mean, std = _mean_std(observations)
+        self.state_mean = mean.astype(np.float32)
+        self.state_std = (std + 1e-6).astype(np.float32)
         self._scaled_actions: np.ndarray | None = None
         self._regions: dict[int, np.ndarray] = {}
 
