@@ -227,6 +227,22 @@ def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert load_package_dataset(tmp_path / "hopper-random-tiny.json").num_transitions == 200
 
 
+def test_minari_export_holds_the_same_episodes(
+    tiny: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("PIL")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    dataset_id = collect_module.export_minari(tiny["expert"], "sb3-modt/hopper/expert-test-v0")
+    exported = minari.load_dataset(dataset_id)
+    ours = load_package_dataset(tiny["expert"])
+    assert exported.total_episodes == ours.num_episodes and exported.total_steps == ours.num_transitions
+    first = next(exported.iterate_episodes())
+    np.testing.assert_allclose(first.observations[:-1], ours.episode(0).observations)
+    np.testing.assert_allclose(first.observations[-1], ours.episode(0).next_observations[-1])
+    assert bool(first.terminations[-1]) == bool(ours.terminated[0])
+
+
 # ---------------------------------------------------------------------------------------------- storage
 def _arrays(n: int = 30) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)

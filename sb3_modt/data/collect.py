@@ -923,6 +923,53 @@ def load_arrays_of(parts: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[d
     return arrays, [card for _, card in loaded]
 
 
+# ---------------------------------------------------------------------------------------------- Minari
+def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str) -> str:
+    """Write a package-format dataset as a Minari dataset (``minari.create_dataset_from_buffers``,
+    no jax needed) under ``$MINARI_DATASETS_PATH`` so that Minari tools can read it; returns its id.
+
+    :param path_or_card: the dataset's card, data file or stem
+    :param dataset_id: a Minari id such as ``"sb3-modt/hopper/medium-mini-v0"``
+    """
+    try:
+        import minari
+        from minari.data_collector import EpisodeBuffer
+    except ImportError as error:
+        raise ImportError("Minari export needs the optional packages: pip install 'sb3-modt[minari]'") from error
+    arrays, card = load_arrays(path_or_card)
+    ends = episode_ends_of(arrays)
+    starts = np.concatenate([[0], ends[:-1]])
+    buffers = []
+    for index, (start, end) in enumerate(zip(starts, ends)):
+        observations = np.concatenate([arrays["observations"][start:end], arrays["next_observations"][end - 1 : end]])
+        terminations = arrays["terminals"][start:end].copy()
+        truncations = arrays["timeouts"][start:end].copy()
+        truncations[-1] = not terminations[-1]  # a cut-off episode is a truncation for Minari
+        buffers.append(
+            EpisodeBuffer(
+                id=index,
+                observations=observations,
+                actions=arrays["actions"][start:end],
+                rewards=arrays["rewards"][start:end],
+                terminations=terminations,
+                truncations=truncations,
+            )
+        )
+    env_id = card["env_id"]
+    minari.create_dataset_from_buffers(
+        dataset_id,
+        buffers,
+        env=env_id,
+        eval_env=env_id,
+        algorithm_name=str(card.get("behaviour_algo", "random")),
+        author="sb3-modt collect",
+        ref_min_score=card.get("ref_min_score"),
+        ref_max_score=card.get("ref_max_score"),
+        description=f"{card['name']}: {card.get('command', '')}",
+    )
+    return dataset_id
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="Hopper-v5", help="Gymnasium env id with a Box action space")
@@ -952,6 +999,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--work-dir", default="collect_work", help="resumable training runs live here")
     parser.add_argument("--overwrite", action="store_true", help="remake datasets that already exist")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument(
+        "--minari", action="store_true", help="also write each level as a Minari dataset (sb3-modt/<prefix>/<level>-v0)"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -987,6 +1037,9 @@ def main(args: argparse.Namespace) -> int:
             + (f", D4RL-normalized {normalized:.1f}" if normalized is not None else "")
             + f" -> {path}"
         )
+        if args.minari:
+            prefix = args.prefix or default_prefix(args.env)
+            print(f"minari: {export_minari(path, f'sb3-modt/{prefix}/{level}{args.suffix}-v0')}")
     return 0
 
 
