@@ -99,6 +99,10 @@ def test_every_source_is_listed_with_its_size_and_loads_by_its_listed_name(place
     card = places["embedded"] / "toy-mini.json"
     assert found["toy-mini"].size_bytes == card.stat().st_size + card.with_suffix(".npz").stat().st_size
     assert found["toy-mini"].transitions == 6
+    storage.save_concatenation_card(places["embedded"] / "both", [card, card], {"name": "both"})
+    both = {info.name: info for info in list_datasets(("embedded",))}["both"]
+    assert both.size_bytes == (places["embedded"] / "both.json").stat().st_size + 2 * found["toy-mini"].size_bytes
+    assert load_dataset("both").num_transitions == 12
     assert found["loose"].size_bytes == (places["cache"] / "loose.hdf5").stat().st_size
     assert found["minari:test/toy/small-v0"].transitions == 3
     assert all(info.size_bytes > 0 for info in found.values())

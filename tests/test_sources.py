@@ -336,6 +336,14 @@ def test_package_format_round_trips(tmp_path):
     assert load_dataset(card, name="renamed").name == "renamed"
 
 
+def test_corrupt_package_data_names_the_file(tmp_path):
+    storage = pytest.importorskip("sb3_modt.data.storage")
+    card = storage.save_dataset(tmp_path / "toy", known_arrays(), {"name": "toy"})
+    card.with_suffix(".npz").write_bytes(b"PK not a zip")
+    with pytest.raises(DatasetError, match=r"toy\.npz: corrupt or unreadable"):
+        load_dataset(card)
+
+
 def test_npz_without_card_is_read_as_flat_arrays(tmp_path):
     arrays = known_arrays()
     np.savez(tmp_path / "flat.npz", **arrays)

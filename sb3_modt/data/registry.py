@@ -144,9 +144,7 @@ def _package_datasets(folder: Path, source: str, recursive: bool) -> list[Datase
             card = _card(path)
             if card is None:
                 continue
-            data = path.parent / str(card.get("data_file", path.with_suffix(".npz").name))
-            size = path.stat().st_size + (data.stat().st_size if data.is_file() else 0)
-            transitions = card.get("n_transitions")
+            size, transitions = _card_size(path, card), card.get("n_transitions")
         elif stem in cards:
             continue  # the data file of a card listed above
         else:
@@ -154,6 +152,19 @@ def _package_datasets(folder: Path, source: str, recursive: bool) -> list[Datase
         name = stem.relative_to(folder).as_posix()
         found.append(DatasetInfo(name, source, path, size, int(transitions) if transitions is not None else None))
     return found
+
+
+def _card_size(path: Path, card: dict) -> int:
+    """Bytes of a card and its data; a concatenation card counts its parts' data."""
+    size = path.stat().st_size
+    for part in card.get("concatenation_of", []):
+        part_path = path.parent / str(part)
+        part_card = _card(part_path) if part_path.is_file() else None
+        size += _card_size(part_path, part_card) if part_card is not None else 0
+    data = path.parent / str(card.get("data_file", path.with_suffix(".npz").name))
+    if "concatenation_of" not in card and data.is_file():
+        size += data.stat().st_size
+    return size
 
 
 def _card(path: Path) -> dict | None:
