@@ -370,7 +370,8 @@ def test_list_of_episode_dicts_round_trips():
 def test_dataset_passes_through_with_overrides():
     dataset = load_dataset(known_arrays())
     same = load_dataset(dataset, env_id="Hopper-v5", ref_min_score=0.0, ref_max_score=10.0)
-    assert same is dataset and dataset.env_id == "Hopper-v5" and dataset.ref_max_score == 10.0
+    assert (same.env_id, same.ref_max_score) == ("Hopper-v5", 10.0)
+    assert same.observations is dataset.observations and dataset.env_id is None  # the original is untouched
     box = spaces.Box(-2.0, 2.0, (ACT_DIM,), np.float32)
     assert load_dataset(dataset, action_space=box).action_space == box
 

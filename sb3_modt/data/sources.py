@@ -20,6 +20,7 @@ about a bad file names the file, the key and the problem.
 
 from __future__ import annotations
 
+import copy
 import importlib
 import os
 import re
@@ -380,8 +381,8 @@ def _hdf5_scalars(handle: Any, group: str) -> dict[str, Any]:
 
     try:
         handle[group].visititems(visit)
-    except (OSError, RuntimeError, TypeError, ValueError):
-        return found
+    except (OSError, KeyError, RuntimeError, TypeError, ValueError):
+        pass  # metadata is provenance only: a damaged metadata group does not stop the load
     return found
 
 
@@ -767,7 +768,7 @@ def _env_id(env: Any) -> str | None:
 
 # ---------------------------------------------------------------------------------------------- helpers
 def _with_options(dataset: TrajectoryDataset, options: Mapping[str, Any]) -> TrajectoryDataset:
-    """The dataset with ``options`` applied: attributes in place of a copy, spaces by a rebuild."""
+    """The dataset with ``options`` applied: a shallow copy for attributes, a rebuild for new spaces."""
     if not options:
         return dataset
     if options.get("action_space") is not None or options.get("observation_space") is not None:
@@ -790,6 +791,7 @@ def _with_options(dataset: TrajectoryDataset, options: Mapping[str, Any]) -> Tra
             next_observations=dataset.next_observations,
             **kwargs,
         )
+    dataset = copy.copy(dataset)  # shares the arrays; the caller's object keeps its attributes
     for key, value in options.items():
         if value is not None:
             setattr(dataset, key, dict(value) if key == "metadata" else value)
