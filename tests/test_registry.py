@@ -105,6 +105,7 @@ def test_every_source_is_listed_with_its_size_and_loads_by_its_listed_name(place
     assert load_dataset("both").num_transitions == 12
     assert found["loose"].size_bytes == (places["cache"] / "loose.hdf5").stat().st_size
     assert found["minari:test/toy/small-v0"].transitions == 3
+    assert found["d4rl:hopper-medium-replay-v2"].transitions == 6
     assert all(info.size_bytes > 0 for info in found.values())
     for name in found:
         assert load_dataset(name).num_transitions == (3 if name.startswith("minari:") else 6), name

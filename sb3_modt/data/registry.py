@@ -11,7 +11,7 @@ d4rl          ``$D4RL_DATASET_DIR``, then ``~/.d4rl/datasets``        ``d4rl:hop
 minari        ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``     ``minari:mujoco/hopper/medium-v0``
 ============  =====================================================  ==============================
 
-Listing only reads directory entries and the small JSON cards; no dataset is opened.
+Listing reads directory entries, the small JSON cards and HDF5 headers only; nothing is written.
 """
 
 from __future__ import annotations
@@ -187,8 +187,19 @@ def _d4rl_datasets() -> list[DatasetInfo]:
             # The first folder wins, as in resolution.
             if name not in seen and find_d4rl_file(name) == path:
                 seen.add(name)
-                found.append(DatasetInfo(f"d4rl:{name}", "d4rl", path, path.stat().st_size))
+                found.append(DatasetInfo(f"d4rl:{name}", "d4rl", path, path.stat().st_size, _hdf5_rows(path)))
     return found
+
+
+def _hdf5_rows(path: Path) -> int | None:
+    """Rows of a D4RL file's ``rewards``, from its header (read-only); None when it cannot be read."""
+    try:
+        import h5py
+
+        with h5py.File(path, "r") as handle:
+            return int(handle["rewards"].shape[0])
+    except (ImportError, OSError, KeyError, RuntimeError, IndexError, TypeError):
+        return None
 
 
 def _minari_datasets() -> list[DatasetInfo]:
