@@ -118,8 +118,6 @@ class BC(OfflineAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         self.top_fraction = top_fraction
-        if dataset is not None and top_fraction is not None:
-            dataset = dataset.top_fraction(top_fraction)
         super().__init__(
             policy, env=env, dataset=dataset, learning_rate=learning_rate, batch_size=batch_size,
             warmup_steps=warmup_steps, weight_decay=weight_decay, max_grad_norm=max_grad_norm, precision=precision,
@@ -128,6 +126,9 @@ class BC(OfflineAlgorithm):
         )  # fmt: skip
         if _init_setup_model:
             self._setup_model()
+
+    def _select_training_data(self, dataset: TrajectoryDataset) -> TrajectoryDataset:
+        return dataset if self.top_fraction is None else dataset.top_fraction(self.top_fraction)
 
     def _make_policy(self) -> BCPolicy:
         kwargs = dict(self.policy_kwargs)

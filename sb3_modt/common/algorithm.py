@@ -19,9 +19,11 @@ import io
 import json
 import os
 import pathlib
+import pickle
 import tempfile
 import time
 import zipfile
+import zlib
 from collections import defaultdict
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
@@ -41,6 +43,8 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 FORMAT_VERSION = 1
 PRECISIONS = ("fp32", "bf16")
+# The JSON part of a model file is settings and spaces: kilobytes. A larger one is refused unread.
+MAX_DATA_BYTES = 64 * 2**20
 
 
 # ---------------------------------------------------------------------- schedules and spaces as JSON
@@ -173,6 +177,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _adopt_dataset(self, dataset: TrajectoryDataset) -> None:
         if not isinstance(dataset, TrajectoryDataset):
             raise ValueError(f"dataset: expected a TrajectoryDataset, got {type(dataset).__name__}")
+        dataset = self._select_training_data(dataset)
         if self.env is not None:
             for what, env_space, data_space in (
                 ("observation", self.env.observation_space, dataset.observation_space),
@@ -221,6 +226,14 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _make_policy(self) -> Any:
         raise NotImplementedError
 
+    def _select_training_data(self, dataset: TrajectoryDataset) -> TrajectoryDataset:
+        """The part of ``dataset`` this algorithm trains on: all of it (%BC keeps its top fraction).
+
+        Applied wherever a dataset is attached (constructor, ``load(dataset=...)``, ``set_dataset``), so a
+        loaded model trains on the same data as the one that was saved.
+        """
+        return dataset
+
     def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
         return WindowSampler(dataset, context_len=1, seed=self.seed)
 
@@ -231,7 +244,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def set_dataset(self, dataset: TrajectoryDataset) -> None:
         """Attach (or replace) the training data, e.g. after ``load`` to continue training."""
         self._adopt_dataset(dataset)
-        self.sampler = self._make_sampler(dataset)
+        self.sampler = self._make_sampler(self.dataset)
 
     # ------------------------------------------------------------------ training
     def _current_learning_rate(self) -> float:
@@ -513,19 +526,25 @@ class OfflineAlgorithm(BaseAlgorithm):
                 files = {info.filename: info for info in archive.infolist()}
                 if "data" not in files or "policy.pth" not in files:
                     raise ValueError(f"{name}: not a model file (missing 'data' or 'policy.pth'), found {sorted(files)}")
+                if files["data"].file_size > MAX_DATA_BYTES:
+                    raise ValueError(
+                        f"{name}: 'data' declares {files['data'].file_size} bytes, more than a model file's settings "
+                        f"can need ({MAX_DATA_BYTES}); refused unread"
+                    )
                 data = json.loads(archive.read("data"))
                 payloads = {key: archive.read(key) for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth") if key in files}
-        except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise ValueError(f"{name}: truncated or corrupt model file ({error})") from error
+        except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError, zlib.error) as error:
+            raise ValueError(f"{name}: truncated or corrupt model file ({type(error).__name__}: {error})") from error
         if not isinstance(data, dict):
             raise ValueError(f"{name}: 'data' is not a JSON object")
+        # Checked before anything else in the file is trusted, whatever format it claims.
+        if _contains_pickle(data) and not allow_pickle:
+            raise ValueError(
+                f"{name}: the file holds pickled Python objects, and loading them can run arbitrary code; "
+                "sb3-modt refuses such files. Pass allow_pickle=True only for a file you trust."
+            )
         if data.get("format") != "sb3-modt":
             if _contains_pickle(data):
-                if not allow_pickle:
-                    raise ValueError(
-                        f"{name}: the file holds pickled Python objects, and loading them can run arbitrary code; "
-                        "sb3-modt refuses such files. Pass allow_pickle=True only for a file you trust."
-                    )
                 return super().load(path, env=env, device=device, **kwargs)  # type: ignore[misc]
             raise ValueError(f"{name}: not an sb3-modt model file")
         if data.get("format_version") != FORMAT_VERSION:
@@ -547,18 +566,20 @@ class OfflineAlgorithm(BaseAlgorithm):
             )
             model.observation_space = space_from_json(data["observation_space"])
             model.action_space = space_from_json(data["action_space"])
-        except (KeyError, TypeError) as error:
-            raise ValueError(f"{name}: incompatible model file ({error!r})") from error
-        if env is None:
-            model.n_envs = 1
-        else:
-            model._check_env_spaces(env, name)
-        model.dataset_info = data.get("dataset_info", {})
-        if dataset is not None:
-            model._adopt_dataset(dataset)
-        model._setup_model()
-        model.num_timesteps = int(data.get("num_timesteps", 0))
-        model._n_updates = int(data.get("n_updates", 0))
+            if env is None:
+                model.n_envs = 1
+            else:
+                model._check_env_spaces(env, name)
+            model.dataset_info = dict(data.get("dataset_info") or {})
+            if dataset is not None:
+                model._adopt_dataset(dataset)
+            model._check_declared_size(len(payloads["policy.pth"]), name)
+            model._setup_model()
+            model.num_timesteps = int(data.get("num_timesteps", 0))
+            model._n_updates = int(data.get("n_updates", 0))
+        except (KeyError, TypeError, ValueError, AttributeError, AssertionError) as error:
+            message = str(error) if name in str(error) else f"{name}: incompatible model file ({error!r})"
+            raise ValueError(message) from error
 
         def tensors(key: str) -> Any:
             return th.load(io.BytesIO(payloads[key]), map_location=model.device, weights_only=True)
@@ -569,11 +590,31 @@ class OfflineAlgorithm(BaseAlgorithm):
                 model.policy.optimizer.load_state_dict(tensors("policy.optimizer.pth"))
             if "pytorch_variables.pth" in payloads:
                 model._torch_rng_state = tensors("pytorch_variables.pth")["torch_rng_state"].cpu()
-        except (RuntimeError, KeyError, ValueError) as error:
+        except pickle.UnpicklingError as error:
+            raise ValueError(
+                f"{name}: a .pth entry holds objects other than tensors, and unpickling them can run arbitrary code; "
+                f"refused ({str(error).splitlines()[-1][:200]})"
+            ) from error
+        except (RuntimeError, KeyError, ValueError, TypeError, EOFError) as error:
             raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
         if model.sampler is not None and data.get("sampler_rng") is not None:
             model.sampler.rng.bit_generator.state = data["sampler_rng"]
         return model
+
+    def _check_declared_size(self, stored_bytes: int, name: str) -> None:
+        """Refuse settings that declare a policy larger than the file's weights, before allocating it.
+
+        The policy is first built on the ``meta`` device (shapes only, no memory), so a file whose settings
+        ask for a huge network fails here instead of exhausting memory.
+        """
+        self.lr_schedule = make_lr_schedule(self.learning_rate)
+        with th.device("meta"):
+            declared = sum(t.numel() * t.element_size() for t in self._make_policy().state_dict().values())
+        if declared > stored_bytes:
+            raise ValueError(
+                f"{name}: the settings declare a policy of {declared} bytes of weights, but policy.pth holds only "
+                f"{stored_bytes} bytes; the file is corrupt or its settings were altered"
+            )
 
     def _check_env_spaces(self, env: GymEnv, name: str) -> None:
         assert self.env is not None
