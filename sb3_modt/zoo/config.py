@@ -1,0 +1,414 @@
+"""rl-zoo-style hyperparameter files for offline training: finding, reading, merging and checking them.
+
+A file ``zoo_configs/<algo>.yml`` holds a ``default`` entry and one entry per dataset name, as RL
+Baselines3 Zoo's ``hyperparams/<algo>.yml`` hold one per env id. Each entry maps onto the algorithm's
+constructor keywords, plus three keys the runner reads itself:
+
+- ``n_timesteps``: gradient updates (``!!float 1e5`` style: YAML 1.1 reads ``1e5`` without a dot as text);
+- ``policy``: the policy alias (``TransformerPolicy``, ``MlpPolicy`` for BC);
+- ``env``: the Gymnasium id of the evaluation env; every dataset entry must name one.
+
+``policy_kwargs`` may be a string, evaluated as rl-zoo evaluates it, with ``nn`` (``torch.nn``) in
+scope; ``learning_rate: lin_<x>`` decays linearly from ``x`` to 0 (the algorithms take that string).
+Unlike rl-zoo, which uses either the dataset's entry or ``default``, a dataset entry is merged over
+``default`` key by key, so that it states only what differs (a key's value is replaced, never merged:
+an entry's ``policy_kwargs`` replaces the default's whole string).
+
+Every entry of a file is checked when the file is read: an unknown key, a value of the wrong type or a
+dataset entry without ``env`` raises :class:`ConfigError`, whose message names the file, the entry
+and the key.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import inspect
+import json
+import os
+import re
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from torch import nn
+
+from sb3_modt.bc import BC
+from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.modt import DT, MODT, ODTO
+from sb3_modt.motrdt import MOTRDT
+
+# ``--algo`` name -> algorithm. ``bc10`` is the paper's 10%BC: BC with ``top_fraction: 0.1`` in its
+# own file, so that its runs land in ``logs/bc10/`` beside ``logs/bc/``.
+ALGOS: dict[str, type[OfflineAlgorithm]] = {
+    "modt": MODT,
+    "motrdt": MOTRDT,
+    "dt": DT,
+    "odto": ODTO,
+    "bc": BC,
+    "bc10": BC,
+}
+
+CONFIG_DIR_ENV = "SB3_MODT_ZOO_CONFIGS"
+DEFAULT_ENTRY = "default"
+# Keys the runner reads; everything else in an entry goes to the constructor.
+RUNNER_KEYS = ("n_timesteps", "policy", "env")
+# Constructor arguments the runner sets from its flags (or that a file cannot hold).
+RUNNER_SET = ("self", "policy", "env", "dataset", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model")
+# Policy arguments the algorithm passes itself (from its own keywords or from the dataset).
+ALGORITHM_SET_POLICY_KWARGS = (
+    "observation_space", "action_space", "lr_schedule", "context_len", "n_bins", "action_head", "head",
+    "state_from", "reward_scale", "state_mean", "state_std",
+)  # fmt: skip
+_LIN_SCHEDULE = re.compile(r"^lin_(?P<value>.+)$")
+_NUMBER_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+class ConfigError(ValueError):
+    """A hyperparameter file, entry or key that cannot be used; the message says which and why."""
+
+    def __init__(self, file: str | os.PathLike[str], entry: str | None, key: str | None, problem: str) -> None:
+        self.file, self.entry, self.key, self.problem = str(file), entry, key, problem
+        where = [str(file)]
+        if entry is not None:
+            where.append(f"entry {entry!r}")
+        if key is not None:
+            where.append(f"key {key!r}")
+        super().__init__(f"{': '.join(where)}: {problem}")
+
+
+# ---------------------------------------------------------------------------------------------- files
+def config_dirs() -> list[Path]:
+    """Where ``<algo>.yml`` is looked for: ``$SB3_MODT_ZOO_CONFIGS``, the source tree's ``zoo_configs/``,
+    then ``<prefix>/share/sb3-modt/zoo_configs`` (an installed copy)."""
+    dirs = [Path(os.environ[CONFIG_DIR_ENV]).expanduser()] if os.environ.get(CONFIG_DIR_ENV) else []
+    dirs.append(Path(__file__).resolve().parents[2] / "zoo_configs")
+    dirs.append(Path(sys.prefix) / "share" / "sb3-modt" / "zoo_configs")
+    return dirs
+
+
+def config_path(algo: str) -> Path:
+    """The shipped hyperparameter file of ``algo``."""
+    check_algo(algo)
+    for folder in config_dirs():
+        if (folder / f"{algo}.yml").is_file():
+            return folder / f"{algo}.yml"
+    searched = ", ".join(str(folder) for folder in config_dirs())
+    raise ConfigError(f"{algo}.yml", None, None, f"no such file (searched {searched}); pass -conf FILE")
+
+
+def check_algo(algo: str) -> type[OfflineAlgorithm]:
+    if algo not in ALGOS:
+        raise ConfigError(f"{algo}.yml", None, None, f"unknown algorithm {algo!r}; known: {sorted(ALGOS)}")
+    return ALGOS[algo]
+
+
+def read_entries(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """The raw entries of a YAML file: a mapping of entry names to mappings."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as error:
+        raise ConfigError(path, None, None, f"cannot read the file ({error.strerror or error})") from error
+    except yaml.YAMLError as error:
+        raise ConfigError(path, None, None, f"not valid YAML ({error})") from error
+    if not isinstance(data, dict) or not data:
+        raise ConfigError(path, None, None, "expected a mapping of entries (`default:` and one per dataset)")
+    for entry, values in data.items():
+        if not isinstance(entry, str):
+            raise ConfigError(path, str(entry), None, "entry names must be strings (dataset names)")
+        if not isinstance(values, dict):
+            raise ConfigError(path, entry, None, f"expected a mapping of keys to values, got {type(values).__name__}")
+        for key in values:
+            if not isinstance(key, str):
+                raise ConfigError(path, entry, str(key), "keys must be strings")
+    return data
+
+
+# ---------------------------------------------------------------------------------------------- schema
+@dataclass(frozen=True)
+class _Param:
+    name: str
+    annotation: str
+    owner: str
+
+
+def constructor_params(cls: type) -> dict[str, _Param]:
+    """The keyword arguments of ``cls`` (through ``**kwargs`` to its parents), with their annotations."""
+    params: dict[str, _Param] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass) or klass is object:
+            continue
+        signature = inspect.signature(vars(klass)["__init__"])
+        for name, parameter in signature.parameters.items():
+            if parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL) or name in params:
+                continue
+            annotation = parameter.annotation if isinstance(parameter.annotation, str) else ""
+            params[name] = _Param(name, annotation, klass.__name__)
+        if not any(p.kind == p.VAR_KEYWORD for p in signature.parameters.values()):
+            break
+    return params
+
+
+def configurable_keys(cls: type) -> dict[str, _Param]:
+    """What a file entry may set for ``cls``: its constructor keywords, less the runner's, plus the runner keys."""
+    keys = {name: param for name, param in constructor_params(cls).items() if name not in RUNNER_SET}
+    keys["n_timesteps"] = _Param("n_timesteps", "int", "runner")
+    keys["policy"] = _Param("policy", "str", "runner")
+    keys["env"] = _Param("env", "str", "runner")
+    return keys
+
+
+def _split_union(annotation: str) -> list[str]:
+    parts, depth, current = [], 0, ""
+    for char in annotation:
+        depth += char == "["
+        depth -= char == "]"
+        if char == "|" and depth == 0:
+            parts.append(current.strip())
+            current = ""
+        else:
+            current += char
+    parts.append(current.strip())
+    return [part for part in parts if part]
+
+
+def _coerce(annotation: str, value: Any) -> tuple[bool, Any]:
+    """``(True, value)`` when ``value`` fits the annotation (integral floats become ints), else ``(False, None)``."""
+    for arm in _split_union(annotation) or ["Any"]:
+        base, _, inner = arm.partition("[")
+        inner = inner[:-1] if inner.endswith("]") else inner
+        if base == "None" and value is None:
+            return True, None
+        if base == "bool" and isinstance(value, bool):
+            return True, value
+        if base == "int" and isinstance(value, int) and not isinstance(value, bool):
+            return True, value
+        if base == "int" and isinstance(value, float) and value.is_integer():
+            return True, int(value)
+        if base == "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            return True, float(value)
+        if base == "str" and isinstance(value, str):
+            return True, value
+        if base in ("Sequence", "list", "tuple") and isinstance(value, (list, tuple)):
+            items = [_coerce(inner or "Any", item) for item in value]
+            if all(ok for ok, _ in items):
+                return True, [item for _, item in items]
+        if base in ("dict", "Mapping") and isinstance(value, dict):
+            return True, value
+        if base in ("Any", ""):
+            return True, value
+    return False, None
+
+
+def _describe(annotation: str) -> str:
+    names = {"Sequence": "a list", "list": "a list", "tuple": "a list", "dict": "a mapping", "None": "null"}
+    arms = []
+    for arm in _split_union(annotation):
+        base, _, inner = arm.partition("[")
+        arms.append(f"{names[base]} of {inner[:-1]}" if base in ("Sequence", "list", "tuple") and inner else names.get(base, base))
+    return " or ".join(arms)
+
+
+def _type_problem(annotation: str, value: Any) -> str:
+    problem = f"expected {_describe(annotation)}, got {type(value).__name__} {value!r}"
+    if isinstance(value, str) and _NUMBER_TEXT.match(value):
+        problem += f" (YAML reads {value} as text: write !!float {value}, or add a dot, e.g. 1.0e-4)"
+    return problem
+
+
+# ---------------------------------------------------------------------------------------------- values
+def eval_kwargs_string(text: str) -> Any:
+    """Evaluate a ``policy_kwargs`` string as rl-zoo does, with ``nn`` (``torch.nn``) in scope.
+
+    Like rl-zoo this runs the file's text as Python: hyperparameter files are code, trust them as such.
+    """
+    return eval(text, {"nn": nn, "__builtins__": {"dict": dict, "list": list, "tuple": tuple, "True": True, "False": False, "None": None}})
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """One ``-params key:value`` item, rl-zoo style: the value is read as a Python literal or a
+    ``dict(...)`` expression (``nn`` in scope); anything else is kept as text (``lin_1e-4``, ``gaussian``)."""
+    key, sep, raw = text.partition(":")
+    if not sep or not key:
+        raise ConfigError("-params", None, text, "expected key:value")
+    try:
+        return key, ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        pass
+    try:
+        return key, eval_kwargs_string(raw)
+    except Exception:  # not an expression: a plain word such as lin_1e-4
+        return key, raw
+
+
+def _check_lin_schedule(value: str) -> str | None:
+    match = _LIN_SCHEDULE.match(value)
+    if match is None:
+        return f"expected a number or 'lin_<initial value>', got {value!r}" + (
+            f" (YAML reads {value} as text: write !!float {value})" if _NUMBER_TEXT.match(value) else ""
+        )
+    try:
+        float(match.group("value"))
+    except ValueError:
+        return f"'lin_<initial value>' needs a number after 'lin_', got {value!r}"
+    return None
+
+
+def _check_policy_kwargs(cls: type[OfflineAlgorithm], policy: Any, value: Any) -> tuple[dict[str, Any] | None, str | None, str | None]:
+    """The evaluated policy kwargs, or ``(None, sub_key, problem)``."""
+    if isinstance(value, str):
+        try:
+            value = eval_kwargs_string(value)
+        except Exception as error:
+            return None, None, f"cannot evaluate {value!r} ({type(error).__name__}: {error})"
+    if value is None:
+        return {}, None, None
+    if not isinstance(value, dict):
+        return None, None, f"expected a mapping or a 'dict(...)' string, got {type(value).__name__} {value!r}"
+    policy_class = cls.policy_aliases.get(policy) if isinstance(policy, str) else None
+    accepted = constructor_params(policy_class) if policy_class is not None else {}
+    for key, item in value.items():
+        if key in ALGORITHM_SET_POLICY_KWARGS:
+            return None, key, f"is set by the algorithm{' (a top-level key)' if key in constructor_params(cls) else ''}, not in policy_kwargs"
+        if accepted and key not in accepted:
+            close = difflib.get_close_matches(key, accepted, n=1)
+            known = sorted(k for k in accepted if k not in ALGORITHM_SET_POLICY_KWARGS and k != "self")
+            return None, key, f"unknown policy keyword{f' (did you mean {close[0]!r}?)' if close else ''}; {policy} takes {known}"
+        if accepted and accepted[key].annotation:
+            ok, _ = _coerce(accepted[key].annotation, item)
+            if not ok:
+                return None, key, _type_problem(accepted[key].annotation, item)
+        try:
+            json.dumps(item)
+        except TypeError:
+            return None, key, f"{item!r} cannot be written to an sb3-modt model file (JSON only); use a plain value"
+    return value, None, None
+
+
+@dataclass(frozen=True)
+class Hyperparams:
+    """The merged, checked hyperparameters of one run.
+
+    :param algo: the ``--algo`` name
+    :param dataset: the dataset name the entry was looked up for
+    :param file: the YAML file
+    :param entry: the entry used (the dataset's, or ``default``)
+    :param raw: the merged entry as written (strings unevaluated): what ``config.yml`` stores
+    :param n_timesteps: gradient updates
+    :param policy: the policy alias
+    :param env: the evaluation env id (None only when the dataset has no entry and ``default`` names none)
+    :param kwargs: the constructor keywords, ``policy_kwargs`` evaluated
+    """
+
+    algo: str
+    dataset: str
+    file: Path
+    entry: str
+    raw: dict[str, Any]
+    n_timesteps: int
+    policy: str
+    env: str | None
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def algorithm_class(self) -> type[OfflineAlgorithm]:
+        return ALGOS[self.algo]
+
+
+def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Mapping[str, Any]) -> Hyperparams:
+    """Check one merged entry and split it into runner keys and constructor keywords."""
+    cls = check_algo(algo)
+    keys = configurable_keys(cls)
+    checked: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in keys:
+            close = difflib.get_close_matches(key, keys, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            set_by_runner = f"; {key} is set by the runner's flags" if key in RUNNER_SET else ""
+            raise ConfigError(file, entry, key, f"unknown key for {cls.__name__}{hint}{set_by_runner}; known: {sorted(keys)}")
+        if key == "policy_kwargs":
+            kwargs, sub_key, problem = _check_policy_kwargs(cls, values.get("policy"), value)
+            if problem is not None:
+                raise ConfigError(file, entry, f"policy_kwargs.{sub_key}" if sub_key else key, problem)
+            checked[key] = kwargs
+            continue
+        ok, coerced = _coerce(keys[key].annotation, value)
+        if not ok:
+            raise ConfigError(file, entry, key, _type_problem(keys[key].annotation, value))
+        if key == "learning_rate" and isinstance(coerced, str):
+            problem = _check_lin_schedule(coerced)
+            if problem is not None:
+                raise ConfigError(file, entry, key, problem)
+        checked[key] = coerced
+    for key in ("n_timesteps", "policy"):
+        if key not in checked:
+            raise ConfigError(file, entry, key, f"missing (set it in {DEFAULT_ENTRY!r} or in the entry)")
+    if checked["n_timesteps"] < 1:
+        raise ConfigError(file, entry, "n_timesteps", f"must be >= 1 gradient update, got {checked['n_timesteps']}")
+    if checked["policy"] not in cls.policy_aliases:
+        raise ConfigError(file, entry, "policy", f"{cls.__name__} has no policy {checked['policy']!r}; known: {sorted(cls.policy_aliases)}")
+    if entry != DEFAULT_ENTRY and not checked.get("env"):
+        raise ConfigError(file, entry, "env", "a dataset entry must name its evaluation env (a Gymnasium id, e.g. Hopper-v5)")
+    kwargs = {key: value for key, value in checked.items() if key not in RUNNER_KEYS}
+    return Hyperparams(
+        algo=algo,
+        dataset=entry,
+        file=Path(file),
+        entry=entry,
+        raw=dict(values),
+        n_timesteps=int(checked["n_timesteps"]),
+        policy=checked["policy"],
+        env=checked.get("env"),
+        kwargs=kwargs,
+    )
+
+
+def load_file(algo: str, path: str | os.PathLike[str] | None = None) -> dict[str, Hyperparams]:
+    """Read and check every entry of a hyperparameter file (``default`` merged under each dataset entry)."""
+    path = Path(path) if path is not None else config_path(algo)
+    entries = read_entries(path)
+    default = entries.get(DEFAULT_ENTRY, {})
+    return {name: check_entry(algo, path, name, values if name == DEFAULT_ENTRY else {**default, **values}) for name, values in entries.items()}
+
+
+def entry_name(entries: Mapping[str, Any], dataset: str) -> str | None:
+    """The entry of ``dataset``: its exact name, or ``d4rl:<name>`` for a bare D4RL name (as the registry resolves it)."""
+    for candidate in (dataset, f"d4rl:{dataset}", dataset.removeprefix("embedded:").removeprefix("cache:")):
+        if candidate in entries and candidate != DEFAULT_ENTRY:
+            return candidate
+    return None
+
+
+def load_hyperparams(
+    algo: str,
+    dataset: str,
+    conf_file: str | os.PathLike[str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Hyperparams:
+    """The checked hyperparameters of ``algo`` on ``dataset``: ``default``, the dataset's entry, then ``-params``.
+
+    :param algo: ``modt``, ``motrdt``, ``dt``, ``odto``, ``bc`` or ``bc10``
+    :param dataset: the dataset name (its entry; ``default`` alone when it has none)
+    :param conf_file: another YAML file instead of the shipped ``zoo_configs/<algo>.yml``
+    :param overrides: ``-params`` values, applied last
+    """
+    path = Path(conf_file) if conf_file is not None else config_path(algo)
+    load_file(algo, path)  # every entry is checked, not only the one used
+    entries = read_entries(path)
+    name = entry_name(entries, dataset)
+    merged = {**entries.get(DEFAULT_ENTRY, {}), **(entries[name] if name else {})}
+    if overrides:
+        for key, value in overrides.items():
+            try:
+                check_entry(algo, "-params", DEFAULT_ENTRY, {**merged, key: value})
+            except ConfigError as error:
+                if error.key is not None and error.key.split(".")[0] == key:
+                    raise ConfigError("-params", None, error.key, error.problem) from error
+                raise
+        merged.update(overrides)
+    checked = check_entry(algo, path, name or DEFAULT_ENTRY, merged)
+    return Hyperparams(**{**vars(checked), "dataset": dataset, "raw": {key: merged[key] for key in sorted(merged)}})

@@ -1,0 +1,276 @@
+"""``sb3-modt train``: rl-zoo's ``train.py`` for offline training, from ``zoo_configs/<algo>.yml``.
+
+The flags keep RL Baselines3 Zoo's names and meanings, with one change of unit: a "timestep" is one
+gradient update (``-n``, ``--eval-freq``, ``--save-freq`` count updates). A run writes rl-zoo's layout::
+
+    logs/<algo>/<dataset>_<run id>/
+        <dataset>.zip              final model (with its optimizer state, so that -i continues exactly)
+        best_model.zip             best evaluation so far (OfflineEvalCallback)
+        rl_model_<N>_steps.zip     checkpoints every --save-freq updates (CheckpointCallback)
+        evaluations.npz            timesteps, results, ep_lengths and normalized_scores
+        <dataset>/config.yml       the merged hyperparameters, as written (rl-zoo's config.yml)
+        <dataset>/args.yml         the command-line arguments (rl-zoo's args.yml)
+        <dataset>/command.txt      the command line
+
+``<dataset>`` is the dataset name with ``:`` and ``/`` replaced by ``-`` (``d4rl-hopper-medium-v2``).
+Besides every ``--eval-freq`` updates, the model is also evaluated after its last update, so that
+``evaluations.npz`` always ends with the final model's score (the paper reports final scores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import os
+import re
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.data import load_dataset
+from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.data.sources import DatasetError
+from sb3_modt.evaluation import OfflineEvalCallback, make_vec_env
+from sb3_modt.zoo.config import ALGOS, ConfigError, Hyperparams, load_hyperparams, parse_override
+
+
+# ---------------------------------------------------------------------------------------------- run folders
+def run_name(dataset: str) -> str:
+    """The dataset's name in run folders: a file's stem, else the name with ``:`` and ``/`` made ``-``."""
+    if os.path.sep in dataset and Path(dataset).exists():
+        return Path(dataset).stem
+    return re.sub(r"[:/\\]", "-", dataset)
+
+
+def latest_run_id(log_path: str | os.PathLike[str], name: str) -> int:
+    """The highest ``<run id>`` of ``<log_path>/<name>_<run id>`` folders, 0 when there is none (rl-zoo's rule)."""
+    pattern = re.compile(rf"^{re.escape(name)}_(\d+)$")
+    folder = Path(log_path)
+    ids = [int(match.group(1)) for child in folder.iterdir() if (match := pattern.match(child.name))] if folder.is_dir() else []
+    return max(ids, default=0)
+
+
+class _StoreParams(argparse.Action):
+    """rl-zoo's ``StoreDict``: ``-params key:value ...`` into a dict (values read by :func:`parse_override`)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string: str | None = None) -> None:
+        params = dict(getattr(namespace, self.dest) or {})
+        for item in values:
+            try:
+                key, value = parse_override(item)
+            except ConfigError as error:
+                parser.error(str(error))
+            params[key] = value
+        setattr(namespace, self.dest, params)
+
+
+class FinalEvalCallback(OfflineEvalCallback):
+    """:class:`~sb3_modt.evaluation.OfflineEvalCallback` that also evaluates after the last update.
+
+    Offline runs have no training env, so SB3's "training and eval env are not of the same type"
+    warning is meaningless here and silenced.
+    """
+
+    def _init_callback(self) -> None:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            super()._init_callback()
+
+    def _on_step(self) -> bool:
+        last_update = self.num_timesteps >= getattr(self.model, "_total_timesteps", np.inf)
+        if last_update and self.eval_freq > 0 and self.n_calls % self.eval_freq != 0:
+            eval_freq, self.eval_freq = self.eval_freq, self.n_calls
+            try:
+                return super()._on_step()
+            finally:
+                self.eval_freq = eval_freq
+        return super()._on_step()
+
+
+# ---------------------------------------------------------------------------------------------- command line
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--algo", required=True, choices=sorted(ALGOS), help="algorithm (bc10 is 10%%BC)")
+    parser.add_argument("--dataset", required=True, help="dataset name or path (see `sb3-modt datasets`); also the config entry")
+    parser.add_argument("-conf", "--conf-file", default=None, help="YAML hyperparameter file (default: zoo_configs/<algo>.yml)")
+    parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="overwrite the number of gradient updates")
+    parser.add_argument("--seed", type=int, default=-1, help="random seed (negative: a random one, recorded in args.yml)")
+    parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every n updates and after the last (negative: never)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
+    parser.add_argument("--n-eval-envs", type=int, default=1, help="envs the evaluation episodes are spread over")
+    parser.add_argument("--save-freq", type=int, default=-1, help="save a checkpoint every n updates (negative: never)")
+    parser.add_argument("-params", "--hyperparams", nargs="+", action=_StoreParams, default=None, metavar="KEY:VALUE",
+                        help="overwrite hyperparameters, e.g. learning_rate:lin_1e-4 batch_size:64 policy_kwargs:\"dict(embed_dim=64)\"")  # fmt: skip
+    parser.add_argument("-tb", "--tensorboard-log", default="", help="tensorboard log folder")
+    parser.add_argument("-f", "--log-folder", default="logs", help="log folder")
+    parser.add_argument("--device", default="auto", help="torch device (cpu, cuda, auto)")
+    parser.add_argument("-P", "--progress", action="store_true", help="show a progress bar over updates")
+    parser.add_argument("-i", "--trained-agent", default="", help="path to a model .zip to continue training")
+    parser.add_argument("--log-interval", type=int, default=-1, help="updates between logger dumps (-1: default, -2: none)")
+    parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (-1: torch's default)")
+    parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training information")
+    parser.add_argument("-uuid", "--uuid", action="store_true", help="add a unique id to the run folder")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        train(args)
+    except (ConfigError, DatasetError, FileNotFoundError) as error:
+        print(f"sb3-modt train: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- the run
+def train(args: argparse.Namespace) -> Path:
+    """Run one experiment as ``sb3-modt train`` does; returns the run folder."""
+    if args.seed < 0:
+        args.seed = int(np.random.randint(2**31 - 1))
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
+    hyperparams = load_hyperparams(args.algo, args.dataset, args.conf_file, args.hyperparams)
+    if hyperparams.env is not None:
+        _check_env_id(hyperparams, hyperparams.env)
+    continue_training = bool(args.trained_agent)
+    if continue_training and not (args.trained_agent.endswith(".zip") and os.path.isfile(args.trained_agent)):
+        raise FileNotFoundError(f"-i {args.trained_agent}: the model to continue from must be an existing .zip file")
+
+    dataset = load_dataset(args.dataset, **({"env": hyperparams.env} if hyperparams.env else {}))
+    env_id = hyperparams.env or dataset.env_id
+    if env_id is None:
+        raise ConfigError(
+            hyperparams.file, hyperparams.entry, "env",
+            f"dataset {args.dataset!r} has no entry and its data names no env: add an entry or pass -params env:<Gymnasium id>",
+        )  # fmt: skip
+    _check_env_id(hyperparams, env_id)
+    hyperparams = dataclasses.replace(hyperparams, env=env_id, raw=dict(sorted({**hyperparams.raw, "env": env_id}.items())))
+
+    name = run_name(args.dataset)
+    log_path = Path(args.log_folder) / args.algo
+    run_id = f"{latest_run_id(log_path, name) + 1}{f'_{os.urandom(4).hex()}' if args.uuid else ''}"
+    save_path = log_path / f"{name}_{run_id}"
+    params_path = save_path / name
+    params_path.mkdir(parents=True, exist_ok=False)
+    tensorboard_log = os.path.join(args.tensorboard_log, name) if args.tensorboard_log else None
+
+    model = (_load_to_continue if continue_training else _new_model)(hyperparams, dataset, args, tensorboard_log)
+    _save_config(params_path, hyperparams, args)
+    if args.verbose:
+        print(f"Log path: {save_path}")
+
+    n_timesteps = args.n_timesteps if args.n_timesteps > 0 else hyperparams.n_timesteps
+    callbacks: list[BaseCallback] = []
+    if args.save_freq > 0:
+        callbacks.append(CheckpointCallback(save_freq=args.save_freq, save_path=str(save_path), name_prefix="rl_model", verbose=args.verbose))
+    eval_env = None
+    if args.eval_freq > 0:
+        eval_env = make_vec_env(env_id, args.n_eval_envs, seed=args.seed)
+        callbacks.append(
+            FinalEvalCallback(
+                eval_env,
+                n_eval_episodes=args.eval_episodes,
+                eval_freq=args.eval_freq,
+                log_path=str(save_path),
+                best_model_save_path=str(save_path),
+                deterministic=True,
+                verbose=args.verbose,
+            )
+        )
+    learn_kwargs: dict[str, Any] = {}
+    if args.log_interval > -1:
+        learn_kwargs["log_interval"] = args.log_interval
+    elif args.log_interval < -1:
+        learn_kwargs["log_interval"] = 0
+    try:
+        model.learn(
+            n_timesteps,
+            callback=callbacks,
+            tb_log_name=type(model).__name__,
+            reset_num_timesteps=not continue_training,
+            progress_bar=args.progress,
+            **learn_kwargs,
+        )
+    except KeyboardInterrupt:
+        pass  # as in rl-zoo: an interrupted run still saves its model
+    finally:
+        if eval_env is not None:
+            eval_env.close()
+    if args.verbose:
+        print(f"Saving to {save_path}")
+    model.save(save_path / f"{name}.zip", include_optimizer=True)
+    return save_path
+
+
+def _check_env_id(hyperparams: Hyperparams, env_id: str) -> None:
+    if env_id not in gym.envs.registry:
+        close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(hyperparams.file, hyperparams.entry, "env", f"{env_id!r} is not a registered Gymnasium env{hint}")
+
+
+def _constructor_error(hyperparams: Hyperparams, error: Exception) -> ConfigError:
+    """A constructor's ``"key: problem"`` message as a ConfigError naming the file and the entry."""
+    key, sep, problem = str(error).partition(": ")
+    if sep and (key in hyperparams.kwargs or key in ("policy", "policy_kwargs")):
+        return ConfigError(hyperparams.file, hyperparams.entry, key, problem)
+    return ConfigError(hyperparams.file, hyperparams.entry, None, str(error))
+
+
+def _new_model(hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None) -> OfflineAlgorithm:
+    try:
+        return hyperparams.algorithm_class(
+            hyperparams.policy,
+            dataset=dataset,
+            tensorboard_log=tensorboard_log,
+            verbose=args.verbose,
+            seed=args.seed,
+            device=args.device,
+            **hyperparams.kwargs,
+        )
+    except (ValueError, TypeError) as error:
+        raise _constructor_error(hyperparams, error) from error
+
+
+def _load_to_continue(hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None) -> OfflineAlgorithm:
+    """rl-zoo's ``_load_pretrained_agent``: the saved model with the config's settings (not its architecture:
+    ``policy_kwargs`` come from the file), continuing the saved step count."""
+    settings = {key: value for key, value in hyperparams.kwargs.items() if key != "policy_kwargs"}
+    if settings.get("top_fraction") is not None:
+        # BC filters its dataset in __init__, which load() bypasses: hand it the filtered trajectories.
+        dataset = dataset.top_fraction(settings["top_fraction"])
+    try:
+        model = hyperparams.algorithm_class.load(args.trained_agent, device=args.device, dataset=dataset, seed=args.seed, **settings)
+    except (ValueError, TypeError) as error:
+        raise _constructor_error(hyperparams, error) from error
+    model.tensorboard_log = tensorboard_log
+    model.verbose = args.verbose
+    if args.verbose:
+        print(f"Continuing {args.trained_agent} from update {model.num_timesteps}")
+    return model
+
+
+def _plain(value: Any) -> Any:
+    """What ``yaml.safe_dump`` writes: tuples as lists, other objects as their text."""
+    if isinstance(value, dict):
+        return {str(key): _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(item) for item in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return repr(value)
+
+
+def _save_config(params_path: Path, hyperparams: Hyperparams, args: argparse.Namespace) -> None:
+    """rl-zoo's ``config.yml`` (the merged hyperparameters, as written), ``args.yml`` and ``command.txt``."""
+    (params_path / "config.yml").write_text(yaml.safe_dump(_plain(hyperparams.raw), sort_keys=True))
+    arguments = {key: value for key, value in sorted(vars(args).items()) if not key.startswith("_")}
+    (params_path / "args.yml").write_text(yaml.safe_dump(_plain(arguments), sort_keys=True))
+    (params_path / "command.txt").write_text(" ".join(getattr(sys, "orig_argv", sys.argv)) + "\n")
