@@ -209,7 +209,11 @@ def _describe(annotation: str) -> str:
     arms = []
     for arm in _split_union(annotation):
         base, _, inner = arm.partition("[")
-        arms.append(f"{names[base]} of {inner[:-1]}" if base in ("Sequence", "list", "tuple") and inner else names.get(base, base))
+        arms.append(
+            f"{names[base]} of {inner[:-1]}"
+            if base in ("Sequence", "list", "tuple") and inner
+            else names.get(base, base)
+        )
     return " or ".join(arms)
 
 
@@ -226,7 +230,13 @@ def eval_kwargs_string(text: str) -> Any:
 
     Like rl-zoo this runs the file's text as Python: hyperparameter files are code, trust them as such.
     """
-    return eval(text, {"nn": nn, "__builtins__": {"dict": dict, "list": list, "tuple": tuple, "True": True, "False": False, "None": None}})
+    return eval(
+        text,
+        {
+            "nn": nn,
+            "__builtins__": {"dict": dict, "list": list, "tuple": tuple, "True": True, "False": False, "None": None},
+        },
+    )
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -258,7 +268,9 @@ def _check_lin_schedule(value: str) -> str | None:
     return None
 
 
-def _check_policy_kwargs(cls: type[OfflineAlgorithm], policy: Any, value: Any) -> tuple[dict[str, Any] | None, str | None, str | None]:
+def _check_policy_kwargs(
+    cls: type[OfflineAlgorithm], policy: Any, value: Any
+) -> tuple[dict[str, Any] | None, str | None, str | None]:
     """The evaluated policy kwargs, or ``(None, sub_key, problem)``."""
     if isinstance(value, str):
         try:
@@ -273,11 +285,20 @@ def _check_policy_kwargs(cls: type[OfflineAlgorithm], policy: Any, value: Any) -
     accepted = constructor_params(policy_class) if policy_class is not None else {}
     for key, item in value.items():
         if key in ALGORITHM_SET_POLICY_KWARGS:
-            return None, key, f"is set by the algorithm{' (a top-level key)' if key in constructor_params(cls) else ''}, not in policy_kwargs"
+            return (
+                None,
+                key,
+                f"is set by the algorithm{' (a top-level key)' if key in constructor_params(cls) else ''}, "
+                "not in policy_kwargs",
+            )
         if accepted and key not in accepted:
             close = difflib.get_close_matches(key, accepted, n=1)
             known = sorted(k for k in accepted if k not in ALGORITHM_SET_POLICY_KWARGS and k != "self")
-            return None, key, f"unknown policy keyword{f' (did you mean {close[0]!r}?)' if close else ''}; {policy} takes {known}"
+            return (
+                None,
+                key,
+                f"unknown policy keyword{f' (did you mean {close[0]!r}?)' if close else ''}; {policy} takes {known}",
+            )
         if accepted and accepted[key].annotation:
             ok, _ = _coerce(accepted[key].annotation, item)
             if not ok:
@@ -329,7 +350,9 @@ def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Map
             close = difflib.get_close_matches(key, keys, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             set_by_runner = f"; {key} is set by the runner's flags" if key in RUNNER_SET else ""
-            raise ConfigError(file, entry, key, f"unknown key for {cls.__name__}{hint}{set_by_runner}; known: {sorted(keys)}")
+            raise ConfigError(
+                file, entry, key, f"unknown key for {cls.__name__}{hint}{set_by_runner}; known: {sorted(keys)}"
+            )
         if key == "policy_kwargs":
             kwargs, sub_key, problem = _check_policy_kwargs(cls, values.get("policy"), value)
             if problem is not None:
@@ -350,9 +373,16 @@ def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Map
     if checked["n_timesteps"] < 1:
         raise ConfigError(file, entry, "n_timesteps", f"must be >= 1 gradient update, got {checked['n_timesteps']}")
     if checked["policy"] not in cls.policy_aliases:
-        raise ConfigError(file, entry, "policy", f"{cls.__name__} has no policy {checked['policy']!r}; known: {sorted(cls.policy_aliases)}")
+        raise ConfigError(
+            file,
+            entry,
+            "policy",
+            f"{cls.__name__} has no policy {checked['policy']!r}; known: {sorted(cls.policy_aliases)}",
+        )
     if entry != DEFAULT_ENTRY and not checked.get("env"):
-        raise ConfigError(file, entry, "env", "a dataset entry must name its evaluation env (a Gymnasium id, e.g. Hopper-v5)")
+        raise ConfigError(
+            file, entry, "env", "a dataset entry must name its evaluation env (a Gymnasium id, e.g. Hopper-v5)"
+        )
     kwargs = {key: value for key, value in checked.items() if key not in RUNNER_KEYS}
     return Hyperparams(
         algo=algo,
@@ -372,11 +402,14 @@ def load_file(algo: str, path: str | os.PathLike[str] | None = None) -> dict[str
     path = Path(path) if path is not None else config_path(algo)
     entries = read_entries(path)
     default = entries.get(DEFAULT_ENTRY, {})
-    return {name: check_entry(algo, path, name, values if name == DEFAULT_ENTRY else {**default, **values}) for name, values in entries.items()}
+    return {
+        name: check_entry(algo, path, name, values if name == DEFAULT_ENTRY else {**default, **values})
+        for name, values in entries.items()
+    }
 
 
 def entry_name(entries: Mapping[str, Any], dataset: str) -> str | None:
-    """The entry of ``dataset``: its exact name, or ``d4rl:<name>`` for a bare D4RL name (as the registry resolves it)."""
+    """The entry of ``dataset``: its exact name, or ``d4rl:<name>`` for a bare D4RL name (the registry's rule)."""
     for candidate in (dataset, f"d4rl:{dataset}", dataset.removeprefix("embedded:").removeprefix("cache:")):
         if candidate in entries and candidate != DEFAULT_ENTRY:
             return candidate

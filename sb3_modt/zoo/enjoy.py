@@ -31,7 +31,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-f", "--folder", default="logs", help="log folder")
     parser.add_argument("--exp-id", type=int, default=0, help="run id (0: the latest run)")
     parser.add_argument("-n", "--n-timesteps", type=int, default=1000, help="env steps to run")
-    parser.add_argument("--env", default=None, help="env id (default: the run's config.yml, else the model's dataset env)")
+    parser.add_argument(
+        "--env", default=None, help="env id (default: the run's config.yml, else the model's dataset env)"
+    )
     parser.add_argument("--render", action="store_true", help="show the env (render_mode='human')")
     parser.add_argument("--video", default=None, metavar="FILE", help="record offscreen frames to FILE (.mp4 or .gif)")
     parser.add_argument("--load-best", action="store_true", help="load best_model.zip")
@@ -65,7 +67,9 @@ def find_model(
     if exp_id == 0:
         exp_id = latest_run_id(log_path, name)
         if exp_id == 0:
-            raise FileNotFoundError(f"no run of {algo} on {dataset!r} in {log_path} (expected {log_path}/{name}_<run id>/)")
+            raise FileNotFoundError(
+                f"no run of {algo} on {dataset!r} in {log_path} (expected {log_path}/{name}_<run id>/)"
+            )
     run_path = log_path / f"{name}_{exp_id}"
     if not run_path.is_dir():
         raise FileNotFoundError(f"{run_path}: no such run folder")
@@ -109,7 +113,13 @@ def _normalized(model: OfflineAlgorithm, env_id: str, returns: list[float]) -> n
 def enjoy(args: argparse.Namespace) -> int:
     """Run a trained model as ``sb3-modt enjoy`` does; returns the exit status."""
     model_path, run_path = find_model(
-        args.folder, args.algo, args.dataset, args.exp_id, args.load_best, args.load_checkpoint, args.load_last_checkpoint
+        args.folder,
+        args.algo,
+        args.dataset,
+        args.exp_id,
+        args.load_best,
+        args.load_checkpoint,
+        args.load_last_checkpoint,
     )
     print(f"Loading {model_path}")
     model = ALGOS[args.algo].load(model_path, device=args.device)
@@ -149,7 +159,11 @@ def _run(
     episode_return, episode_length = 0.0, 0
     for _ in range(args.n_timesteps):
         action, state = model.predict(
-            observation, state=state, episode_start=np.array([episode_start]), deterministic=not args.stochastic, reward=np.array([reward])
+            observation,
+            state=state,
+            episode_start=np.array([episode_start]),
+            deterministic=not args.stochastic,
+            reward=np.array([reward]),
         )
         observation, reward, terminated, truncated, _ = env.step(action)
         if args.video:
@@ -178,9 +192,15 @@ def _report(model: OfflineAlgorithm, env_id: str, returns: list[float], lengths:
         print("No episode finished; run more steps with -n.")
         return
     scores = _normalized(model, env_id, returns)
-    line = f"{len(returns)} episode(s) on {env_id}: return {np.mean(returns):.2f} +/- {np.std(returns):.2f}, length {np.mean(lengths):.0f}"
+    line = (
+        f"{len(returns)} episode(s) on {env_id}: return {np.mean(returns):.2f} +/- {np.std(returns):.2f}, "
+        f"length {np.mean(lengths):.0f}"
+    )
     if scores is not None:
-        line += f", normalized score {np.mean(scores):.2f} +/- {np.std(scores):.2f} (D4RL references; approximate on Gymnasium v5 envs)"
+        line += (
+            f", normalized score {np.mean(scores):.2f} +/- {np.std(scores):.2f} "
+            "(D4RL references; approximate on Gymnasium v5 envs)"
+        )
     print(line)
 
 
@@ -195,5 +215,7 @@ def _write_video(path: str, frames: list[Any], fps: int) -> None:
         else:
             imageio.mimsave(target, frames, fps=fps)
     except (ImportError, ValueError, RuntimeError) as error:
-        raise ValueError(f"--video {path}: cannot write the video ({error}); for .mp4 install imageio-ffmpeg, or write a .gif") from error
+        raise ValueError(
+            f"--video {path}: cannot write the video ({error}); for .mp4 install imageio-ffmpeg, or write a .gif"
+        ) from error
     print(f"Video of {len(frames)} frames written to {target}")

@@ -55,14 +55,24 @@ def latest_run_id(log_path: str | os.PathLike[str], name: str) -> int:
     """The highest ``<run id>`` of ``<log_path>/<name>_<run id>`` folders, 0 when there is none (rl-zoo's rule)."""
     pattern = re.compile(rf"^{re.escape(name)}_(\d+)$")
     folder = Path(log_path)
-    ids = [int(match.group(1)) for child in folder.iterdir() if (match := pattern.match(child.name))] if folder.is_dir() else []
+    ids = (
+        [int(match.group(1)) for child in folder.iterdir() if (match := pattern.match(child.name))]
+        if folder.is_dir()
+        else []
+    )
     return max(ids, default=0)
 
 
 class _StoreParams(argparse.Action):
     """rl-zoo's ``StoreDict``: ``-params key:value ...`` into a dict (values read by :func:`parse_override`)."""
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         params = dict(getattr(namespace, self.dest) or {})
         for item in values:
             try:
@@ -99,22 +109,39 @@ class FinalEvalCallback(OfflineEvalCallback):
 # ---------------------------------------------------------------------------------------------- command line
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algo", required=True, choices=sorted(ALGOS), help="algorithm (bc10 is 10%%BC)")
-    parser.add_argument("--dataset", required=True, help="dataset name or path (see `sb3-modt datasets`); also the config entry")
-    parser.add_argument("-conf", "--conf-file", default=None, help="YAML hyperparameter file (default: zoo_configs/<algo>.yml)")
+    parser.add_argument(
+        "--dataset", required=True, help="dataset name or path (see `sb3-modt datasets`); also the config entry"
+    )
+    parser.add_argument(
+        "-conf", "--conf-file", default=None, help="YAML hyperparameter file (default: zoo_configs/<algo>.yml)"
+    )
     parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="overwrite the number of gradient updates")
-    parser.add_argument("--seed", type=int, default=-1, help="random seed (negative: a random one, recorded in args.yml)")
-    parser.add_argument("--eval-freq", type=int, default=25_000, help="evaluate every n updates and after the last (negative: never)")
+    parser.add_argument(
+        "--seed", type=int, default=-1, help="random seed (negative: a random one, recorded in args.yml)"
+    )
+    parser.add_argument(
+        "--eval-freq", type=int, default=25_000, help="evaluate every n updates and after the last (negative: never)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     parser.add_argument("--n-eval-envs", type=int, default=1, help="envs the evaluation episodes are spread over")
     parser.add_argument("--save-freq", type=int, default=-1, help="save a checkpoint every n updates (negative: never)")
-    parser.add_argument("-params", "--hyperparams", nargs="+", action=_StoreParams, default=None, metavar="KEY:VALUE",
-                        help="overwrite hyperparameters, e.g. learning_rate:lin_1e-4 batch_size:64 policy_kwargs:\"dict(embed_dim=64)\"")  # fmt: skip
+    parser.add_argument(
+        "-params",
+        "--hyperparams",
+        nargs="+",
+        action=_StoreParams,
+        default=None,
+        metavar="KEY:VALUE",
+        help='overwrite hyperparameters, e.g. learning_rate:lin_1e-4 batch_size:64 policy_kwargs:"dict(embed_dim=64)"',
+    )
     parser.add_argument("-tb", "--tensorboard-log", default="", help="tensorboard log folder")
     parser.add_argument("-f", "--log-folder", default="logs", help="log folder")
     parser.add_argument("--device", default="auto", help="torch device (cpu, cuda, auto)")
     parser.add_argument("-P", "--progress", action="store_true", help="show a progress bar over updates")
     parser.add_argument("-i", "--trained-agent", default="", help="path to a model .zip to continue training")
-    parser.add_argument("--log-interval", type=int, default=-1, help="updates between logger dumps (-1: default, -2: none)")
+    parser.add_argument(
+        "--log-interval", type=int, default=-1, help="updates between logger dumps (-1: default, -2: none)"
+    )
     parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (-1: torch's default)")
     parser.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: training information")
     parser.add_argument("-uuid", "--uuid", action="store_true", help="add a unique id to the run folder")
@@ -133,7 +160,7 @@ def main(args: argparse.Namespace) -> int:
 def train(args: argparse.Namespace) -> Path:
     """Run one experiment as ``sb3-modt train`` does; returns the run folder."""
     if args.seed < 0:
-        args.seed = int(np.random.randint(2**31 - 1))
+        args.seed = int(np.random.default_rng().integers(2**31 - 1))
     if args.num_threads > 0:
         th.set_num_threads(args.num_threads)
     hyperparams = load_hyperparams(args.algo, args.dataset, args.conf_file, args.hyperparams)
@@ -146,12 +173,12 @@ def train(args: argparse.Namespace) -> Path:
     dataset = load_dataset(args.dataset, **({"env": hyperparams.env} if hyperparams.env else {}))
     env_id = hyperparams.env or dataset.env_id
     if env_id is None:
-        raise ConfigError(
-            hyperparams.file, hyperparams.entry, "env",
-            f"dataset {args.dataset!r} has no entry and its data names no env: add an entry or pass -params env:<Gymnasium id>",
-        )  # fmt: skip
+        problem = f"dataset {args.dataset!r} has no entry and names no env: add an entry or pass -params env:<id>"
+        raise ConfigError(hyperparams.file, hyperparams.entry, "env", problem)
     _check_env_id(hyperparams, env_id)
-    hyperparams = dataclasses.replace(hyperparams, env=env_id, raw=dict(sorted({**hyperparams.raw, "env": env_id}.items())))
+    hyperparams = dataclasses.replace(
+        hyperparams, env=env_id, raw=dict(sorted({**hyperparams.raw, "env": env_id}.items()))
+    )
 
     name = run_name(args.dataset)
     log_path = Path(args.log_folder) / args.algo
@@ -169,7 +196,11 @@ def train(args: argparse.Namespace) -> Path:
     n_timesteps = args.n_timesteps if args.n_timesteps > 0 else hyperparams.n_timesteps
     callbacks: list[BaseCallback] = []
     if args.save_freq > 0:
-        callbacks.append(CheckpointCallback(save_freq=args.save_freq, save_path=str(save_path), name_prefix="rl_model", verbose=args.verbose))
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=args.save_freq, save_path=str(save_path), name_prefix="rl_model", verbose=args.verbose
+            )
+        )
     eval_env = None
     if args.eval_freq > 0:
         eval_env = make_vec_env(env_id, args.n_eval_envs, seed=args.seed)
@@ -213,7 +244,9 @@ def _check_env_id(hyperparams: Hyperparams, env_id: str) -> None:
     if env_id not in gym.envs.registry:
         close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(hyperparams.file, hyperparams.entry, "env", f"{env_id!r} is not a registered Gymnasium env{hint}")
+        raise ConfigError(
+            hyperparams.file, hyperparams.entry, "env", f"{env_id!r} is not a registered Gymnasium env{hint}"
+        )
 
 
 def _constructor_error(hyperparams: Hyperparams, error: Exception) -> ConfigError:
@@ -224,7 +257,9 @@ def _constructor_error(hyperparams: Hyperparams, error: Exception) -> ConfigErro
     return ConfigError(hyperparams.file, hyperparams.entry, None, str(error))
 
 
-def _new_model(hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None) -> OfflineAlgorithm:
+def _new_model(
+    hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None
+) -> OfflineAlgorithm:
     try:
         return hyperparams.algorithm_class(
             hyperparams.policy,
@@ -239,7 +274,9 @@ def _new_model(hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argpa
         raise _constructor_error(hyperparams, error) from error
 
 
-def _load_to_continue(hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None) -> OfflineAlgorithm:
+def _load_to_continue(
+    hyperparams: Hyperparams, dataset: TrajectoryDataset, args: argparse.Namespace, tensorboard_log: str | None
+) -> OfflineAlgorithm:
     """rl-zoo's ``_load_pretrained_agent``: the saved model with the config's settings (not its architecture:
     ``policy_kwargs`` come from the file), continuing the saved step count."""
     settings = {key: value for key, value in hyperparams.kwargs.items() if key != "policy_kwargs"}
@@ -247,7 +284,9 @@ def _load_to_continue(hyperparams: Hyperparams, dataset: TrajectoryDataset, args
         # BC filters its dataset in __init__, which load() bypasses: hand it the filtered trajectories.
         dataset = dataset.top_fraction(settings["top_fraction"])
     try:
-        model = hyperparams.algorithm_class.load(args.trained_agent, device=args.device, dataset=dataset, seed=args.seed, **settings)
+        model = hyperparams.algorithm_class.load(
+            args.trained_agent, device=args.device, dataset=dataset, seed=args.seed, **settings
+        )
     except (ValueError, TypeError) as error:
         raise _constructor_error(hyperparams, error) from error
     model.tensorboard_log = tensorboard_log

@@ -1,0 +1,134 @@
+"""The algorithms in RL Baselines3 Zoo's own ``train`` and ``enjoy``, by rl-zoo's pattern for external algorithms.
+
+rl-zoo documents adding an algorithm by a wrapper script that puts it into ``rl_zoo3.ALGOS`` (and into
+the modules that imported that dict) before calling ``rl_zoo3.train.train()``. This module is that
+script::
+
+    python -m sb3_modt.zoo.rl_zoo train --algo motrdt --env Hopper-v5 --dataset hopper-medium-mini \\
+        -params target_return:7200 -n 5000
+    python -m sb3_modt.zoo.rl_zoo enjoy --algo motrdt --env Hopper-v5 -f logs --exp-id 0
+
+What carries over: rl-zoo's flags, log layout (``logs/<algo>/<env>_<id>/``), callbacks, ``EvalCallback``
+and ``enjoy``. ``--dataset`` is this script's one extra flag (or set ``dataset`` in the entry); without
+``-conf`` the file is ``zoo_configs/<algo>.yml``, whose ``default`` entry rl-zoo uses (its entries
+are keyed by env id, ours by dataset). What does not: the env rl-zoo builds only evaluates (nothing is
+collected, so ``n_envs`` and ``normalize`` change nothing but the evaluation env), ``-optimize`` has no
+search space for these algorithms, and rl-zoo's ``evaluate_policy`` never passes rewards to
+``predict``, so DT and ODT-O (which subtract rewards from the return-to-go) fail to act there; MO-DT,
+MO-TRDT and BC act without rewards. ``sb3-modt train`` has none of these limits.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.data import load_dataset
+from sb3_modt.zoo.config import ALGOS, config_path
+
+# The dataset rl-zoo's ExperimentManager cannot pass: set by this script's --dataset.
+_default_dataset: str | None = None
+
+
+def _learning_rate(value: Any) -> Any:
+    """rl-zoo turns ``learning_rate`` into schedule objects; the algorithms take plain data back."""
+    if hasattr(value, "initial_value"):  # rl_zoo3.utils.SimpleLinearSchedule
+        return f"lin_{value.initial_value}"
+    if hasattr(value, "val"):  # stable_baselines3.common.utils.ConstantSchedule
+        return float(value.val)
+    return value
+
+
+def zoo_class(cls: type[OfflineAlgorithm]) -> type[OfflineAlgorithm]:
+    """``cls`` as rl-zoo builds and loads it: ``dataset`` may be a name, ``learning_rate`` a schedule object,
+    and ``load`` takes rl-zoo's ``custom_objects``. It keeps ``cls``'s name, so its files load with ``cls``."""
+
+    def __init__(self: Any, policy: Any, env: Any = None, dataset: Any = None, **kwargs: Any) -> None:
+        dataset = dataset if dataset is not None else _default_dataset
+        if isinstance(dataset, (str, Path)):
+            dataset = load_dataset(dataset)
+        if "learning_rate" in kwargs:
+            kwargs["learning_rate"] = _learning_rate(kwargs["learning_rate"])
+        cls.__init__(self, policy, env, dataset, **kwargs)
+
+    def load(
+        klass: Any, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any
+    ) -> Any:
+        for key in ("print_system_info", "force_reset"):
+            kwargs.pop(key, None)
+        return cls.load.__func__(klass, path, env=env, device=device, **kwargs)  # type: ignore[attr-defined]
+
+    def learn(
+        self: Any, total_timesteps: int, callback: Any = None, log_interval: int | None = 100, **kwargs: Any
+    ) -> Any:
+        return cls.learn(self, total_timesteps, callback, 0 if log_interval is None else log_interval, **kwargs)
+
+    namespace = {
+        "__init__": __init__,
+        "load": classmethod(load),
+        "learn": learn,
+        "__doc__": cls.__doc__,
+        "__module__": __name__,
+    }
+    return type(cls.__name__, (cls,), namespace)
+
+
+def register() -> dict[str, type]:
+    """Put the algorithms into rl-zoo's ``ALGOS`` (and the copies its modules hold); returns what was added.
+
+    :raises ImportError: when rl_zoo3 is not installed (``pip install rl_zoo3``)
+    """
+    import importlib
+
+    try:
+        importlib.import_module("rl_zoo3.utils")
+    except ImportError as error:
+        raise ImportError(f"rl-zoo is not installed ({error}); pip install rl_zoo3") from error
+    added = {name: zoo_class(cls) for name, cls in ALGOS.items()}
+    for module_name in ("rl_zoo3", "rl_zoo3.utils", "rl_zoo3.train", "rl_zoo3.exp_manager", "rl_zoo3.enjoy"):
+        module = importlib.import_module(module_name)
+        if isinstance(getattr(module, "ALGOS", None), dict):
+            module.ALGOS.update(added)
+    return added
+
+
+def _pop_option(argv: list[str], flag: str) -> str | None:
+    if flag in argv:
+        index = argv.index(flag)
+        if index + 1 >= len(argv):
+            raise SystemExit(f"{flag} needs a value")
+        value = argv[index + 1]
+        del argv[index : index + 2]
+        return value
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sb3_modt.zoo.rl_zoo train|enjoy ...``: rl-zoo's scripts with the algorithms registered."""
+    global _default_dataset
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("train", "enjoy"):
+        print("usage: python -m sb3_modt.zoo.rl_zoo {train,enjoy} [rl-zoo arguments] [--dataset NAME]", file=sys.stderr)
+        return 2
+    register()
+    script, rest = argv[0], argv[1:]
+    _default_dataset = _pop_option(rest, "--dataset")
+    algo = rest[rest.index("--algo") + 1] if "--algo" in rest and rest.index("--algo") + 1 < len(rest) else None
+    if script == "train" and algo in ALGOS and "-conf" not in rest and "--conf-file" not in rest:
+        rest += ["-conf", str(config_path(algo))]
+    sys.argv = [f"rl_zoo3 {script}", *rest]
+    if script == "train":
+        from rl_zoo3.train import train
+
+        train()
+    else:
+        from rl_zoo3.enjoy import enjoy
+
+        enjoy()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
