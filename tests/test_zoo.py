@@ -1,0 +1,309 @@
+"""rl-zoo-style configs and runs: ``zoo_configs/*.yml``, ``sb3-modt train`` and ``sb3-modt enjoy``."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import yaml
+
+from sb3_modt import BC, MOTRDT
+from sb3_modt.cli import main as cli
+from sb3_modt.data import TrajectoryDataset
+from sb3_modt.data.storage import save_dataset
+from sb3_modt.zoo.config import ALGOS, ConfigError, config_path, load_file, load_hyperparams
+from sb3_modt.zoo.train import latest_run_id, run_name
+
+TINY_PARAMS = [
+    "-params",
+    'policy_kwargs:"dict(embed_dim=16,n_layer=1,n_head=1,dropout=0.0)"',
+    "batch_size:8",
+    "context_len:4",
+    "warmup_steps:2",
+    "learning_rate:lin_1e-3",
+]
+N_EPISODES, LENGTH = 10, 20
+
+
+def _arrays(obs_dim: int, act_dim: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    n = N_EPISODES * LENGTH
+    observations = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    terminals = np.zeros(n, dtype=bool)
+    terminals[LENGTH - 1 :: LENGTH] = True
+    return {
+        "observations": observations,
+        "actions": np.tanh(rng.normal(size=(n, act_dim))).astype(np.float32),
+        "rewards": rng.uniform(0, 3, size=n).astype(np.float32),
+        "terminals": terminals,
+        "timeouts": np.zeros(n, dtype=bool),
+    }
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A collected-datasets folder ($SB3_MODT_DATA) holding ``hopper-toy``: 10 random Hopper-v5 episodes."""
+    folder = tmp_path_factory.mktemp("datasets")
+    arrays = _arrays(11, 3)
+    arrays["final_next_observations"] = arrays["observations"][LENGTH - 1 :: LENGTH]
+    save_dataset(folder / "hopper-toy", arrays, {"name": "hopper-toy", "env_id": "Hopper-v5"})
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SB3_MODT_DATA", str(folder))
+        yield folder
+
+
+@pytest.fixture(scope="module")
+def trained_run(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One 5-update MO-TRDT run on ``hopper-toy`` with the shipped config and tiny ``-params``."""
+    th.set_num_threads(1)
+    logs = tmp_path_factory.mktemp("logs")
+    argv = ["train", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "5", "--seed", "0"]
+    argv += ["--eval-freq", "2", "--eval-episodes", "1", "--save-freq", "2", "--verbose", "0", *TINY_PARAMS]
+    assert cli(argv) == 0
+    return logs / "motrdt" / "hopper-toy_1"
+
+
+def _dataset_for(env_id: str) -> TrajectoryDataset:
+    env = gym.make(env_id)
+    arrays = _arrays(env.observation_space.shape[0], env.action_space.shape[0])
+    env.close()
+    return TrajectoryDataset.from_arrays(
+        **{k: v for k, v in arrays.items() if k != "timeouts"}, env_id=env_id, name="x"
+    )
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "custom.yml"
+    path.write_text(text)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------- shipped configs
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_every_shipped_config_entry_loads_and_builds_its_model(algo: str) -> None:
+    th.set_num_threads(1)
+    entries = load_file(algo)
+    datasets = {env_id: _dataset_for(env_id) for env_id in {hp.env for hp in entries.values() if hp.env}}
+    assert {"default", "hopper-medium-mini", "d4rl:walker2d-medium-expert-v2"} <= set(entries)
+    assert len([name for name in entries if name.startswith("d4rl:")]) == 9
+    for name, hyperparams in entries.items():
+        if name == "default":
+            continue
+        model = hyperparams.algorithm_class(
+            hyperparams.policy, dataset=datasets[hyperparams.env], device="cpu", **hyperparams.kwargs
+        )
+        assert model.env_id == hyperparams.env, name
+
+
+@pytest.mark.parametrize("algo", ["modt", "motrdt", "dt", "odto"])
+def test_transformer_configs_hold_the_paper_values_and_prompts(algo: str) -> None:
+    entries = load_file(algo)
+    default = entries["default"]
+    assert default.n_timesteps == 100_000
+    assert default.kwargs["policy_kwargs"] == {
+        "embed_dim": 256, "n_layer": 4, "n_head": 4, "dropout": 0.1, "activation": "relu", "timestep_embedding": False,
+    }  # fmt: skip
+    expected = {
+        "batch_size": 256,
+        "context_len": 20,
+        "learning_rate": 1e-4,
+        "weight_decay": 1e-3,
+        "max_grad_norm": 0.25,
+    }
+    assert {key: default.kwargs[key] for key in expected} == expected
+    assert default.kwargs["warmup_steps"] == 10_000
+    prompts = {"Hopper-v5": 7200, "Walker2d-v5": 10000, "HalfCheetah-v5": 12000}
+    for name, hyperparams in entries.items():
+        if name != "default":
+            assert hyperparams.kwargs["target_return"] == prompts[hyperparams.env], name
+    # The D4RL entries keep the paper's size; only the documented mini entries shrink it.
+    assert entries["d4rl:hopper-medium-v2"].kwargs["policy_kwargs"]["embed_dim"] == 256
+    assert entries["hopper-medium-mini"].kwargs["policy_kwargs"]["embed_dim"] == 64
+    assert "DEVIATION" in config_path(algo).read_text()
+
+
+def test_motrdt_config_has_three_bins_and_four_weights() -> None:
+    kwargs = load_file("motrdt")["default"].kwargs
+    assert kwargs["n_bins"] == 3
+    assert kwargs["loss_weights"] == [0.25] * 4
+
+
+def test_bc10_is_bc_on_the_top_tenth() -> None:
+    assert ALGOS["bc10"] is BC
+    assert load_file("bc10")["d4rl:hopper-medium-v2"].kwargs["top_fraction"] == 0.1
+    assert "top_fraction" not in load_file("bc")["d4rl:hopper-medium-v2"].kwargs
+
+
+def test_a_bare_d4rl_name_finds_its_entry() -> None:
+    hyperparams = load_hyperparams("modt", "hopper-medium-v2")
+    assert hyperparams.entry == "d4rl:hopper-medium-v2"
+    assert hyperparams.env == "Hopper-v5"
+
+
+def test_a_dataset_without_entry_uses_default() -> None:
+    hyperparams = load_hyperparams("modt", "my-own-data", overrides={"env": "Hopper-v5"})
+    assert hyperparams.entry == "default"
+    assert hyperparams.env == "Hopper-v5"
+
+
+# ---------------------------------------------------------------------------------------------- bad configs
+def _error(tmp_path: Path, text: str, algo: str = "modt") -> ConfigError:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_hyperparams(algo, "hopper-toy", conf_file=path)
+    assert str(path) in str(info.value)
+    return info.value
+
+
+BASE = "default:\n  policy: TransformerPolicy\n  n_timesteps: 10\n"
+
+
+def test_unknown_key_names_file_entry_and_key(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "hopper-toy:\n  env: Hopper-v5\n  batch_sise: 8\n")
+    assert (error.entry, error.key) == ("hopper-toy", "batch_sise")
+    assert "did you mean 'batch_size'" in str(error)
+
+
+def test_wrong_type_names_file_entry_and_key(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "hopper-toy:\n  env: Hopper-v5\n  context_len: twenty\n")
+    assert (error.entry, error.key) == ("hopper-toy", "context_len")
+    assert "expected int" in str(error)
+
+
+def test_yaml_text_number_gets_the_float_hint(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "  weight_decay: 1e-3\n")
+    assert (error.entry, error.key) == ("default", "weight_decay")
+    assert "!!float 1e-3" in str(error)
+
+
+def test_dataset_entry_without_env_is_an_error(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "hopper-toy:\n  target_return: 7200\n")
+    assert (error.entry, error.key) == ("hopper-toy", "env")
+
+
+def test_bad_learning_rate_schedule_is_an_error(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "  learning_rate: cos_1e-4\n")
+    assert error.key == "learning_rate"
+
+
+def test_unknown_policy_kwarg_names_the_sub_key(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + '  policy_kwargs: "dict(embed_dimm=64)"\n')
+    assert error.key == "policy_kwargs.embed_dimm"
+    assert "embed_dim" in str(error)
+
+
+def test_policy_kwargs_that_cannot_be_saved_are_an_error(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + '  policy_kwargs: "dict(activation=nn.ReLU)"\n')  # nn is in scope, as in rl-zoo
+    assert error.key == "policy_kwargs.activation"
+
+
+def test_an_error_in_any_entry_is_reported_not_only_the_one_used(tmp_path: Path) -> None:
+    error = _error(tmp_path, BASE + "hopper-toy:\n  env: Hopper-v5\nother:\n  env: Hopper-v5\n  n_bins: 3\n")
+    assert (error.entry, error.key) == ("other", "n_bins")  # MO-DT has no bins
+
+
+def test_bad_params_override_names_params(data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["train", "--algo", "modt", "--dataset", "hopper-toy", "-f", str(tmp_path), "-params", "batch_size:eight"]
+    assert cli(argv) == 2
+    message = capsys.readouterr().err
+    assert "-params" in message and "batch_size" in message
+    assert not (tmp_path / "modt").exists()
+
+
+# ---------------------------------------------------------------------------------------------- train
+def test_train_writes_the_rl_zoo_layout(trained_run: Path) -> None:
+    names = {path.name for path in trained_run.iterdir()}
+    assert {
+        "hopper-toy.zip",
+        "best_model.zip",
+        "evaluations.npz",
+        "rl_model_2_steps.zip",
+        "rl_model_4_steps.zip",
+        "hopper-toy",
+    } <= names
+    assert {path.name for path in (trained_run / "hopper-toy").iterdir()} >= {"config.yml", "args.yml", "command.txt"}
+    evaluations = np.load(trained_run / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == [2, 4, 5]  # every --eval-freq updates, and after the last
+    assert evaluations["normalized_scores"].shape == (3,) and np.isfinite(evaluations["normalized_scores"]).all()
+    args = yaml.safe_load((trained_run / "hopper-toy" / "args.yml").read_text())
+    assert (args["algo"], args["dataset"], args["n_timesteps"], args["seed"]) == ("motrdt", "hopper-toy", 5, 0)
+    config = yaml.safe_load((trained_run / "hopper-toy" / "config.yml").read_text())
+    assert config["env"] == "Hopper-v5"  # no entry for hopper-toy: the dataset's own env
+    assert config["n_bins"] == 3 and config["batch_size"] == 8
+
+
+def test_params_overrides_reach_the_model(trained_run: Path) -> None:
+    model = MOTRDT.load(trained_run / "hopper-toy.zip")
+    assert (model.batch_size, model.context_len, model.warmup_steps) == (8, 4, 2)
+    assert model.learning_rate == "lin_1e-3"
+    assert model.policy.config.embed_dim == 16 and model.policy.config.n_layer == 1
+    assert model.num_timesteps == 5
+    assert model.target_return == 7200  # the paper's Hopper prompt, from the env
+
+
+def test_trained_agent_continues_from_the_saved_step_count(trained_run: Path) -> None:
+    logs = trained_run.parents[1]
+    argv = ["train", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "3", "--seed", "1"]
+    argv += ["--eval-freq", "-1", "--verbose", "0", "-i", str(trained_run / "hopper-toy.zip"), *TINY_PARAMS]
+    assert cli(argv) == 0
+    assert latest_run_id(logs / "motrdt", "hopper-toy") == 2
+    model = MOTRDT.load(logs / "motrdt" / "hopper-toy_2" / "hopper-toy.zip")
+    assert model.num_timesteps == 8 and model._n_updates == 8
+
+
+def test_bc10_trains_on_the_top_tenth_of_trajectories(data_dir: Path, tmp_path: Path) -> None:
+    argv = ["train", "--algo", "bc10", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "5", "--seed", "0"]
+    argv += ["--eval-freq", "-1", "--verbose", "0", "-params", "batch_size:8", "policy_kwargs:dict(net_arch=[8])"]
+    assert cli(argv) == 0
+    model = BC.load(tmp_path / "bc10" / "hopper-toy_1" / "hopper-toy.zip")
+    assert model.top_fraction == 0.1 and model.num_timesteps == 5
+
+
+def test_run_names_are_folder_safe() -> None:
+    assert run_name("d4rl:hopper-medium-v2") == "d4rl-hopper-medium-v2"
+    assert run_name("minari:mujoco/hopper/medium-v0") == "minari-mujoco-hopper-medium-v0"
+
+
+# ---------------------------------------------------------------------------------------------- enjoy
+def test_enjoy_runs_episodes_of_a_trained_model(trained_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["enjoy", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(trained_run.parents[1]), "-n", "300"]
+    assert cli(argv) == 0
+    out = capsys.readouterr().out
+    assert "Episode 1: return" in out and "normalized score" in out
+
+
+def test_enjoy_without_a_run_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli(["enjoy", "--algo", "modt", "--dataset", "hopper-toy", "-f", str(tmp_path)]) == 2
+    assert "no run of modt" in capsys.readouterr().err
+
+
+def test_enjoy_writes_a_video_where_the_env_renders_offscreen(trained_run: Path, tmp_path: Path) -> None:
+    video = tmp_path / "hopper.gif"
+    command = [sys.executable, "-m", "sb3_modt.cli", "enjoy", "--algo", "motrdt", "--dataset", "hopper-toy"]
+    command += ["-f", str(trained_run.parents[1]), "-n", "5", "--video", str(video)]
+    done = subprocess.run(command, env={**os.environ, "MUJOCO_GL": "egl"}, capture_output=True, text=True, timeout=120)
+    if done.returncode == 1 and "cannot render offscreen" in done.stderr:
+        pytest.skip("no offscreen OpenGL (EGL) here")
+    assert done.returncode == 0, done.stderr
+    assert video.stat().st_size > 0
+
+
+# ---------------------------------------------------------------------------------------------- rl-zoo
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed")
+def test_algorithms_register_in_rl_zoo() -> None:
+    import rl_zoo3
+    import rl_zoo3.exp_manager
+
+    from sb3_modt.zoo.rl_zoo import register
+
+    added = register()
+    assert set(added) == set(ALGOS)
+    assert rl_zoo3.ALGOS["motrdt"].__name__ == "MOTRDT"
+    assert rl_zoo3.exp_manager.ALGOS["modt"] is added["modt"]
