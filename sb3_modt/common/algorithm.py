@@ -524,8 +524,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         try:
             with zipfile.ZipFile(path) as archive:
                 files = {info.filename: info for info in archive.infolist()}
-                if "data" not in files or "policy.pth" not in files:
-                    raise ValueError(f"{name}: not a model file (missing 'data' or 'policy.pth'), found {sorted(files)}")
+                if "data" not in files:
+                    raise ValueError(f"{name}: not a model file (no 'data' entry), found {sorted(files)}")
                 if files["data"].file_size > MAX_DATA_BYTES:
                     raise ValueError(
                         f"{name}: 'data' declares {files['data'].file_size} bytes, more than a model file's settings "
@@ -554,6 +554,21 @@ class OfflineAlgorithm(BaseAlgorithm):
             )
         if data.get("algorithm") != cls.__name__:
             raise ValueError(f"{name}: the file holds a {data.get('algorithm')} model, not a {cls.__name__}")
+        if "policy.pth" not in payloads:
+            raise ValueError(f"{name}: not a complete model file (no 'policy.pth' entry), found {sorted(files)}")
+        try:
+            stored = {
+                key: th.load(io.BytesIO(payload), map_location="cpu", weights_only=True) for key, payload in payloads.items()
+            }
+        except pickle.UnpicklingError as error:
+            raise ValueError(
+                f"{name}: a .pth entry is not a plain tensor file: it is corrupt, or it holds objects other than "
+                f"tensors, and unpickling them can run arbitrary code; refused ({str(error).splitlines()[-1][:200]})"
+            ) from error
+        except (RuntimeError, EOFError, ValueError, TypeError) as error:
+            raise ValueError(f"{name}: a .pth entry is truncated or corrupt ({error})") from error
+        if not isinstance(stored["policy.pth"], dict):
+            raise ValueError(f"{name}: policy.pth holds a {type(stored['policy.pth']).__name__}, not a state dict")
         try:
             settings = {**data["settings"], **kwargs}
             model = cls(
@@ -573,7 +588,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             model.dataset_info = dict(data.get("dataset_info") or {})
             if dataset is not None:
                 model._adopt_dataset(dataset)
-            model._check_declared_size(len(payloads["policy.pth"]), name)
+            model._check_declared_size(stored["policy.pth"], name)
             model._setup_model()
             model.num_timesteps = int(data.get("num_timesteps", 0))
             model._n_updates = int(data.get("n_updates", 0))
@@ -581,39 +596,32 @@ class OfflineAlgorithm(BaseAlgorithm):
             message = str(error) if name in str(error) else f"{name}: incompatible model file ({error!r})"
             raise ValueError(message) from error
 
-        def tensors(key: str) -> Any:
-            return th.load(io.BytesIO(payloads[key]), map_location=model.device, weights_only=True)
-
         try:
-            model.policy.load_state_dict(tensors("policy.pth"))
-            if "policy.optimizer.pth" in payloads:
-                model.policy.optimizer.load_state_dict(tensors("policy.optimizer.pth"))
-            if "pytorch_variables.pth" in payloads:
-                model._torch_rng_state = tensors("pytorch_variables.pth")["torch_rng_state"].cpu()
-        except pickle.UnpicklingError as error:
-            raise ValueError(
-                f"{name}: a .pth entry holds objects other than tensors, and unpickling them can run arbitrary code; "
-                f"refused ({str(error).splitlines()[-1][:200]})"
-            ) from error
-        except (RuntimeError, KeyError, ValueError, TypeError, EOFError) as error:
+            model.policy.load_state_dict(stored["policy.pth"])
+            if "policy.optimizer.pth" in stored:
+                model.policy.optimizer.load_state_dict(stored["policy.optimizer.pth"])
+            if "pytorch_variables.pth" in stored:
+                model._torch_rng_state = stored["pytorch_variables.pth"]["torch_rng_state"].cpu()
+        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError, IndexError) as error:
             raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
         if model.sampler is not None and data.get("sampler_rng") is not None:
             model.sampler.rng.bit_generator.state = data["sampler_rng"]
         return model
 
-    def _check_declared_size(self, stored_bytes: int, name: str) -> None:
+    def _check_declared_size(self, state_dict: dict[str, Any], name: str) -> None:
         """Refuse settings that declare a policy larger than the file's weights, before allocating it.
 
         The policy is first built on the ``meta`` device (shapes only, no memory), so a file whose settings
         ask for a huge network fails here instead of exhausting memory.
         """
+        stored_bytes = sum(t.numel() * t.element_size() for t in state_dict.values() if isinstance(t, th.Tensor))
         self.lr_schedule = make_lr_schedule(self.learning_rate)
         with th.device("meta"):
             declared = sum(t.numel() * t.element_size() for t in self._make_policy().state_dict().values())
         if declared > stored_bytes:
             raise ValueError(
                 f"{name}: the settings declare a policy of {declared} bytes of weights, but policy.pth holds only "
-                f"{stored_bytes} bytes; the file is corrupt or its settings were altered"
+                f"{stored_bytes} bytes of tensors; the file is corrupt or its settings were altered"
             )
 
     def _check_env_spaces(self, env: GymEnv, name: str) -> None:
