@@ -1,0 +1,145 @@
+"""``sb3-modt benchmark SUITE``: run a suite (resumable), then render its tables, figures and attention maps.
+
+sb3-modt benchmark quick                                  # benchmarks/suites/quick.yml -> benchmarks/results/quick/
+sb3-modt benchmark mini --seeds 5 --out results/mini      # resumes: finished runs are skipped
+sb3-modt benchmark d4rl --backend ray --ray-address auto  # one Ray task per run on a cluster
+sb3-modt benchmark mini --tables-only                     # re-render from results.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, machine_info, plan_local, run_suite
+from sb3_modt.benchmark.suite import Suite, SuiteError, load_suite
+
+SESSIONS_FILE = "sessions.jsonl"
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("suite", help="a suite name (benchmarks/suites/<name>.yml) or a suite file")
+    parser.add_argument("--seeds", type=int, default=None, help="use seeds 0..N-1 instead of the suite's")
+    parser.add_argument("--updates", type=int, default=None, help="gradient updates per run instead of the suite's")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=None, help="evaluation episodes per run instead of the suite's"
+    )
+    parser.add_argument("--out", default=None, help="output folder (default: benchmarks/results/<suite>)")
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local", help="local process pool or one Ray task per run"
+    )
+    parser.add_argument(
+        "--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None, help="parallel runs of the local backend (default: cores / threads)"
+    )
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
+    parser.add_argument("--no-ablations", action="store_true", help="run only the main table's runs")
+    parser.add_argument(
+        "--tables-only", action="store_true", help="run nothing; render the tables from the results file"
+    )
+    parser.add_argument("--dry-run", action="store_true", help="list the pending runs and exit")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes)
+    except SuiteError as error:
+        print(f"sb3-modt benchmark: {error}", file=sys.stderr)
+        return 2
+    out = Path(args.out or Path("benchmarks") / "results" / suite.name)
+    ablations = not args.no_ablations
+    if args.dry_run:
+        return _dry_run(suite, out, ablations, args)
+    counts: dict[str, int] = {}
+    if not args.tables_only:
+        started = time.time()
+        try:
+            counts = run_suite(
+                suite, out, args.backend, ablations, args.workers, args.threads, args.ray_address, not args.no_progress
+            )
+        except KeyboardInterrupt:
+            print("\nInterrupted: finished runs are kept; run the same command again to resume.", file=sys.stderr)
+            return 130
+        finally:
+            _log_session(out, suite, args, started, counts)
+        print(
+            f"{suite.name}: {counts.get('ok', 0)} run(s) finished, {counts.get('failed', 0)} failed, "
+            f"{counts.get('skipped', 0)} already done, in {time.time() - started:.0f} s"
+        )
+    if not (out / RESULTS_FILE).is_file():
+        print(f"sb3-modt benchmark: no results yet in {out / RESULTS_FILE}", file=sys.stderr)
+        return 1
+    if suite.attention is not None:
+        attention_report(suite, out)
+    from sb3_modt.benchmark.tables import render_suite
+
+    written = render_suite(suite, out)
+    print(written["report.md"].read_text())
+    print(f"Wrote {', '.join(sorted(written))} to {out}")
+    return 1 if counts.get("failed") else 0
+
+
+def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace) -> int:
+    from sb3_modt.benchmark.runner import ResultsFile, pending_runs
+
+    runs = suite.runs(ablations)
+    todo = pending_runs(runs, ResultsFile(out / RESULTS_FILE))
+    for run in todo:
+        print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}")
+    workers, threads = plan_local(len(todo), args.workers, args.threads)
+    print(f"{len(todo)} of {len(runs)} run(s) pending; local backend: {workers} worker(s) x {threads} thread(s)")
+    return 0
+
+
+def _log_session(out: Path, suite: Suite, args: argparse.Namespace, started: float, counts: dict[str, int]) -> None:
+    """One line per invocation in ``sessions.jsonl``: the command, the machine and the wall time."""
+    out.mkdir(parents=True, exist_ok=True)
+    entry = {
+        "suite": suite.name,
+        "command": "sb3-modt benchmark " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        if len(sys.argv) > 2
+        else str(vars(args)),
+        "started_at": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
+        "wall_time_s": round(time.time() - started, 1),
+        "backend": args.backend,
+        "niceness": os.nice(0),
+        "counts": counts,
+        "machine": machine_info(),
+    }
+    with open(out / SESSIONS_FILE, "a") as handle:
+        handle.write(json.dumps(entry) + "\n")
+
+
+def attention_report(suite: Suite, out: Path) -> Any:
+    """Attention maps and per-block numbers of the suite's ``attention`` models, on the same contexts."""
+    from sb3_modt.attention import compare_attention, load_model
+    from sb3_modt.benchmark.tables import load_results, successful
+
+    spec = suite.attention
+    assert spec is not None
+    rows = successful(load_results(out / RESULTS_FILE))
+    if rows.empty or "model_path" not in rows:
+        return None
+    wanted = {run.key: run for run in suite.main_runs() if run.save_model}
+    models = {}
+    for algorithm in spec.algorithms:
+        for key, run in wanted.items():
+            match = rows[(rows["key"] == key) & rows["model_path"].notna()]
+            if run.algorithm == algorithm and len(match) and Path(match.iloc[-1]["model_path"]).is_file():
+                models[algorithm] = load_model(match.iloc[-1]["model_path"])
+    if not models:
+        return None
+    dataset = next(d for d in suite.datasets if d.name == spec.dataset).load()
+    return compare_attention(models, dataset, out, n_contexts=spec.contexts, seed=spec.seed)

@@ -1,0 +1,375 @@
+"""Running a suite: one process (or Ray task) per run, one results row per run, resumable.
+
+- :func:`run_one` trains a run for its budget, evaluates the final policy over many episodes with
+  :func:`sb3_modt.evaluation.evaluate` (vectorized envs, batched predict) and returns its row; an
+  exception becomes a row with ``status: failed`` and the error, so one bad run never stops the rest.
+- :class:`ResultsFile` is a JSON-lines file the harness appends one row to as each run finishes
+  (one ``write`` of a whole line, flushed to disk); on resume the rows already there are skipped,
+  and a line cut short by a killed harness is ignored and rewritten.
+- :func:`run_suite` executes the pending runs with the ``local`` backend (a process pool sized to the
+  cores, torch threads per run set accordingly) or the ``ray`` backend (one task per run with the
+  suite's CPU/GPU resources).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import platform
+import socket
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from datetime import datetime, timezone
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from sb3_modt.benchmark.suite import Run, Suite, algorithm_classes, default_policy
+
+logger = logging.getLogger(__name__)
+
+BACKENDS = ("local", "ray")
+RESULTS_FILE = "results.jsonl"
+MODELS_DIR = "runs"  # ignored by git (benchmarks/results/**/runs/)
+
+# Datasets already loaded in this process, by identity: a worker serves many runs of the same dataset.
+_DATASETS: dict[str, Any] = {}
+
+
+# ---------------------------------------------------------------------------------------------- results file
+class ResultsFile:
+    """An append-only JSON-lines file of result rows.
+
+    :param path: the file (created with its folder on the first append)
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Every complete row; a line that does not parse (a write cut short) is skipped with a warning."""
+        if not self.path.is_file():
+            return []
+        rows = []
+        for number, line in enumerate(self.path.read_text().splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                logger.warning(
+                    "%s:%d: skipping an incomplete row (the harness was killed while writing it)", self.path, number
+                )
+                continue
+            if isinstance(row, dict):
+                rows.append(row)
+        return rows
+
+    def finished_keys(self) -> set[str]:
+        """Keys of the runs that finished successfully (failed runs are retried on resume)."""
+        return {row["key"] for row in self.rows() if row.get("status") == "ok" and "key" in row}
+
+    def append(self, row: dict[str, Any]) -> None:
+        """Add one row with a single write of the whole line, flushed to disk before returning."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(row, default=_json_default, allow_nan=True) + "\n"
+        descriptor = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            # A previous writer killed mid-line left no newline: start on a fresh line.
+            size = os.fstat(descriptor).st_size
+            if size:
+                with open(self.path, "rb") as handle:
+                    handle.seek(size - 1)
+                    if handle.read(1) != b"\n":
+                        line = "\n" + line
+            os.write(descriptor, line.encode())
+            os.fsync(descriptor)
+        finally:
+            os.close(descriptor)
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "item"):
+        return value.item()
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return str(value)
+
+
+# ---------------------------------------------------------------------------------------------- one run
+def machine_info(device: str = "cpu", threads: int | None = None) -> dict[str, Any]:
+    """Where a row was measured: host, CPU, core count, torch version and threads, device."""
+    import torch as th
+
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    info = {
+        "host": socket.gethostname(),
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "torch": th.__version__,
+        "torch_threads": threads or th.get_num_threads(),
+        "device": device,
+        "python": platform.python_version(),
+    }
+    if device.startswith("cuda") and th.cuda.is_available():
+        info["gpu"] = th.cuda.get_device_name(0)
+    return info
+
+
+def _load_dataset(run: Run) -> Any:
+    identity = json.dumps(run.dataset.identity(), sort_keys=True, default=str)
+    if identity not in _DATASETS:
+        _DATASETS[identity] = run.dataset.load()
+    return _DATASETS[identity]
+
+
+def model_path(out_dir: str | os.PathLike[str], run: Run) -> Path:
+    """Where a run's trained model is kept (when ``run.save_model``)."""
+    safe = run.run_id.replace("/", "__").replace(":", "-").replace("%", "pct")
+    return Path(out_dir) / MODELS_DIR / f"{safe}__{run.key}.zip"
+
+
+def run_one(
+    run: Run, out_dir: str | os.PathLike[str] | None = None, threads: int | None = None, device: str = "cpu"
+) -> dict[str, Any]:
+    """Train ``run`` for its budget, evaluate the final policy, and return its result row (never raises).
+
+    :param run: the run
+    :param out_dir: the suite's output folder (models of ``save_model`` runs go to ``<out_dir>/runs/``)
+    :param threads: torch threads for this run (None leaves torch's setting)
+    :param device: torch device of the model
+    """
+    import torch as th
+
+    if threads is not None:
+        th.set_num_threads(threads)
+    started = time.time()
+    row: dict[str, Any] = {
+        "key": run.key,
+        "run_id": run.run_id,
+        "suite": run.suite,
+        "dataset": run.dataset.name,
+        "algorithm": run.algorithm,
+        "class": run.class_name,
+        "setting": run.setting,
+        "seed": run.seed,
+        "updates": run.updates,
+        "eval_episodes": run.eval_episodes,
+        "kwargs": run.kwargs,
+        "started_at": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine_info(device, threads),
+    }
+    try:
+        from sb3_modt import __version__
+        from sb3_modt.evaluation import evaluate
+
+        row["sb3_modt_version"] = __version__
+        dataset = _load_dataset(run)
+        cls = algorithm_classes()[run.class_name]
+        model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
+        train_start = time.perf_counter()
+        model.learn(run.updates)
+        row["train_time_s"] = time.perf_counter() - train_start
+        row["updates_per_s"] = run.updates / max(row["train_time_s"], 1e-9)
+        if run.save_model and out_dir is not None:
+            path = model_path(out_dir, run)
+            model.save(path)
+            row["model_path"] = str(path)
+        result = evaluate(model, n_episodes=run.eval_episodes, n_envs=run.eval_envs, seed=10_000 + run.seed)
+        normalized = result.normalized
+        row.update(
+            status="ok",
+            return_mean=result.mean_return,
+            return_std=result.std_return,
+            normalized_mean=result.mean_normalized,
+            normalized_std=float("nan") if normalized is None else float(normalized.std()),
+            episode_length_mean=float(result.lengths.mean()),
+            eval_time_s=result.wall_time,
+            eval_steps_per_s=result.steps_per_second,
+        )
+    except Exception as error:  # a failed run is a result too: record it and let the others go on
+        row.update(status="failed", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc(limit=8))
+    row["wall_time_s"] = time.time() - started
+    row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return row
+
+
+def _init_worker(threads: int) -> None:
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    os.environ["MKL_NUM_THREADS"] = str(threads)
+    import torch as th
+
+    th.set_num_threads(threads)
+    with contextlib.suppress(RuntimeError):
+        th.set_num_interop_threads(1)
+
+
+def _failed_row(run: Run, error: BaseException) -> dict[str, Any]:
+    return {
+        "key": run.key,
+        "run_id": run.run_id,
+        "suite": run.suite,
+        "dataset": run.dataset.name,
+        "algorithm": run.algorithm,
+        "class": run.class_name,
+        "setting": run.setting,
+        "seed": run.seed,
+        "updates": run.updates,
+        "eval_episodes": run.eval_episodes,
+        "kwargs": run.kwargs,
+        "status": "failed",
+        "error": f"{type(error).__name__}: {error}",
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+# ---------------------------------------------------------------------------------------------- backends
+def plan_local(n_runs: int, workers: int | None = None, threads: int | None = None) -> tuple[int, int]:
+    """``(workers, torch threads per run)`` for the local backend: the cores split between parallel runs."""
+    cores = os.cpu_count() or 1
+    if workers is None:
+        workers = max(1, cores // threads) if threads else max(1, min(n_runs, cores))
+    workers = max(1, min(workers, max(n_runs, 1)))
+    if threads is None:
+        threads = max(1, cores // workers)
+    return workers, threads
+
+
+def _run_local(
+    runs: Sequence[Run],
+    out_dir: Path,
+    on_row: Callable[[dict[str, Any]], None],
+    workers: int | None,
+    threads: int | None,
+) -> None:
+    workers, threads = plan_local(len(runs), workers, threads)
+    logger.info("local backend: %d worker process(es), %d torch thread(s) each", workers, threads)
+    if workers == 1:
+        _init_worker(threads)
+        for run in runs:
+            on_row(run_one(run, out_dir, threads))
+        return
+    # spawn: a forked child would inherit the parent's OpenMP thread pool, which can deadlock.
+    with ProcessPoolExecutor(
+        workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads,)
+    ) as pool:
+        pending: dict[Future, Run] = {pool.submit(run_one, run, out_dir, threads): run for run in runs}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    run = pending.pop(future)
+                    try:
+                        on_row(future.result())
+                    except Exception as error:  # the worker process died (killed, out of memory)
+                        on_row(_failed_row(run, error))
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _run_ray_task(run: Run, out_dir: str, threads: int, device: str) -> dict[str, Any]:
+    _init_worker(threads)
+    return run_one(run, out_dir, threads, device)
+
+
+def _run_ray(
+    runs: Sequence[Run],
+    out_dir: Path,
+    on_row: Callable[[dict[str, Any]], None],
+    resources: dict[str, float],
+    address: str | None,
+) -> None:
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("the ray backend needs Ray: pip install 'sb3-modt[ray]'") from error
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    cpus, gpus = resources.get("cpus_per_run", 1.0), resources.get("gpus_per_run", 0.0)
+    device = "cuda" if gpus > 0 else "cpu"
+    remote = ray.remote(_run_ray_task).options(num_cpus=cpus, num_gpus=gpus)
+    threads = max(1, int(cpus))
+    pending = {remote.remote(run, str(out_dir), threads, device): run for run in runs}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                run = pending.pop(ref)
+                try:
+                    on_row(ray.get(ref))
+                except Exception as error:  # the task's worker died, or the node was lost
+                    on_row(_failed_row(run, error))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+
+
+def pending_runs(runs: Iterable[Run], results: ResultsFile) -> list[Run]:
+    """The runs with no successful row in ``results`` yet."""
+    finished = results.finished_keys()
+    return [run for run in runs if run.key not in finished]
+
+
+def run_suite(
+    suite: Suite,
+    out_dir: str | os.PathLike[str],
+    backend: str = "local",
+    ablations: bool = True,
+    workers: int | None = None,
+    threads: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> dict[str, int]:
+    """Run every pending run of ``suite`` and append its row to ``<out_dir>/results.jsonl``.
+
+    :param suite: the suite (with any command-line overrides applied)
+    :param out_dir: output folder
+    :param backend: ``"local"`` (process pool) or ``"ray"``
+    :param ablations: also run the ablation settings
+    :param workers: parallel runs of the local backend (default: cores / threads)
+    :param threads: torch threads per run (default: cores / workers)
+    :param ray_address: address of a running Ray cluster (default: start a local one)
+    :param progress: show a progress bar over runs
+    :return: counts of ``total``, ``skipped`` (already finished), ``ok`` and ``failed`` runs
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
+    out = Path(out_dir)
+    results = ResultsFile(out / RESULTS_FILE)
+    runs = suite.runs(ablations=ablations)
+    todo = pending_runs(runs, results)
+    counts = {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "failed": 0}
+    if not todo:
+        return counts
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(todo), desc=f"{suite.name} ({backend})", unit="run", disable=not progress)
+
+    def on_row(row: dict[str, Any]) -> None:
+        results.append(row)
+        counts[row["status"]] += 1
+        if row["status"] == "ok":
+            bar.set_postfix_str(f"{row['run_id']}: {row['normalized_mean']:.1f}", refresh=False)
+        else:
+            logger.warning("run %s failed: %s", row["run_id"], row.get("error"))
+        bar.update(1)
+
+    try:
+        if backend == "local":
+            _run_local(todo, out, on_row, workers, threads)
+        else:
+            _run_ray(todo, out, on_row, suite.resources, ray_address)
+    finally:
+        bar.close()
+    return counts

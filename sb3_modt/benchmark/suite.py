@@ -1,0 +1,582 @@
+"""Benchmark suites: a YAML file of datasets x algorithms x seeds x settings, expanded into runs.
+
+A suite file (``benchmarks/suites/<name>.yml``) reads like an rl-zoo hyperparameter file whose
+entries map straight onto constructor keywords::
+
+    name: quick
+    seeds: 1                      # n (seeds 0..n-1) or a list
+    updates: 1000                 # gradient updates per run
+    eval_episodes: 20             # episodes of the final policy
+    eval_envs: 10                 # envs stepped together by one batched predict
+    datasets:                     # names for load_dataset, or {name:, source:, <load_dataset options>}
+      - hopper-medium-mini
+    defaults:                     # keywords shared by a family: "transformer" (DT, ODTO, MODT, MOTRDT), "mlp" (BC)
+      transformer: {batch_size: 64, policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4}}
+    algorithms:                   # column label -> class and its own keywords (merged over the defaults)
+      DT: {class: DT}
+      MO-DT: {class: MODT}
+    ablations:                    # optional: one table and bar plot each
+      heads:
+        algorithms: [MO-DT]
+        settings: {gaussian: {head: gaussian}, deterministic: {head: deterministic}}
+        seeds: 3                  # optional, fewer seeds than the main table
+    attention: {dataset: hopper-medium-mini, algorithms: [DT, MO-DT], seed: 0}
+    resources: {cpus_per_run: 1, gpus_per_run: 0}   # what one Ray task asks for
+    reported: paper               # show the paper's Table 1 beside the measured one (d4rl suite)
+
+Every run has a ``key``: a hash of what determines its result (dataset, class, resolved keywords,
+seed, updates, evaluation episodes). Results are stored by key, so an ablation setting that equals
+the main configuration reuses the main run, and changing ``--updates`` never mixes old and new rows.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import inspect
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DEFAULT_SETTING = "default"
+# Suite folder of a source checkout; a bare suite name is looked up here and in ./benchmarks/suites.
+SUITES_DIR = Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "seeds",
+    "updates",
+    "eval_episodes",
+    "eval_envs",
+    "datasets",
+    "defaults",
+    "algorithms",
+    "ablations",
+    "attention",
+    "resources",
+    "reported",
+}
+_FAMILIES = ("transformer", "mlp")
+_REPORTED_TABLES = ("paper",)
+
+
+class SuiteError(ValueError):
+    """A suite file that cannot be used; the message names the file and the key."""
+
+
+def algorithm_classes() -> dict[str, type]:
+    """The classes a suite may name, by their Python names."""
+    from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
+
+    return {"BC": BC, "DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT}
+
+
+def family_of(class_name: str) -> str:
+    return "mlp" if class_name == "BC" else "transformer"
+
+
+def default_policy(class_name: str) -> str:
+    return "MlpPolicy" if class_name == "BC" else "TransformerPolicy"
+
+
+def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``override``; nested mappings (``policy_kwargs``) are merged, not replaced."""
+    merged = copy.deepcopy(dict(base))
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _stable_json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """One dataset of a suite.
+
+    :param name: its row label (and what ``load_dataset`` gets when ``source`` is empty)
+    :param source: a path or prefixed id for ``load_dataset``; defaults to ``name``
+    :param options: keyword options of ``load_dataset`` (``env_id``, ``ref_min_score``...)
+    """
+
+    name: str
+    source: str | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def load(self) -> Any:
+        from sb3_modt.data import load_dataset
+
+        return load_dataset(self.source or self.name, **self.options)
+
+    def identity(self) -> dict[str, Any]:
+        return {"name": self.name, "source": self.source or self.name, "options": self.options}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run and its evaluation: the unit the runner executes and the results file stores.
+
+    :param suite: name of the suite
+    :param dataset: the dataset
+    :param algorithm: the column label (``"MO-DT"``)
+    :param class_name: the algorithm class (``"MODT"``)
+    :param kwargs: constructor keywords, defaults and setting already merged in
+    :param seed: seed of the model and of the evaluation envs
+    :param updates: gradient updates
+    :param eval_episodes: evaluation episodes of the final policy
+    :param eval_envs: envs evaluated together
+    :param setting: ``"default"`` or ``"<ablation>/<setting>"``
+    :param save_model: keep the trained model (attention maps need it)
+    """
+
+    suite: str
+    dataset: DatasetSpec
+    algorithm: str
+    class_name: str
+    kwargs: dict[str, Any]
+    seed: int
+    updates: int
+    eval_episodes: int
+    eval_envs: int = 10
+    setting: str = DEFAULT_SETTING
+    save_model: bool = False
+
+    @property
+    def key(self) -> str:
+        """Hash of everything that determines the result (not the labels, not ``eval_envs``); keywords
+        equal to the class's defaults are left out, so ``n_bins: 3`` and no ``n_bins`` are the same run."""
+        identity = {
+            "dataset": self.dataset.identity(),
+            "class": self.class_name,
+            "kwargs": canonical_kwargs(self.class_name, self.kwargs),
+            "seed": self.seed,
+            "updates": self.updates,
+            "eval_episodes": self.eval_episodes,
+        }
+        return hashlib.sha1(_stable_json(identity).encode()).hexdigest()[:16]
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.dataset.name}/{self.algorithm}/{self.setting}/seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """A group of settings compared in one table: ``settings`` maps a label to keyword overrides."""
+
+    name: str
+    algorithms: list[str]
+    settings: dict[str, dict[str, Any]]
+    seeds: list[int] | None = None
+    datasets: list[str] | None = None
+
+
+@dataclass(frozen=True)
+class AttentionSpec:
+    """Which trained models the harness draws attention maps for."""
+
+    dataset: str
+    algorithms: list[str]
+    seed: int = 0
+    contexts: int = 64
+
+
+@dataclass
+class Suite:
+    """A validated suite; :meth:`runs` expands it.
+
+    :param name: suite name
+    :param datasets: the datasets (table rows)
+    :param algorithms: label -> ``{"class": name, "kwargs": {...}}`` (table columns), defaults merged
+    :param seeds: seeds of the main table
+    :param updates: gradient updates per run
+    :param eval_episodes: evaluation episodes per run
+    :param eval_envs: envs per evaluation
+    :param ablations: the ablation groups
+    :param attention: the attention-map request, if any
+    :param resources: ``cpus_per_run`` and ``gpus_per_run`` of a Ray task
+    :param reported: ``"paper"`` to print the paper's Table 1 beside the measured table
+    :param description: free text
+    :param path: the file it came from
+    """
+
+    name: str
+    datasets: list[DatasetSpec]
+    algorithms: dict[str, dict[str, Any]]
+    seeds: list[int]
+    updates: int
+    eval_episodes: int
+    eval_envs: int = 10
+    ablations: list[Ablation] = field(default_factory=list)
+    attention: AttentionSpec | None = None
+    resources: dict[str, float] = field(default_factory=lambda: {"cpus_per_run": 1.0, "gpus_per_run": 0.0})
+    reported: str | None = None
+    description: str = ""
+    path: Path | None = None
+
+    # ------------------------------------------------------------------ overrides
+    def with_overrides(
+        self, seeds: int | None = None, updates: int | None = None, eval_episodes: int | None = None
+    ) -> Suite:
+        """The suite with the command line's ``--seeds N`` (seeds 0..N-1), ``--updates``, ``--eval-episodes``."""
+        suite = copy.deepcopy(self)
+        if seeds is not None:
+            suite.seeds = list(range(_positive_int("--seeds", seeds)))
+            suite.ablations = [
+                Ablation(
+                    a.name,
+                    a.algorithms,
+                    a.settings,
+                    None if a.seeds is None else [s for s in a.seeds if s < seeds],
+                    a.datasets,
+                )
+                for a in suite.ablations
+            ]
+        if updates is not None:
+            suite.updates = _non_negative_int("--updates", updates)
+        if eval_episodes is not None:
+            suite.eval_episodes = _positive_int("--eval-episodes", eval_episodes)
+        return suite
+
+    # ------------------------------------------------------------------ expansion
+    def make_run(
+        self,
+        dataset: DatasetSpec,
+        algorithm: str,
+        seed: int,
+        setting: str = DEFAULT_SETTING,
+        overrides: Mapping[str, Any] | None = None,
+    ) -> Run:
+        entry = self.algorithms[algorithm]
+        kwargs = deep_merge(entry["kwargs"], overrides or {})
+        save = self.attention is not None and setting == DEFAULT_SETTING and dataset.name == self.attention.dataset
+        save = save and algorithm in self.attention.algorithms and seed == self.attention.seed  # type: ignore[union-attr]
+        return Run(
+            self.name,
+            dataset,
+            algorithm,
+            entry["class"],
+            kwargs,
+            seed,
+            self.updates,
+            self.eval_episodes,
+            self.eval_envs,
+            setting,
+            save,
+        )
+
+    def main_runs(self) -> list[Run]:
+        """The main table's runs, ordered seed by seed so that a partial result covers every cell."""
+        return [
+            self.make_run(dataset, algorithm, seed)
+            for seed in self.seeds
+            for dataset in self.datasets
+            for algorithm in self.algorithms
+        ]
+
+    def ablation_runs(self, ablation: Ablation) -> list[Run]:
+        datasets = [d for d in self.datasets if ablation.datasets is None or d.name in ablation.datasets]
+        seeds = self.seeds if ablation.seeds is None else ablation.seeds
+        return [
+            self.make_run(dataset, algorithm, seed, f"{ablation.name}/{label}", overrides)
+            for seed in seeds
+            for dataset in datasets
+            for algorithm in ablation.algorithms
+            for label, overrides in ablation.settings.items()
+        ]
+
+    def runs(self, ablations: bool = True) -> list[Run]:
+        """Every run of the suite; a run whose key already appeared (same configuration) is listed once."""
+        expanded = self.main_runs()
+        if ablations:
+            # Seed by seed across all ablations, so that a partial result covers every ablation.
+            extra = [run for ablation in self.ablations for run in self.ablation_runs(ablation)]
+            expanded += sorted(extra, key=lambda run: run.seed)
+        unique: dict[str, Run] = {}
+        for run in expanded:
+            if run.key in unique:
+                if run.save_model and not unique[run.key].save_model:
+                    unique[run.key] = run
+                continue
+            unique[run.key] = run
+        return list(unique.values())
+
+
+# ---------------------------------------------------------------------------------------------- loading
+def find_suite(name_or_path: str | os.PathLike[str]) -> Path:
+    """A suite file by path, or by name in ``./benchmarks/suites`` or the checkout's ``benchmarks/suites``."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    candidates = [Path("benchmarks/suites") / f"{path.name}.yml", SUITES_DIR / f"{path.name}.yml"]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    known = sorted(
+        {p.stem for folder in (Path("benchmarks/suites"), SUITES_DIR) if folder.is_dir() for p in folder.glob("*.yml")}
+    )
+    raise SuiteError(
+        f"{name_or_path!r}: no such suite file; looked in {[str(c) for c in candidates]}; known suites: {known}"
+    )
+
+
+def load_suite(name_or_path: str | os.PathLike[str]) -> Suite:
+    """Read and validate a suite file (by path or name); errors name the file and the key."""
+    path = find_suite(name_or_path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise SuiteError(f"{path}: not valid YAML ({error})") from error
+    return parse_suite(data, where=str(path), path=path)
+
+
+def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Suite:
+    """Validate a suite given as a mapping (what the YAML file holds)."""
+    if not isinstance(data, Mapping):
+        raise SuiteError(f"{where}: expected a mapping at the top level, got {type(data).__name__}")
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise SuiteError(f"{where}: unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
+    for key in ("datasets", "algorithms"):
+        if not data.get(key):
+            raise SuiteError(f"{where}: '{key}' is missing or empty")
+    name = str(data.get("name") or (path.stem if path else "suite"))
+    seeds = _seeds(f"{where}: seeds", data.get("seeds", 1))
+    updates = _non_negative_int(f"{where}: updates", data.get("updates", 1000))
+    eval_episodes = _positive_int(f"{where}: eval_episodes", data.get("eval_episodes", 10))
+    eval_envs = _positive_int(f"{where}: eval_envs", data.get("eval_envs", 10))
+    datasets = [
+        _dataset(f"{where}: datasets[{i}]", entry)
+        for i, entry in enumerate(_list(f"{where}: datasets", data["datasets"]))
+    ]
+    names = [d.name for d in datasets]
+    if len(set(names)) != len(names):
+        raise SuiteError(f"{where}: datasets: duplicate names {sorted({n for n in names if names.count(n) > 1})}")
+
+    defaults = data.get("defaults") or {}
+    if not isinstance(defaults, Mapping) or set(defaults) - set(_FAMILIES):
+        raise SuiteError(f"{where}: defaults: expected a mapping with keys among {list(_FAMILIES)}, got {defaults!r}")
+    algorithms: dict[str, dict[str, Any]] = {}
+    algorithm_entries = data["algorithms"]
+    if not isinstance(algorithm_entries, Mapping):
+        raise SuiteError(
+            f"{where}: algorithms: expected a mapping label -> {{class:, kwargs:}}, "
+            f"got {type(algorithm_entries).__name__}"
+        )
+    for label, entry in algorithm_entries.items():
+        context = f"{where}: algorithms.{label}"
+        entry = {"class": label} if entry is None else entry
+        if not isinstance(entry, Mapping) or set(entry) - {"class", "kwargs"}:
+            raise SuiteError(f"{context}: expected {{class: <name>, kwargs: {{...}}}}, got {entry!r}")
+        class_name = str(entry.get("class", label))
+        if class_name not in algorithm_classes():
+            raise SuiteError(f"{context}: unknown class {class_name!r}; known: {sorted(algorithm_classes())}")
+        kwargs = deep_merge(defaults.get(family_of(class_name)) or {}, entry.get("kwargs") or {})
+        check_kwargs(context, class_name, kwargs)
+        algorithms[str(label)] = {"class": class_name, "kwargs": kwargs}
+
+    ablations = [
+        _ablation(f"{where}: ablations.{name_}", str(name_), entry, algorithms, names)
+        for name_, entry in (data.get("ablations") or {}).items()
+    ]
+    attention = _attention(f"{where}: attention", data.get("attention"), algorithms, names)
+    resources = {"cpus_per_run": 1.0, "gpus_per_run": 0.0, **(data.get("resources") or {})}
+    if set(resources) != {"cpus_per_run", "gpus_per_run"} or any(float(v) < 0 for v in resources.values()):
+        raise SuiteError(
+            f"{where}: resources: expected cpus_per_run and gpus_per_run (>= 0), got {data.get('resources')!r}"
+        )
+    reported = data.get("reported")
+    if reported is not None and reported not in _REPORTED_TABLES:
+        raise SuiteError(f"{where}: reported: {reported!r} is not one of {list(_REPORTED_TABLES)}")
+    return Suite(
+        name=name,
+        datasets=datasets,
+        algorithms=algorithms,
+        seeds=seeds,
+        updates=updates,
+        eval_episodes=eval_episodes,
+        eval_envs=eval_envs,
+        ablations=ablations,
+        attention=attention,
+        resources={k: float(v) for k, v in resources.items()},
+        reported=reported,
+        description=str(data.get("description") or ""),
+        path=path,
+    )
+
+
+def _defaults(callable_: Any, skip: int = 0) -> dict[str, Any]:
+    return {
+        name: parameter.default
+        for name, parameter in list(inspect.signature(callable_).parameters.items())[skip:]
+        if parameter.default is not inspect.Parameter.empty
+    }
+
+
+def constructor_defaults(class_name: str) -> dict[str, Any]:
+    """Each keyword's default as the class itself sees it (DT's own ``loss_weights`` over MODT's)."""
+    defaults: dict[str, Any] = {}
+    for klass in algorithm_classes()[class_name].__mro__:
+        if "__init__" in vars(klass):
+            for name, value in _defaults(klass.__init__).items():
+                defaults.setdefault(name, value)
+    return defaults
+
+
+def canonical_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``kwargs`` without the entries (and ``policy_kwargs`` entries) that equal their defaults."""
+    cls = algorithm_classes()[class_name]
+    defaults = constructor_defaults(class_name)
+    policy_defaults = _defaults(cls.policy_aliases[default_policy(class_name)].__init__)
+    same = lambda a, b: _stable_json(a) == _stable_json(b)  # noqa: E731  (tuples and lists alike)
+    canonical = {
+        k: v for k, v in kwargs.items() if k != "policy_kwargs" and not (k in defaults and same(v, defaults[k]))
+    }
+    policy_kwargs = {
+        k: v
+        for k, v in (kwargs.get("policy_kwargs") or {}).items()
+        if not (k in policy_defaults and same(v, policy_defaults[k]))
+    }
+    if policy_kwargs:
+        canonical["policy_kwargs"] = policy_kwargs
+    return canonical
+
+
+def check_kwargs(where: str, class_name: str, kwargs: Mapping[str, Any]) -> None:
+    """Reject keywords the class (or its policy) does not take, before any run starts."""
+    cls = algorithm_classes()[class_name]
+    accepted: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass):
+            accepted |= {p for p in inspect.signature(klass.__init__).parameters if p not in ("self", "kwargs")}
+    accepted -= {"policy", "env", "dataset", "seed", "_init_setup_model"}
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        raise SuiteError(f"{where}: {class_name} takes no keyword(s) {unknown}; it takes {sorted(accepted)}")
+    policy_kwargs = kwargs.get("policy_kwargs") or {}
+    if not isinstance(policy_kwargs, Mapping):
+        raise SuiteError(f"{where}: policy_kwargs: expected a mapping, got {policy_kwargs!r}")
+    policy_class = cls.policy_aliases[default_policy(class_name)]
+    policy_accepted = set(inspect.signature(policy_class.__init__).parameters) - {
+        "self",
+        "observation_space",
+        "action_space",
+        "lr_schedule",
+    }
+    unknown = sorted(set(policy_kwargs) - policy_accepted)
+    if unknown:
+        raise SuiteError(
+            f"{where}: policy_kwargs: {policy_class.__name__} takes no keyword(s) {unknown}; "
+            f"it takes {sorted(policy_accepted)}"
+        )
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _list(where: str, value: Any) -> list[Any]:
+    if not isinstance(value, list):
+        raise SuiteError(f"{where}: expected a list, got {type(value).__name__}")
+    return value
+
+
+def _integral(where: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+        raise SuiteError(f"{where}: expected an integer, got {value!r}")
+    return int(value)
+
+
+def _positive_int(where: str, value: Any) -> int:
+    number = _integral(where, value)
+    if number < 1:
+        raise SuiteError(f"{where}: must be >= 1, got {number}")
+    return number
+
+
+def _non_negative_int(where: str, value: Any) -> int:
+    number = _integral(where, value)
+    if number < 0:
+        raise SuiteError(f"{where}: must be >= 0, got {number}")
+    return number
+
+
+def _seeds(where: str, value: Any) -> list[int]:
+    if isinstance(value, list):
+        seeds = [_non_negative_int(where, v) for v in value]
+        if not seeds or len(set(seeds)) != len(seeds):
+            raise SuiteError(f"{where}: expected distinct seeds, got {value!r}")
+        return seeds
+    return list(range(_positive_int(where, value)))
+
+
+def _dataset(where: str, entry: Any) -> DatasetSpec:
+    if isinstance(entry, str):
+        return DatasetSpec(entry)
+    if not isinstance(entry, Mapping) or "name" not in entry:
+        raise SuiteError(
+            f"{where}: expected a dataset name or {{name:, source:, <load_dataset options>}}, got {entry!r}"
+        )
+    options = {k: v for k, v in entry.items() if k not in ("name", "source")}
+    return DatasetSpec(str(entry["name"]), None if entry.get("source") is None else str(entry["source"]), options)
+
+
+def _ablation(where: str, name: str, entry: Any, algorithms: Mapping[str, Any], datasets: list[str]) -> Ablation:
+    if (
+        not isinstance(entry, Mapping)
+        or set(entry) - {"algorithms", "settings", "seeds", "datasets"}
+        or "settings" not in entry
+    ):
+        raise SuiteError(
+            f"{where}: expected {{algorithms: [...], settings: {{label: {{...}}}}, seeds:, datasets:}}, got {entry!r}"
+        )
+    chosen = [str(a) for a in _list(f"{where}.algorithms", entry.get("algorithms") or list(algorithms))]
+    unknown = sorted(set(chosen) - set(algorithms))
+    if unknown:
+        raise SuiteError(f"{where}.algorithms: {unknown} are not algorithms of this suite ({list(algorithms)})")
+    settings = entry["settings"]
+    if not isinstance(settings, Mapping) or len(settings) < 2:
+        raise SuiteError(f"{where}.settings: expected at least two labelled settings, got {settings!r}")
+    for label, overrides in settings.items():
+        if not isinstance(overrides, Mapping):
+            raise SuiteError(f"{where}.settings.{label}: expected a mapping of keyword overrides, got {overrides!r}")
+        for algorithm in chosen:
+            check_kwargs(
+                f"{where}.settings.{label}",
+                algorithms[algorithm]["class"],
+                deep_merge(algorithms[algorithm]["kwargs"], overrides),
+            )
+    seeds = None if entry.get("seeds") is None else _seeds(f"{where}.seeds", entry["seeds"])
+    subset = entry.get("datasets")
+    if subset is not None:
+        subset = [str(d) for d in _list(f"{where}.datasets", subset)]
+        if set(subset) - set(datasets):
+            raise SuiteError(f"{where}.datasets: {sorted(set(subset) - set(datasets))} are not datasets of this suite")
+    return Ablation(name, chosen, {str(k): dict(v) for k, v in settings.items()}, seeds, subset)
+
+
+def _attention(where: str, entry: Any, algorithms: Mapping[str, Any], datasets: list[str]) -> AttentionSpec | None:
+    if entry is None:
+        return None
+    if not isinstance(entry, Mapping) or set(entry) - {"dataset", "algorithms", "seed", "contexts"}:
+        raise SuiteError(f"{where}: expected {{dataset:, algorithms: [...], seed:, contexts:}}, got {entry!r}")
+    dataset = str(entry.get("dataset", datasets[0]))
+    if dataset not in datasets:
+        raise SuiteError(f"{where}.dataset: {dataset!r} is not a dataset of this suite ({datasets})")
+    chosen = [str(a) for a in entry.get("algorithms") or [a for a, e in algorithms.items() if e["class"] != "BC"]]
+    bad = sorted(a for a in chosen if a not in algorithms or algorithms[a]["class"] == "BC")
+    if bad:
+        raise SuiteError(f"{where}.algorithms: {bad} are not transformer algorithms of this suite")
+    return AttentionSpec(
+        dataset,
+        chosen,
+        _non_negative_int(f"{where}.seed", entry.get("seed", 0)),
+        _positive_int(f"{where}.contexts", entry.get("contexts", 64)),
+    )

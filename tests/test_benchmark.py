@@ -1,0 +1,345 @@
+"""The benchmark harness: suites, both backends, resume, failures, and the table math."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
+from sb3_modt.benchmark.cli import attention_report
+from sb3_modt.benchmark.suite import SUITES_DIR, SuiteError, load_suite
+from sb3_modt.benchmark.tables import (
+    TOTAL,
+    aggregate_scores,
+    interquartile_mean,
+    iqm_difference,
+    load_results,
+    render_latex,
+    render_markdown,
+    reported_scores,
+    score_table,
+    table_csv,
+)
+
+OUTPUTS = [
+    "results.jsonl",
+    "results.csv",
+    "table.md",
+    "table.tex",
+    "table.csv",
+    "aggregates.md",
+    "aggregates.csv",
+    "performance_profile.png",
+    "ablation_n_bins.md",
+    "ablation_n_bins.tex",
+    "ablation_n_bins.csv",
+    "ablation_n_bins.png",
+    "attention.md",
+    "attention.csv",
+    "attention_DT.png",
+    "attention_MO-TRDT.png",
+    "report.md",
+]
+
+
+def write_synthetic(path: Path, seed: int, n: int = 400, episode: int = 100) -> Path:
+    """Hopper-shaped random trajectories (11-d states, 3-d actions) as flat D4RL-style arrays."""
+    rng = np.random.default_rng(seed)
+    np.savez(
+        path,
+        observations=rng.normal(size=(n, 11)).astype(np.float32),
+        actions=rng.uniform(-1, 1, size=(n, 3)).astype(np.float32),
+        rewards=rng.uniform(0, 3, size=n).astype(np.float32),
+        terminals=np.zeros(n, dtype=bool),
+        timeouts=(np.arange(n) % episode) == episode - 1,
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """benchmarks/suites/tiny.yml with its two datasets replaced by synthetic ones."""
+    folder = tmp_path_factory.mktemp("data")
+    data = yaml.safe_load((SUITES_DIR / "tiny.yml").read_text())
+    data["datasets"] = [
+        {"name": f"syn-{i}", "source": str(write_synthetic(folder / f"syn-{i}.npz", i)), "env_id": "Hopper-v5"}
+        for i in range(2)
+    ]
+    data["attention"]["dataset"] = "syn-0"
+    return data
+
+
+def test_tiny_suite_file_is_two_datasets_two_algorithms_two_seeds() -> None:
+    suite = load_suite("tiny")
+    assert len(suite.datasets) == 2 and len(suite.algorithms) == 2 and suite.seeds == [0, 1]
+    assert suite.eval_episodes == 1
+
+
+@pytest.mark.parametrize("name", ["tiny", "quick", "mini", "d4rl"])
+def test_committed_suites_are_valid(name: str) -> None:
+    suite = load_suite(name)
+    assert suite.runs()
+
+
+def test_d4rl_suite_is_the_papers_grid() -> None:
+    suite = load_suite("d4rl")
+    assert len(suite.datasets) == 9 and len(suite.algorithms) == 6 and len(suite.seeds) == 10
+    assert len(suite.main_runs()) == 540 and suite.reported == "paper"
+
+
+def test_tiny_suite_runs_through_the_local_backend_and_renders_every_output(tiny_data: dict, tmp_path: Path) -> None:
+    suite = parse_suite(tiny_data)
+    counts = run_suite(suite, tmp_path, backend="local", workers=2, threads=1, progress=False)
+    assert counts == {"total": 10, "skipped": 0, "ok": 10, "failed": 0}
+    attention_report(suite, tmp_path)
+    render_suite(suite, tmp_path, reps=200)
+    for name in OUTPUTS:
+        assert (tmp_path / name).is_file(), name
+    rows = ResultsFile(tmp_path / "results.jsonl").rows()
+    assert {row["status"] for row in rows} == {"ok"}
+    for key in (
+        "dataset",
+        "algorithm",
+        "seed",
+        "setting",
+        "return_mean",
+        "return_std",
+        "normalized_mean",
+        "updates",
+        "wall_time_s",
+        "machine",
+    ):
+        assert key in rows[0], key
+    table = (tmp_path / "table.md").read_text()
+    assert "syn-0" in table and "**Total**" in table and "MO-TRDT" in table
+
+
+def test_tiny_suite_runs_through_the_ray_backend(tiny_data: dict, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray")
+    data = dict(tiny_data, ablations={}, attention=None)
+    suite = parse_suite(data)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        counts = run_suite(suite, tmp_path, backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert counts["ok"] == 8 and counts["failed"] == 0
+    written = render_suite(suite, tmp_path, reps=200)
+    assert {"table.md", "table.tex", "table.csv", "aggregates.md", "performance_profile.png", "report.md"} <= set(
+        written
+    )
+    assert {row["machine"]["torch_threads"] for row in ResultsFile(tmp_path / "results.jsonl").rows()} == {1}
+
+
+def test_resume_skips_finished_runs(tiny_data: dict, tmp_path: Path) -> None:
+    data = dict(tiny_data, ablations={}, attention=None, seeds=1, datasets=tiny_data["datasets"][:1])
+    suite = parse_suite(data)
+    first = run_suite(suite, tmp_path, workers=1, progress=False)
+    assert first["ok"] == 2
+    before = (tmp_path / "results.jsonl").read_text()
+    again = run_suite(suite, tmp_path, workers=1, progress=False)
+    assert again == {"total": 2, "skipped": 2, "ok": 0, "failed": 0}
+    assert (tmp_path / "results.jsonl").read_text() == before
+    # One more seed: only its runs are new.
+    more = run_suite(parse_suite(dict(data, seeds=2)), tmp_path, workers=1, progress=False)
+    assert more == {"total": 4, "skipped": 2, "ok": 2, "failed": 0}
+
+
+def test_a_row_cut_short_by_a_kill_is_ignored_and_the_next_row_starts_a_new_line(tmp_path: Path) -> None:
+    results = ResultsFile(tmp_path / "results.jsonl")
+    results.append({"key": "a", "status": "ok"})
+    with open(results.path, "a") as handle:
+        handle.write('{"key": "b", "sta')  # killed mid-write
+    results.append({"key": "c", "status": "ok"})
+    assert [row["key"] for row in results.rows()] == ["a", "c"]
+    assert results.finished_keys() == {"a", "c"}
+
+
+def test_a_failing_run_is_recorded_and_the_others_finish(tiny_data: dict, tmp_path: Path) -> None:
+    data = dict(tiny_data, ablations={}, attention=None, seeds=1)
+    data["datasets"] = [
+        *tiny_data["datasets"][:1],
+        {"name": "missing", "source": str(tmp_path / "nope.npz"), "env_id": "Hopper-v5"},
+    ]
+    suite = parse_suite(data)
+    counts = run_suite(suite, tmp_path, workers=1, progress=False)
+    assert counts["ok"] == 2 and counts["failed"] == 2
+    rows = ResultsFile(tmp_path / "results.jsonl").rows()
+    failed = [row for row in rows if row["status"] == "failed"]
+    assert {row["dataset"] for row in failed} == {"missing"}
+    assert all("nope.npz" in row["error"] and row["traceback"] for row in failed)
+    # Failed runs are retried on resume; finished ones are not.
+    assert run_suite(suite, tmp_path, workers=1, progress=False) == {"total": 4, "skipped": 2, "ok": 0, "failed": 2}
+
+
+def test_suite_errors_name_the_key(tiny_data: dict) -> None:
+    bad = dict(tiny_data, algorithms={"DT": {"class": "DT", "kwargs": {"bach_size": 3}}})
+    with pytest.raises(SuiteError, match=r"algorithms\.DT.*bach_size"):
+        parse_suite(bad)
+    with pytest.raises(SuiteError, match=r"policy_kwargs.*n_heads"):
+        parse_suite(dict(tiny_data, algorithms={"DT": {"class": "DT", "kwargs": {"policy_kwargs": {"n_heads": 1}}}}))
+    with pytest.raises(SuiteError, match="unknown class"):
+        parse_suite(dict(tiny_data, algorithms={"X": {"class": "PPO"}}))
+    with pytest.raises(SuiteError, match="unknown key"):
+        parse_suite(dict(tiny_data, sedes=3))
+
+
+def test_an_ablation_setting_equal_to_the_default_reuses_the_main_run(tiny_data: dict) -> None:
+    suite = parse_suite(tiny_data)
+    main = {run.key for run in suite.main_runs()}
+    (ablation,) = suite.ablations
+    same = [run for run in suite.ablation_runs(ablation) if run.setting == "n_bins/b=3"]
+    other = [run for run in suite.ablation_runs(ablation) if run.setting == "n_bins/b=2"]
+    assert all(run.key in main for run in same) and not any(run.key in main for run in other)
+    assert len(suite.runs()) == len(main) + len(other)
+
+
+def test_overrides_change_the_run_keys(tiny_data: dict) -> None:
+    suite = parse_suite(tiny_data)
+    longer = suite.with_overrides(seeds=1, updates=7, eval_episodes=2)
+    assert longer.seeds == [0] and all(run.updates == 7 and run.eval_episodes == 2 for run in longer.runs())
+    assert not {run.key for run in longer.runs()} & {run.key for run in suite.runs()}
+
+
+# ---------------------------------------------------------------------------------------------- table math
+HAND_WRITTEN = [
+    # dataset, algorithm, seed, normalized score
+    ("d1", "A", 0, 10.0),
+    ("d1", "A", 1, 20.0),
+    ("d1", "A", 2, 30.0),
+    ("d1", "B", 0, 40.0),
+    ("d1", "B", 1, 50.0),
+    ("d1", "B", 2, 60.0),
+    ("d2", "A", 0, 90.0),
+    ("d2", "A", 1, 80.0),
+    ("d2", "A", 2, 70.0),
+    ("d2", "B", 0, 5.0),
+    ("d2", "B", 1, 5.0),
+    ("d2", "B", 2, 5.0),
+]
+
+
+@pytest.fixture
+def hand_written(tmp_path: Path) -> pd.DataFrame:
+    path = tmp_path / "results.jsonl"
+    lines = [
+        json.dumps(
+            {
+                "key": f"{d}-{a}-{s}",
+                "dataset": d,
+                "algorithm": a,
+                "seed": s,
+                "setting": "default",
+                "status": "ok",
+                "normalized_mean": v,
+            }
+        )
+        for d, a, s, v in HAND_WRITTEN
+    ]
+    lines.append(
+        json.dumps({"key": "d2-B-9", "dataset": "d2", "algorithm": "B", "seed": 9, "status": "failed", "error": "boom"})
+    )
+    path.write_text("\n".join(lines) + "\n")
+    return load_results(path)
+
+
+def test_table_mean_std_total_and_bold_on_a_hand_written_results_file(hand_written: pd.DataFrame) -> None:
+    from sb3_modt.benchmark.tables import successful
+
+    table = score_table(successful(hand_written), ["d1", "d2"], ["A", "B"])
+    assert table.mean.loc["d1", "A"] == pytest.approx(20.0) and table.std.loc["d1", "A"] == pytest.approx(
+        10.0
+    )  # ddof=1
+    assert table.mean.loc["d2", "B"] == pytest.approx(5.0) and table.std.loc["d2", "B"] == pytest.approx(0.0)
+    # Total: sum of the per-dataset means; its std is over the per-seed totals (100, 100, 100 for A).
+    assert table.mean.loc[TOTAL, "A"] == pytest.approx(100.0) and table.std.loc[TOTAL, "A"] == pytest.approx(0.0)
+    assert table.mean.loc[TOTAL, "B"] == pytest.approx(55.0) and table.std.loc[TOTAL, "B"] == pytest.approx(10.0)
+    assert table.count.loc["d1", "A"] == 3 and table.count.loc[TOTAL, "B"] == 3  # the failed row is not counted
+    best = table.best()
+    assert best.loc["d1", "B"] and not best.loc["d1", "A"] and best.loc["d2", "A"] and best.loc[TOTAL, "A"]
+    markdown = render_markdown(table)
+    assert "| d1 | 20.0 ± 10.0 | **50.0 ± 10.0** |" in markdown
+    assert "| **Total** | **100.0 ± 0.0** | 55.0 ± 10.0 |" in markdown
+    latex = render_latex(table)
+    assert "\\textbf{50.0 $\\pm$ 10.0}" in latex and "\\toprule" in latex
+    csv = pd.read_csv(pd.io.common.StringIO(table_csv(table)))
+    assert csv.loc[(csv["dataset"] == "d2") & (csv["algorithm"] == "A"), "mean"].item() == pytest.approx(80.0)
+    assert csv["best"].sum() == 3
+
+
+def test_missing_cells_and_ties(hand_written: pd.DataFrame) -> None:
+    frame = hand_written[
+        (hand_written["status"] == "ok") & ~((hand_written["dataset"] == "d2") & (hand_written["algorithm"] == "B"))
+    ]
+    table = score_table(frame, ["d1", "d2"], ["A", "B"])
+    assert np.isnan(table.mean.loc["d2", "B"]) and np.isnan(table.mean.loc[TOTAL, "B"])
+    assert "| d2 | **80.0 ± 10.0** | - |" in render_markdown(table)
+    tie = score_table(
+        pd.DataFrame({"dataset": ["d"] * 2, "algorithm": ["A", "B"], "seed": [0, 0], "normalized_mean": [1.0, 1.0]})
+    )
+    assert tie.best().loc["d"].all()
+
+
+def test_reported_numbers_are_labelled_and_total_the_papers() -> None:
+    names = [
+        "halfcheetah-medium",
+        "hopper-medium",
+        "walker2d-medium",
+        "halfcheetah-medium-replay",
+        "hopper-medium-replay",
+        "walker2d-medium-replay",
+        "halfcheetah-medium-expert",
+        "hopper-medium-expert",
+        "walker2d-medium-expert",
+    ]
+    reported = reported_scores(names, ["DT", "MO-DT", "MO-TRDT"])
+    assert reported.loc[TOTAL, "DT"] == pytest.approx(672.6) and reported.loc[TOTAL, "MO-TRDT"] == pytest.approx(726.77)
+    assert reported_scores(["d4rl:hopper-medium-v2"], ["DT"]).loc["d4rl:hopper-medium-v2", "DT"] == 67.6
+    frame = pd.DataFrame({"dataset": ["hopper-medium"], "algorithm": ["DT"], "seed": [0], "normalized_mean": [60.0]})
+    markdown = render_markdown(score_table(frame), reported=reported_scores(["hopper-medium"], ["DT"]))
+    assert "DT (reported)" in markdown and "67.6" in markdown
+
+
+def test_interquartile_mean_drops_a_quarter_at_each_end() -> None:
+    assert interquartile_mean(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0])) == pytest.approx(3.5)
+    assert interquartile_mean(np.arange(10.0)) == pytest.approx(np.mean(np.arange(2, 8)))
+
+
+def test_bootstrap_intervals_contain_the_estimate_and_shrink_with_more_runs(hand_written: pd.DataFrame) -> None:
+    ok = hand_written[hand_written["status"] == "ok"]
+    aggregates = aggregate_scores(ok, ["A", "B"], reps=2000, backend="numpy")
+    for _, row in aggregates.iterrows():
+        assert row["iqm_low"] <= row["iqm"] <= row["iqm_high"] and row["mean_low"] <= row["mean"] <= row["mean_high"]
+    assert aggregates.loc["A", "mean"] == pytest.approx(50.0) and aggregates.loc["A", "runs"] == 6
+    difference = iqm_difference(ok, "B", ["A"], reps=2000)
+    assert difference.loc["A", "low"] <= difference.loc["A", "difference"] <= difference.loc["A", "high"]
+    rng = np.random.default_rng(0)
+    many = pd.DataFrame(
+        {
+            "dataset": ["d"] * 200,
+            "algorithm": ["A"] * 200,
+            "seed": range(200),
+            "normalized_mean": rng.normal(50, 10, 200),
+        }
+    )
+    wide = aggregate_scores(many.head(10), reps=2000, backend="numpy").iloc[0]
+    narrow = aggregate_scores(many, reps=2000, backend="numpy").iloc[0]
+    assert narrow["iqm_high"] - narrow["iqm_low"] < wide["iqm_high"] - wide["iqm_low"]
+
+
+def test_rliable_and_the_numpy_bootstrap_agree(hand_written: pd.DataFrame) -> None:
+    from sb3_modt.benchmark.tables import _rliable
+
+    if _rliable() is None:
+        pytest.skip("rliable is not installed or does not import here")
+    ok = hand_written[hand_written["status"] == "ok"]
+    ours = aggregate_scores(ok, reps=5000, backend="numpy")
+    theirs = aggregate_scores(ok, reps=5000, backend="rliable")
+    assert (theirs["backend"] == "rliable").all()
+    np.testing.assert_allclose(ours["iqm"], theirs["iqm"])
+    np.testing.assert_allclose(ours[["iqm_low", "iqm_high"]], theirs[["iqm_low", "iqm_high"]], atol=5.0)
