@@ -266,6 +266,19 @@ def test_bc10_trains_on_the_top_tenth_of_trajectories(data_dir: Path, tmp_path: 
     assert model.top_fraction == 0.1 and model.num_timesteps == 5
 
 
+@pytest.mark.parametrize("algo", ["modt", "dt", "odto", "bc"])
+def test_every_algorithm_trains_and_is_evaluated_after_its_last_update(
+    algo: str, data_dir: Path, tmp_path: Path
+) -> None:
+    tiny = TINY_PARAMS if algo != "bc" else ["-params", "batch_size:8", "policy_kwargs:dict(net_arch=[8])"]
+    argv = ["train", "--algo", algo, "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "2", "--seed", "0"]
+    argv += ["--eval-episodes", "1", "--verbose", "0", *tiny]  # default --eval-freq (25000) > 2 updates
+    assert cli(argv) == 0
+    run = tmp_path / algo / "hopper-toy_1"
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [2]
+    assert (run / "best_model.zip").is_file()
+
+
 def test_run_names_are_folder_safe() -> None:
     assert run_name("d4rl:hopper-medium-v2") == "d4rl-hopper-medium-v2"
     assert run_name("minari:mujoco/hopper/medium-v0") == "minari-mujoco-hopper-medium-v0"
@@ -307,3 +320,30 @@ def test_algorithms_register_in_rl_zoo() -> None:
     assert set(added) == set(ALGOS)
     assert rl_zoo3.ALGOS["motrdt"].__name__ == "MOTRDT"
     assert rl_zoo3.exp_manager.ALGOS["modt"] is added["modt"]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed")
+def test_rl_zoo_train_runs_an_offline_algorithm(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_modt.zoo import rl_zoo
+
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    monkeypatch.setattr(rl_zoo, "_default_dataset", None)
+    argv = [
+        "train",
+        "--algo",
+        "motrdt",
+        "--env",
+        "Hopper-v5",
+        "--dataset",
+        "hopper-toy",
+        "-n",
+        "3",
+        "-f",
+        str(tmp_path),
+    ]
+    argv += ["--eval-freq", "-1", "--seed", "0", "--verbose", "0", *TINY_PARAMS[:-1], "learning_rate:'lin_1e-3'"]
+    assert rl_zoo.main(argv) == 0
+    model = MOTRDT.load(tmp_path / "motrdt" / "Hopper-v5_1" / "Hopper-v5.zip")
+    assert (model.num_timesteps, model.batch_size, model.learning_rate) == (3, 8, "lin_0.001")
