@@ -280,9 +280,6 @@ def _load_to_continue(
     """rl-zoo's ``_load_pretrained_agent``: the saved model with the config's settings (not its architecture:
     ``policy_kwargs`` come from the file), continuing the saved step count."""
     settings = {key: value for key, value in hyperparams.kwargs.items() if key != "policy_kwargs"}
-    if settings.get("top_fraction") is not None:
-        # BC filters its dataset in __init__, which load() bypasses: hand it the filtered trajectories.
-        dataset = dataset.top_fraction(settings["top_fraction"])
     try:
         model = hyperparams.algorithm_class.load(
             args.trained_agent, device=args.device, dataset=dataset, seed=args.seed, **settings
