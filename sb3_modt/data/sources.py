@@ -175,7 +175,9 @@ def dataset_from_flat_arrays(
     :param max_episode_steps: when ``timeouts`` is missing, episodes are also cut every this many steps
         (D4RL's 1000-step limit); ``None`` cuts at terminals only
     """
-    check_flat_shapes(where, {key: np.shape(arrays[key]) for key in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if key in arrays})
+    present = [key for key in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if key in arrays]
+    check_flat_shapes(where, {key: np.shape(arrays[key]) for key in present})
+    check_flat_dtypes(where, {key: np.asarray(arrays[key]).dtype for key in present})
     terminals = _flags(where, "terminals", arrays["terminals"])
     timeouts = _flags(where, "timeouts", arrays["timeouts"]) if "timeouts" in arrays else None
     if timeouts is None and max_episode_steps:
@@ -205,6 +207,9 @@ def check_flat_shapes(where: str, shapes: Mapping[str, tuple[int, ...]]) -> None
     n = n_obs[0]
     if n == 0:
         raise DatasetError(f"{where}: key 'observations' is empty (0 rows)")
+    for key in ("observations", "actions", "next_observations"):
+        if key in shapes and len(shapes[key]) == 2 and shapes[key][1] == 0:
+            raise DatasetError(f"{where}: key {key!r} has shape {tuple(shapes[key])}: 0 values per step")
     expected = {
         "actions": "(N, act_dim)",
         "rewards": "(N,) or (N, 1)",
@@ -227,6 +232,43 @@ def check_flat_shapes(where: str, shapes: Mapping[str, tuple[int, ...]]) -> None
             ok = len(shape) == 1 or (len(shape) == 2 and shape[1] == 1)
         if not ok:
             raise DatasetError(f"{where}: key {key!r} has shape {tuple(shape)}, expected {expected[key]}")
+
+
+def check_flat_dtypes(where: str, dtypes: Mapping[str, np.dtype]) -> None:
+    """Raise a :class:`DatasetError` when an array holds something other than real numbers or booleans
+    (strings, complex numbers, dates, records, objects): casting those would fail late or lose data silently."""
+    for key, dtype in dtypes.items():
+        if np.dtype(dtype).kind not in "biuf":
+            raise DatasetError(f"{where}: key {key!r} has dtype {dtype}, expected real numbers or booleans")
+
+
+def check_allocation(where: str, nbytes: Mapping[str, float]) -> None:
+    """Refuse arrays whose declared sizes exceed the memory available, before anything is allocated.
+
+    A damaged or hostile file can declare any shape; reading it would otherwise exhaust memory.
+    """
+    total = sum(nbytes.values())
+    available = _available_memory()
+    if available is not None and total > available:
+        largest = max(nbytes, key=nbytes.__getitem__)
+        raise DatasetError(
+            f"{where}: the arrays declare {total / 2**30:.1f} GiB ({largest!r}: {nbytes[largest] / 2**30:.1f} GiB), "
+            f"more than the {available / 2**30:.1f} GiB of memory available; the file is corrupt or too large to load"
+        )
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def time_limit_timeouts(terminals: np.ndarray, max_episode_steps: int) -> np.ndarray:
@@ -336,6 +378,16 @@ def load_d4rl_hdf5(
             if not isinstance(node, h5py.Dataset):
                 raise DatasetError(f"{path}: key {key!r} is an HDF5 group, expected an array")
         check_flat_shapes(str(path), {key: node.shape for key, node in nodes.items()})
+        check_flat_dtypes(str(path), {key: node.dtype for key, node in nodes.items()})
+        # Floats are read as float32; the product in float64 cannot overflow on absurd shapes.
+        declared = {
+            key: float(np.prod(node.shape, dtype=np.float64)) * (4 if node.dtype.kind == "f" else node.dtype.itemsize)
+            for key, node in nodes.items()
+        }
+        check_allocation(str(path), declared)
+        for key, node in nodes.items():
+            if node.size and node.id.get_storage_size() == 0:
+                raise DatasetError(f"{path}: key {key!r} declares shape {node.shape} but the file holds no data for it")
         arrays = {}
         for key, node in nodes.items():
             try:
@@ -628,6 +680,8 @@ def load_package(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
         raise DatasetError(f"{path}: the package's dataset format needs sb3_modt.data.storage ({error})") from error
     try:
         dataset = storage.load_package_dataset(path)
+    except MemoryError as error:
+        raise DatasetError(f"{path}: the data file declares arrays larger than available memory ({error})") from error
     except ValueError as error:
         message = str(error)
         raise DatasetError(message if str(Path(path).with_suffix("")) in message else f"{path}: {message}") from error
@@ -645,12 +699,36 @@ def load_npz(
     try:
         with np.load(path, allow_pickle=False) as archive:
             found = list(archive.files)
-            arrays = {key: archive[key] for key in found if key in (*REQUIRED_KEYS, *OPTIONAL_KEYS)}
+            wanted = [key for key in found if key in (*REQUIRED_KEYS, *OPTIONAL_KEYS)]
+            _check_npy_sizes(path, archive.zip, wanted)
+            arrays = {key: archive[key] for key in wanted}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as error:
         raise DatasetError(f"{path}: cannot read as .npz, the file is truncated or corrupt ({error})") from error
     options.setdefault("name", path.stem)
     options["metadata"] = {"source": "npz", "path": str(path), **dict(options.get("metadata") or {})}
     return dataset_from_flat_arrays(str(path), arrays, max_episode_steps=max_episode_steps, **options)
+
+
+def _check_npy_sizes(path: Path, archive: zipfile.ZipFile, keys: Sequence[str]) -> None:
+    """Each ``.npy`` member's header must declare no more data than the member holds (a damaged or hostile
+    header could declare any shape, and NumPy allocates the declared size before reading)."""
+    names = set(archive.namelist())
+    for key in keys:
+        info = archive.getinfo(f"{key}.npy" if f"{key}.npy" in names else key)
+        with archive.open(info) as member:
+            version = np.lib.format.read_magic(member)
+            if version not in ((1, 0), (2, 0), (3, 0)):
+                raise ValueError(f"key {key!r}: unknown .npy format version {version}")
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(member)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(member)
+        declared = float(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+        if declared > info.file_size:
+            raise ValueError(
+                f"key {key!r} declares shape {shape} of {dtype} ({declared:.0f} bytes) but holds only "
+                f"{info.file_size} bytes"
+            )
 
 
 # ---------------------------------------------------------------------------------------------- SB3 buffers
