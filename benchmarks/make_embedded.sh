@@ -24,7 +24,8 @@ NICE=(nice -n 10)
 "${NICE[@]}" "${COLLECT[@]}" --env Hopper-v5 --level all --steps 100000 --seed 0 \
     --algo ppo --train-steps 1000000 --eval-freq 25000 --eval-episodes 10 --confirm-episodes 30 \
     --medium-threshold 33.3333 --medium-max-threshold 70 \
-    --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work
+    --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work \
+    --note "D4RL trained its behaviour policies with SAC (the library default); this recipe uses PPO (8 envs) because SB3's SAC runs at ~66 env steps/s on the 2-core machine that built it, PPO at ~2,000."
 du -ch sb3_modt/data/embedded/*.npz sb3_modt/data/embedded/*.json | tail -1
 
 if [[ "${1:-}" == "all" ]]; then

@@ -725,6 +725,7 @@ def collect(
     suffix: str = "",
     progress: bool = True,
     overwrite: bool = False,
+    note: str | None = None,
 ) -> Path:
     """Collect one D4RL-style level of ``env_id`` and write it to ``out``; returns the card path.
 
@@ -750,6 +751,7 @@ def collect(
     :param suffix: file-name suffix, e.g. ``-mini``
     :param progress: show tqdm progress bars
     :param overwrite: remake the dataset even if the same command already made it
+    :param note: a free-text note written in the card (e.g. why this recipe deviates from D4RL's)
     """
     import torch
 
@@ -781,6 +783,7 @@ def collect(
         "prefix": prefix,
         "suffix": suffix or None,
         "work_dir": str(work_dir),
+        "note": note,
     }
     if algo_kwargs:
         options["algo_kwargs"] = json.dumps(algo_kwargs, sort_keys=True)
@@ -806,6 +809,8 @@ def collect(
         "command": command,
         "collection_options": _comparable(options),
     }
+    if note:
+        card["note"] = note
     spec_env = gym.make(env_id)
     card["action_low"] = np.asarray(spec_env.action_space.low, dtype=np.float32).tolist()
     card["action_high"] = np.asarray(spec_env.action_space.high, dtype=np.float32).tolist()
@@ -900,6 +905,7 @@ _COLLECT_ARGS = (
     "prefix",
     "suffix",
     "progress",
+    "note",
 )
 
 
@@ -998,6 +1004,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suffix", default="", help="file-name suffix, e.g. -mini")
     parser.add_argument("--work-dir", default="collect_work", help="resumable training runs live here")
     parser.add_argument("--overwrite", action="store_true", help="remake datasets that already exist")
+    parser.add_argument("--note", default=None, help="free-text note written in each dataset card")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
     parser.add_argument(
         "--minari", action="store_true", help="also write each level as a Minari dataset (sb3-modt/<prefix>/<level>-v0)"
@@ -1028,6 +1035,7 @@ def main(args: argparse.Namespace) -> int:
             suffix=args.suffix,
             progress=not args.no_progress,
             overwrite=args.overwrite,
+            note=args.note,
         )
         card = json.loads(path.read_text())
         normalized = card.get("d4rl_normalized_return_mean")
