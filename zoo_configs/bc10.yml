@@ -44,6 +44,11 @@ hopper-medium-expert-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
 
+hopper-expert-mini:
+  env: Hopper-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
 hopper-random-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3

@@ -61,6 +61,14 @@ hopper-medium-expert-mini:
   warmup_steps: 500
   policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
 
+hopper-expert-mini:
+  env: Hopper-v5
+  target_return: 7200
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
 hopper-random-mini:
   env: Hopper-v5
   target_return: 7200
