@@ -204,6 +204,30 @@ def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, m
     assert np.all(np.diff(np.flatnonzero(replay["terminals"] | replay["timeouts"])) <= 1000)
 
 
+def test_checkpoints_land_on_eval_freq_and_on_the_goal_even_mid_rollout(tmp_path: Path) -> None:
+    run = _TrainingRun(ENV, "ppo", 1, tmp_path, eval_freq=400, eval_episodes=1, algo_kwargs={"n_steps": 64})
+    run.train(1000, progress=False)  # PPO rollouts of 8 x 64 = 512 steps: the last one runs past 1000
+    assert [c["step"] for c in run.checkpoints] == [400, 800, 1000]
+    lengths = [np.load(run.dir / c["transitions"])["rewards"].shape[0] * 8 for c in run.checkpoints]
+    assert lengths == [400, 400, 200]
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_run_keeps_its_replay_buffer_and_resumes(tmp_path: Path, algo: str) -> None:
+    kwargs = {"learning_starts": 50, "batch_size": 32, "buffer_size": 1000, "policy_kwargs": {"net_arch": [16]}}
+    run = _TrainingRun(ENV, algo, 0, tmp_path, eval_freq=100, eval_episodes=1, algo_kwargs=kwargs)
+    run.train(200, progress=False)
+    assert (run.dir / "replay_buffer.pkl").exists()
+    resumed = _TrainingRun(ENV, algo, 0, tmp_path, eval_freq=100, eval_episodes=1, algo_kwargs=kwargs)
+    resumed.train(300, progress=False)
+    assert [c["step"] for c in resumed.checkpoints] == [100, 200, 300]
+    model = resumed.load_model(resumed.checkpoints[-1])
+    model.load_replay_buffer(resumed.dir / "replay_buffer.pkl")
+    assert model.replay_buffer.pos == 300  # the buffer carried over the resume: 200 + 100 transitions
+    replay = replay_transitions(resumed, 300)
+    assert 0 < len(replay["rewards"]) <= 300 and np.all(np.abs(replay["actions"]) <= 1)
+
+
 def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sb3_modt.cli import main
 

@@ -46,6 +46,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from tqdm.auto import tqdm
 
 from sb3_modt.data.scores import env_family, normalized_score, reference_scores
@@ -113,64 +115,74 @@ def _score_fn(env_id: str, random_return: float, best_return: float) -> tuple[Ca
 
 
 # ---------------------------------------------------------------------------------------------- training
-class _RecordAndCheckpoint:
+class _RecordAndCheckpoint(BaseCallback):
     """SB3 callback that records every transition the behaviour policy generates, and every
     ``eval_freq`` steps evaluates the policy, saves a checkpoint and flushes the transitions."""
 
-    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
-        from stable_baselines3.common.callbacks import BaseCallback
+    def __init__(self, run: _TrainingRun, progress: tqdm) -> None:
+        super().__init__()
+        self.run = run
+        self.progress = progress
+        self.pending: dict[str, np.ndarray] | None = None
+        self._reset_buffers()
 
-        class Callback(BaseCallback):
-            def __init__(self, run: _TrainingRun, progress: tqdm) -> None:
-                super().__init__()
-                self.run = run
-                self.progress = progress
-                self._reset_buffers()
+    def _reset_buffers(self) -> None:
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[np.ndarray] = []
+        self.terminated: list[np.ndarray] = []
+        self.truncated: list[np.ndarray] = []
+        self.terminal_obs: list[np.ndarray] = []
+        self.next_obs_last: np.ndarray | None = None
 
-            def _reset_buffers(self) -> None:
-                self.obs: list[np.ndarray] = []
-                self.actions: list[np.ndarray] = []
-                self.rewards: list[np.ndarray] = []
-                self.terminated: list[np.ndarray] = []
-                self.truncated: list[np.ndarray] = []
-                self.terminal_obs: list[np.ndarray] = []
-                self.next_obs_last: np.ndarray | None = None
+    def _on_step(self) -> bool:
+        obs = np.asarray(self.model._last_obs, dtype=np.float32)  # (n_envs, obs_dim), before the step
+        actions = self.locals.get("clipped_actions", self.locals.get("actions"))
+        dones = np.asarray(self.locals["dones"], dtype=bool)
+        infos = self.locals["infos"]
+        truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos]) & dones
+        self.obs.append(obs.copy())
+        self.actions.append(np.asarray(actions, dtype=np.float32).reshape(len(dones), -1).copy())
+        self.rewards.append(np.asarray(self.locals["rewards"], dtype=np.float32).copy())
+        self.terminated.append(dones & ~truncated)
+        self.truncated.append(truncated)
+        for index in np.flatnonzero(dones):
+            self.terminal_obs.append(np.asarray(infos[index]["terminal_observation"], dtype=np.float32))
+        self.next_obs_last = np.asarray(self.locals["new_obs"], dtype=np.float32).copy()
+        self.progress.update(len(dones))
+        # PPO finishes its last rollout past the goal: those steps are neither checkpointed nor kept.
+        due = self.pending is None and self.run.trained_steps < self.run.train_goal
+        if due and self.num_timesteps >= self.run.next_checkpoint_step():
+            self.pending = self._flush()
+            if not isinstance(self.model, OffPolicyAlgorithm):
+                self._checkpoint()
+        return True
 
-            def _on_step(self) -> bool:
-                obs = np.asarray(self.model._last_obs, dtype=np.float32)  # (n_envs, obs_dim), before the step
-                actions = self.locals.get("clipped_actions", self.locals.get("actions"))
-                dones = np.asarray(self.locals["dones"], dtype=bool)
-                infos = self.locals["infos"]
-                truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos]) & dones
-                self.obs.append(obs.copy())
-                self.actions.append(np.asarray(actions, dtype=np.float32).reshape(len(dones), -1).copy())
-                self.rewards.append(np.asarray(self.locals["rewards"], dtype=np.float32).copy())
-                self.terminated.append(dones & ~truncated)
-                self.truncated.append(truncated)
-                for index in np.flatnonzero(dones):
-                    self.terminal_obs.append(np.asarray(infos[index]["terminal_observation"], dtype=np.float32))
-                self.next_obs_last = np.asarray(self.locals["new_obs"], dtype=np.float32).copy()
-                self.progress.update(len(dones))
-                if self.num_timesteps >= self.run.next_checkpoint_step():
-                    self.run.checkpoint(self.model, self._flush())
-                return True
+    def _on_rollout_end(self) -> None:
+        # Off-policy algorithms store a transition in their replay buffer after this callback's
+        # _on_step: their checkpoint waits for the end of the rollout (one step by default) so that
+        # the saved buffer holds the checkpoint's last transition too.
+        if self.pending is not None:
+            self._checkpoint()
 
-            def _flush(self) -> dict[str, np.ndarray]:
-                obs_dim = self.obs[0].shape[1]
-                chunk = {
-                    "observations": np.stack(self.obs),  # (T, n_envs, obs_dim)
-                    "actions": np.stack(self.actions),  # (T, n_envs, act_dim)
-                    "rewards": np.stack(self.rewards),  # (T, n_envs)
-                    "terminated": np.stack(self.terminated),  # (T, n_envs)
-                    "truncated": np.stack(self.truncated),  # (T, n_envs)
-                    # terminal observations of the done entries, in (t, env) row-major order
-                    "terminal_observations": np.asarray(self.terminal_obs, dtype=np.float32).reshape(-1, obs_dim),
-                    "next_observations_last": self.next_obs_last,  # (n_envs, obs_dim)
-                }
-                self._reset_buffers()
-                return chunk
+    def _checkpoint(self) -> None:
+        chunk, self.pending = self.pending, None
+        self.run.checkpoint(self.model, chunk)
 
-        return Callback(*args, **kwargs)
+    def _flush(self) -> dict[str, np.ndarray]:
+        obs_dim = self.obs[0].shape[1]
+        chunk = {
+            "observations": np.stack(self.obs),  # (T, n_envs, obs_dim)
+            "actions": np.stack(self.actions),  # (T, n_envs, act_dim)
+            "rewards": np.stack(self.rewards),  # (T, n_envs)
+            "terminated": np.stack(self.terminated),  # (T, n_envs)
+            "truncated": np.stack(self.truncated),  # (T, n_envs)
+            # terminal observations of the done entries, in (t, env) row-major order
+            "terminal_observations": np.asarray(self.terminal_obs, dtype=np.float32).reshape(-1, obs_dim),
+            "next_observations_last": self.next_obs_last,  # (n_envs, obs_dim)
+        }
+        self._reset_buffers()
+        return chunk
 
 
 class _TrainingRun:
@@ -270,7 +282,7 @@ class _TrainingRun:
 
     # -------------------------------------------------------------- checkpoints
     def checkpoint(self, model: Any, chunk: dict[str, np.ndarray]) -> None:
-        step = int(model.num_timesteps)
+        step = self.trained_steps + int(np.prod(chunk["rewards"].shape))
         returns = self.evaluate(model, self.eval_episodes, seed=self.seed + 1_000_003 + step)
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         (self.dir / "transitions").mkdir(parents=True, exist_ok=True)
@@ -354,7 +366,7 @@ class _TrainingRun:
                     np.zeros(n_actions), TD3_COLLECTION_NOISE * np.ones(n_actions)
                 )
             if self.algo in ("sac", "td3"):
-                # medium-replay reads the recorded transitions, but a resumed run needs the whole buffer
+                # SB3's default size, grown so that the first run's history never wraps (D4RL kept all of it)
                 kwargs.setdefault("buffer_size", max(1_000_000, train_steps))
             model = cls("MlpPolicy", env, seed=self.seed, device="cpu", verbose=0, **kwargs)
         self.save_state()
