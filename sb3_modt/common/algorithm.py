@@ -326,7 +326,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self: SelfOfflineAlgorithm,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 100,
+        log_interval: int | None = 100,
         tb_log_name: str = "run",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
@@ -358,7 +358,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             callback.update_locals(locals())
             if not callback.on_step():
                 break
-            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+            if log_interval and log_interval > 0 and self.num_timesteps % log_interval == 0:
                 elapsed = time.perf_counter() - window_start
                 self._dump_logs(window, window_updates, elapsed)
                 window, window_start, window_updates = defaultdict(float), time.perf_counter(), 0
