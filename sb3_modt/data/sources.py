@@ -682,6 +682,8 @@ def load_package(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
         dataset = storage.load_package_dataset(path)
     except MemoryError as error:
         raise DatasetError(f"{path}: the data file declares arrays larger than available memory ({error})") from error
+    except IndexError as error:  # storage expands next_observations before it checks the row counts
+        raise DatasetError(f"{path}: the data file's arrays have inconsistent lengths ({error})") from error
     except ValueError as error:
         message = str(error)
         raise DatasetError(message if str(Path(path).with_suffix("")) in message else f"{path}: {message}") from error
