@@ -158,6 +158,15 @@ def test_same_seed_gives_the_same_dataset(tiny: dict[str, Path], tmp_path: Path)
     assert first["behaviour_checkpoints"] == second["behaviour_checkpoints"]
 
 
+def test_a_longer_run_serves_a_shorter_budget_without_training(tiny: dict[str, Path], tmp_path: Path) -> None:
+    before = len(_run(tiny["work"]).checkpoints)
+    card_path = collect(ENV, "expert", out=tmp_path, work_dir=tiny["work"], **{**TINY, "train_steps": 1024})
+    card = json.loads(card_path.read_text())
+    assert len(_run(tiny["work"]).checkpoints) == before
+    assert card["behaviour_train_steps"] == 1024 and card["behaviour_policy"]["checkpoint_step"] <= 1024
+    assert [c["step"] for c in card["behaviour_checkpoints"]] == [512, 1024]
+
+
 def test_existing_dataset_made_by_the_same_command_is_kept(tiny: dict[str, Path]) -> None:
     before = tiny["medium"].stat().st_mtime_ns
     assert collect(ENV, "medium", out=tiny["out"], work_dir=tiny["work"], **TINY) == tiny["medium"]

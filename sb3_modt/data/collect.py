@@ -454,6 +454,7 @@ def select_checkpoints(
     medium_max_threshold: float = 70.0,
     confirm_episodes: int = 30,
     expert_candidates: int = 3,
+    max_step: int | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Pick the medium and expert checkpoints of a finished training run.
 
@@ -461,16 +462,18 @@ def select_checkpoints(
     longer confirmation evaluation (``confirm_episodes``) lands in ``[medium_threshold, medium_max_threshold]``;
     expert: of the ``expert_candidates`` best periodic evaluations, the best confirmed one. Scores are
     D4RL-normalized where D4RL has the env family, else relative to this run's random and best returns.
+    Only checkpoints up to ``max_step`` count (a run trained further serves a shorter budget too).
     Returns ``{"medium": ..., "expert": ...}``, each the checkpoint entry plus ``confirm`` and ``score``.
     """
-    if not run.checkpoints:
+    checkpoints = [c for c in run.checkpoints if max_step is None or c["step"] <= max_step]
+    if not checkpoints:
         raise ValueError(f"{run.dir}: no checkpoints; train the behaviour policy first")
-    by_eval = sorted(run.checkpoints, key=lambda c: (-c["eval_mean"], c["step"]))
+    by_eval = sorted(checkpoints, key=lambda c: (-c["eval_mean"], c["step"]))
     expert_confirmed = [(c, _confirm(run, c, confirm_episodes)) for c in by_eval[:expert_candidates]]
     expert, expert_confirm = max(expert_confirmed, key=lambda pair: (pair[1]["mean"], -pair[0]["step"]))
     score, scale = _score_fn(run.env_id, _random_return(run, confirm_episodes), expert_confirm["mean"])
     medium = None
-    for checkpoint in run.checkpoints:
+    for checkpoint in checkpoints:
         if score(checkpoint["eval_mean"]) < medium_threshold:
             continue
         confirm = _confirm(run, checkpoint, confirm_episodes)
@@ -850,7 +853,7 @@ def collect(
             env_id, algo, seed, work_dir, eval_freq, eval_episodes, n_envs=n_envs, algo_kwargs=algo_kwargs
         )
         run.train(train_steps, progress=progress)
-        chosen = select_checkpoints(run, medium_threshold, medium_max_threshold, confirm_episodes)
+        chosen = select_checkpoints(run, medium_threshold, medium_max_threshold, confirm_episodes, max_step=train_steps)
         if level == "medium-replay":
             medium = chosen["medium"]
             replay = replay_transitions(run, medium["step"])
@@ -879,10 +882,11 @@ def collect(
         card["behaviour_algo"] = algo
         card["behaviour_algo_kwargs"] = run.algo_kwargs
         card["behaviour_n_envs"] = run.n_envs
-        card["behaviour_train_steps"] = run.trained_steps
+        card["behaviour_train_steps"] = train_steps
         card["behaviour_checkpoints"] = [
             {"step": c["step"], "eval_return_mean": round(c["eval_mean"], 2), "eval_episodes": len(c["eval_returns"])}
             for c in run.checkpoints
+            if c["step"] <= train_steps
         ]
     card.update(dataset_stats(arrays["rewards"], arrays["terminals"], arrays["timeouts"]))
     card.update(_score_fields(env_id, card["return_mean"]))
