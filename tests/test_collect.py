@@ -47,7 +47,7 @@ def test_each_level_loads_with_d4rl_episode_structure(tiny: dict[str, Path], lev
     arrays, card = load_arrays(tiny[level])
     expected = 2 * STEPS if level == "medium-expert" else STEPS
     if level == "medium-replay":
-        assert 0 < dataset.num_transitions <= 2048
+        assert 0 < dataset.num_transitions <= STEPS
     else:
         assert dataset.num_transitions == expected
     assert dataset.env_id == ENV and dataset.observations.shape[1] == 11 and dataset.actions.shape[1] == 3
@@ -122,9 +122,17 @@ def test_medium_replay_is_the_training_data_up_to_the_medium_checkpoint(tiny: di
     card = json.loads(tiny["medium-replay"].read_text())
     medium_step = card["behaviour_policy"]["medium"]["checkpoint_step"]
     replay = replay_transitions(_run(tiny["work"]), medium_step)
-    # Only whole episodes finished before the checkpoint: at most the recorded steps, every one flagged.
-    assert len(replay["rewards"]) <= medium_step
+    # All the data generated up to the checkpoint; the episodes it cut off end with a timeout.
+    assert len(replay["rewards"]) == medium_step
     assert (replay["terminals"] | replay["timeouts"])[-1]
+    run = _run(tiny["work"])
+    chunk = np.load(run.dir / next(c for c in run.checkpoints if c["step"] == medium_step)["transitions"])
+    assert int(replay["terminals"].sum()) == int(
+        sum(
+            np.load(run.dir / c["transitions"])["terminated"].sum() for c in run.checkpoints if c["step"] <= medium_step
+        )
+    )
+    assert chunk["rewards"].shape[1] == 8
     assert card["behaviour_policy"]["replay_transitions_total"] == len(replay["rewards"]) > STEPS
     # Longer than the budget, so thinned to whole episodes spread over training.
     stored, _ = load_arrays(tiny["medium-replay"])

@@ -565,10 +565,10 @@ def _policy_fn(run: _TrainingRun, model: Any, seed: int) -> Callable[[np.ndarray
 
 
 def replay_transitions(run: _TrainingRun, up_to_step: int) -> dict[str, np.ndarray]:
-    """Every transition recorded during training up to a checkpoint, as whole episodes ordered by their end.
+    """Every transition recorded during training up to a checkpoint, as episodes ordered by their end.
 
-    Episodes still running at a resume point are closed with ``timeouts`` (they were cut off);
-    episodes still running at ``up_to_step`` are dropped, as they never finished before the checkpoint.
+    Episodes still running at a resume point or at ``up_to_step`` were cut off there: they end with
+    ``timeouts`` (the flag of every non-terminal episode end), so no transition is left out.
     """
     chunks = [c for c in run.checkpoints if c["step"] <= up_to_step]
     if not chunks or chunks[-1]["step"] != up_to_step:
@@ -580,10 +580,7 @@ def replay_transitions(run: _TrainingRun, up_to_step: int) -> dict[str, np.ndarr
         with np.load(run.dir / entry["transitions"]) as archive:
             chunk = {key: archive[key] for key in archive.files}
         if entry.get("resumed_before"):
-            for env_index, episode in open_episodes.items():
-                if episode["observations"]:
-                    episode["timeouts"][-1][-1] = True  # cut off by the interruption
-                    segments.append((clock, env_index, {k: np.concatenate(v) for k, v in episode.items()}))
+            segments += _close_cut_episodes(open_episodes, clock)
             open_episodes = {}
         length, n_envs = chunk["rewards"].shape
         done = chunk["terminated"] | chunk["truncated"]
@@ -616,10 +613,20 @@ def replay_transitions(run: _TrainingRun, up_to_step: int) -> dict[str, np.ndarr
                     del open_episodes[env_index]
                 start = end
         clock += length
-    if not segments:
-        raise ValueError(f"{run.dir}: no complete episode was recorded before step {up_to_step}")
+    segments += _close_cut_episodes(open_episodes, clock)
     segments.sort(key=lambda item: (item[0], item[1]))
     return {key: np.concatenate([episode[key] for _, _, episode in segments]) for key in segments[0][2]}
+
+
+def _close_cut_episodes(
+    open_episodes: dict[int, dict[str, list[np.ndarray]]], clock: int
+) -> list[tuple[int, int, dict[str, np.ndarray]]]:
+    closed = []
+    for env_index, episode in open_episodes.items():
+        arrays = {key: np.concatenate(value) for key, value in episode.items()}
+        arrays["timeouts"][-1] = True  # cut off by an interruption or by the checkpoint
+        closed.append((clock, env_index, arrays))
+    return closed
 
 
 def thin_episodes(arrays: dict[str, np.ndarray], max_steps: int) -> tuple[dict[str, np.ndarray], int]:
