@@ -330,6 +330,8 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path: Path, monkeypatch: p
 def test_load_errors_name_the_file_and_the_problem(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"nothing\.json: dataset card not found"):
         load_package_dataset(tmp_path / "nothing")
+    with pytest.raises(ValueError, match=r"not an embedded dataset \(embedded: .*hopper-medium-mini"):
+        load_package_dataset("hopper-nothing-mini")
     save_dataset(tmp_path / "d", _arrays(), {})
     card = json.loads((tmp_path / "d.json").read_text())
     (tmp_path / "d.npz").write_bytes((tmp_path / "d.npz").read_bytes()[:200])

@@ -313,6 +313,11 @@ def read_card(card_path: str | os.PathLike[str]) -> dict[str, Any]:
 def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The flat arrays (with full ``next_observations``) and the card of a dataset, concatenations included."""
     card_path = resolve_card(path_or_card)
+    if not card_path.exists() and len(Path(path_or_card).parts) == 1:
+        raise ValueError(
+            f"{card_path}: dataset card not found, and {str(path_or_card)!r} is not an embedded dataset "
+            f"(embedded: {', '.join(embedded_names())})"
+        )
     card = read_card(card_path)
     if "concatenation_of" in card:
         parts = [load_arrays(card_path.parent / part)[0] for part in card["concatenation_of"]]
