@@ -2,7 +2,7 @@
 # Rebuild the datasets shipped in sb3_modt/data/embedded/ (and, on request, the same recipe for
 # HalfCheetah-v5 and Walker2d-v5). Run from the repository root:
 #
-#     bash benchmarks/make_embedded.sh            # the embedded Hopper-v5 set (~15-30 min on 2 cores)
+#     bash benchmarks/make_embedded.sh            # the embedded Hopper-v5 set (~12 min on 2 cores)
 #     bash benchmarks/make_embedded.sh all        # also HalfCheetah-v5 and Walker2d-v5, into datasets/
 #
 # One PPO training run per env and seed serves every level; it lives in collect_work/ (gitignored),
@@ -30,12 +30,13 @@ du -ch sb3_modt/data/embedded/*.npz sb3_modt/data/embedded/*.json | tail -1
 
 if [[ "${1:-}" == "all" ]]; then
     # --- the same recipe for the other two D4RL locomotion envs (documented, not run for the embedded set).
-    # Walker2d-v5: PPO gets to the medium band within ~1M steps; 2M leaves room for the expert level.
+    # Walker2d-v5: not run here; 2M PPO steps (~20-40 min on 2 cores) to leave room for the expert level.
     "${NICE[@]}" "${COLLECT[@]}" --env Walker2d-v5 --level all --steps 100000 --seed 0 \
         --algo ppo --train-steps 2000000 --eval-freq 50000 --eval-episodes 10 --confirm-episodes 30 \
         --out datasets --suffix=-mini --work-dir collect_work
-    # HalfCheetah-v5: PPO often plateaus below D4RL's medium band (normalized ~33, return ~3,900), so this
-    # uses SAC as D4RL did; at ~66 steps/s on 2 cores, 1M steps take about 4 hours.
+    # HalfCheetah-v5: not run here; untuned PPO without observation normalization may stay below D4RL's
+    # medium band (normalized 33, return ~3,900), so this uses SAC as D4RL did: ~4 hours at ~66 steps/s.
+    # Both were smoke-tested on a tiny budget (--train-steps 4096 --steps 1000).
     "${NICE[@]}" "${COLLECT[@]}" --env HalfCheetah-v5 --level all --steps 100000 --seed 0 \
         --algo sac --train-steps 1000000 --eval-freq 25000 --eval-episodes 10 --confirm-episodes 30 \
         --out datasets --suffix=-mini --work-dir collect_work
