@@ -6,10 +6,19 @@ serve the rest of the package:
 - a key/value cache, so that ``predict`` can append the one or two tokens of the action it just took
   (to read the next-return prediction) without recomputing the whole context;
 - optional capture of the attention weights, for the attention maps of the paper's Fig. 1-3.
+
+Training on a CPU spends much of an update outside the matrix products: ``F.dropout`` draws one
+Bernoulli variate per element from a serial generator, and attention with dropout leaves the fused
+SDPA kernel for PyTorch's composite path (extra mask, scaling and NaN-guard passes). So, on CPU, dropout
+masks come from 16-bit lanes of 64-bit random words (4x fewer draws), the scale and the residual add
+are folded into one ``addcmul``, and attention with dropout is written out as two ``baddbmm`` (scale and
+causal bias in the first, the dropout rescale in the second). Same distributions, same math; CUDA and
+dropout-free paths keep PyTorch's own kernels.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch as th
@@ -19,6 +28,36 @@ from torch import nn
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU, "tanh": nn.Tanh}
 
 KVCache = list[tuple[th.Tensor, th.Tensor]]
+
+
+def keep_mask(like: th.Tensor, p: float) -> th.Tensor:
+    """A Bernoulli(1 - p) boolean mask shaped like ``like``, drawn from the torch generator.
+
+    Each 64-bit random word gives four 16-bit lanes, so the drop probability is ``p`` rounded to a
+    multiple of 2^-16 (0.1 -> 0.100006); ``bernoulli_`` on CPU draws one word per element, serially.
+    """
+    n = like.numel()
+    words = th.empty((n + 3) // 4, dtype=th.int64, device=like.device).random_(-(2**63), None)
+    lanes = words.view(th.int16)[:n].view(like.shape)
+    return lanes >= round(p * 65536) - 32768
+
+
+def dropout_add(residual: th.Tensor, x: th.Tensor, p: float, training: bool) -> th.Tensor:
+    """``residual + dropout(x)`` in one pass on CPU (mask and ``1 / (1 - p)`` rescale fused in ``addcmul``)."""
+    if not training or p == 0.0:
+        return residual + x
+    if x.device.type != "cpu":
+        return residual + F.dropout(x, p, training=True)
+    return th.addcmul(residual, x, keep_mask(x, p), value=1.0 / (1.0 - p))
+
+
+def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
+    """``F.dropout`` with :func:`keep_mask` on CPU."""
+    if not training or p == 0.0:
+        return x
+    if x.device.type != "cpu":
+        return F.dropout(x, p, training=True)
+    return x * keep_mask(x, p) * (1.0 / (1.0 - p))
 
 
 @dataclass
@@ -45,31 +84,50 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(config.embed_dim, 3 * config.embed_dim)
         self.proj = nn.Linear(config.embed_dim, config.embed_dim)
         self.dropout = config.dropout
-        self.resid_dropout = nn.Dropout(config.dropout)
         # When a list, forward() appends this block's head-wise attention weights (B, nh, T, T) to it.
         self.capture: list[th.Tensor] | None = None
+        self._causal_bias: th.Tensor | None = None
 
     def forward(
         self, x: th.Tensor, past: tuple[th.Tensor, th.Tensor] | None = None, attn_mask: th.Tensor | None = None
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """Attention output before the residual dropout (the block applies it fused with the residual add)."""
         batch, length, channels = x.shape
-        q, k, v = self.qkv(x).split(channels, dim=2)
-        q = q.view(batch, length, self.n_head, -1).transpose(1, 2)  # (B, nh, T, hs)
-        k = k.view(batch, length, self.n_head, -1).transpose(1, 2)  # (B, nh, T, hs)
-        v = v.view(batch, length, self.n_head, -1).transpose(1, 2)  # (B, nh, T, hs)
+        # One permuting copy puts q, k and v head-major: (3, B, nh, T, hs).
+        q, k, v = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4).contiguous().unbind(0)
         if past is not None:
             k = th.cat([past[0], k], dim=2)  # (B, nh, T_past + T, hs)
             v = th.cat([past[1], v], dim=2)
         dropout = self.dropout if self.training else 0.0
         if self.capture is not None:
             y = self._attend_explicitly(q, k, v, attn_mask)
+        elif dropout > 0.0 and past is None and attn_mask is None and x.device.type == "cpu":
+            y = self._attend_with_dropout(q, k, v, dropout)
         elif attn_mask is None:
             # Without a cache the sequence is square: the plain causal kernel is the fastest path.
             y = F.scaled_dot_product_attention(q, k, v, dropout_p=dropout, is_causal=past is None)
         else:
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=dropout)
         y = y.transpose(1, 2).reshape(batch, length, channels)  # (B, T, C)
-        return self.resid_dropout(self.proj(y)), (k, v)
+        return self.proj(y), (k, v)
+
+    def _attend_with_dropout(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float) -> th.Tensor:
+        """Causal attention with dropout on the weights, as SDPA's composite path computes it, in fewer passes."""
+        batch, heads, length, size = q.shape
+        q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
+        scores = th.baddbmm(self.causal_bias(length, q.device), q3, k3.transpose(1, 2), alpha=size**-0.5)
+        weights = scores.softmax(dim=-1)  # (B * nh, T, T)
+        dropped = weights * keep_mask(weights, p)
+        y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
+        return y.view(batch, heads, length, size)
+
+    def causal_bias(self, length: int, device: th.device) -> th.Tensor:
+        """(T, T) additive mask: 0 on and below the diagonal, -inf above (cached per length and device)."""
+        bias = self._causal_bias
+        if bias is None or bias.shape[0] != length or bias.device != device:
+            bias = th.full((length, length), float("-inf"), device=device).triu(1)
+            self._causal_bias = bias
+        return bias
 
     def _attend_explicitly(
         self, q: th.Tensor, k: th.Tensor, v: th.Tensor, attn_mask: th.Tensor | None
@@ -85,13 +143,14 @@ class CausalSelfAttention(nn.Module):
 
 
 class MLP(nn.Module):
+    """Position-wise feed-forward net; its output dropout is applied by the block, fused with the residual add."""
+
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
         self.net = nn.Sequential(
             nn.Linear(config.embed_dim, 4 * config.embed_dim),
             ACTIVATIONS[config.activation](),
             nn.Linear(4 * config.embed_dim, config.embed_dim),
-            nn.Dropout(config.dropout),
         )
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -105,13 +164,14 @@ class Block(nn.Module):
         self.attn = CausalSelfAttention(config)
         self.ln_2 = nn.LayerNorm(config.embed_dim)
         self.mlp = MLP(config)
+        self.dropout = config.dropout
 
     def forward(
         self, x: th.Tensor, past: tuple[th.Tensor, th.Tensor] | None = None, attn_mask: th.Tensor | None = None
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         attended, kv = self.attn(self.ln_1(x), past, attn_mask)
-        x = x + attended
-        return x + self.mlp(self.ln_2(x)), kv
+        x = dropout_add(x, attended, self.dropout, self.training)
+        return dropout_add(x, self.mlp(self.ln_2(x)), self.dropout, self.training), kv
 
 
 class CausalTransformer(nn.Module):
@@ -120,7 +180,6 @@ class CausalTransformer(nn.Module):
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
         self.config = config
-        self.drop = nn.Dropout(config.dropout)
         self.blocks = nn.ModuleList([Block(config) for _ in range(config.n_layer)])
         self.ln_f = nn.LayerNorm(config.embed_dim)
         self.apply(self._init_weights)
@@ -144,7 +203,7 @@ class CausalTransformer(nn.Module):
         With ``past`` the tokens continue a cached sequence; ``attn_mask`` (B, 1, T, T_past + T), True
         where attention is allowed, must then say which cached keys each new token may see.
         """
-        x = self.drop(tokens)
+        x = dropout(tokens, self.config.dropout, self.training)
         cache: KVCache = []
         for index, block in enumerate(self.blocks):
             x, kv = block(x, None if past is None else past[index], attn_mask)
