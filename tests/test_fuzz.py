@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import zipfile
 from pathlib import Path
 
@@ -21,8 +22,10 @@ from sb3_modt.data.regions import decode_regions, ordinal_regions, region_bins
 from sb3_modt.data.sources import DatasetError
 from sb3_modt.data.storage import save_dataset
 
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-FILES = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# Modest by default (the file runs in seconds); SB3_MODT_FUZZ_SCALE=20 runs twenty times as many examples.
+SCALE = int(os.environ.get("SB3_MODT_FUZZ_SCALE", "1"))
+FUZZ = settings(max_examples=40 * SCALE, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FILES = settings(max_examples=15 * SCALE, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 # ---------------------------------------------------------------------------------------------- layouts
