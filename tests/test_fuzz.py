@@ -359,6 +359,30 @@ def test_the_parquet_loader_refuses_wrong_typed_columns(kind, tmp_path) -> None:
     refused(path)
 
 
+@pytest.mark.parametrize("suffix", [".hdf5", ".npz", ".parquet"])
+def test_every_single_byte_corruption_loads_valid_data_or_is_refused(suffix, tmp_path) -> None:
+    """A sweep over the file: each byte in turn inverted (every byte of the npz and parquet files, a
+    spread of about 400 positions of the larger HDF5 file)."""
+    good = WRITERS[suffix](tmp_path / f"good{suffix}", good_arrays()).read_bytes()
+    path = tmp_path / f"damaged{suffix}"
+    for position in range(0, len(good), max(1, len(good) // 400)):
+        damaged = bytearray(good)
+        damaged[position] ^= 0xFF
+        path.write_bytes(bytes(damaged))
+        try:
+            dataset = load_dataset(path)
+        except ValueError as error:
+            assert str(path) in str(error), (position, str(error))
+        else:
+            assert np.isfinite(dataset.observations).all() and dataset.num_transitions > 0
+
+
+def test_a_parquet_folder_whose_files_disagree_on_columns_is_refused(tmp_path) -> None:
+    write_parquet(tmp_path / "a.parquet", good_arrays())
+    pq.write_table(PARQUET_WRONG["strings"], tmp_path / "b.parquet")
+    assert "different columns or types" in refused(tmp_path)
+
+
 def npy_header_only(shape: tuple[int, ...], descr: str = "<f4") -> bytes:
     """A .npy member that declares ``shape`` but carries 64 bytes of data."""
     buffer = io.BytesIO()

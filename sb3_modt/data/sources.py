@@ -377,25 +377,31 @@ def load_d4rl_hdf5(
         for key, node in nodes.items():
             if not isinstance(node, h5py.Dataset):
                 raise DatasetError(f"{path}: key {key!r} is an HDF5 group, expected an array")
-        check_flat_shapes(str(path), {key: node.shape for key, node in nodes.items()})
-        check_flat_dtypes(str(path), {key: node.dtype for key, node in nodes.items()})
+        try:  # a damaged header can make h5py fail on the shape, the type or the storage of an array
+            shapes = {key: node.shape for key, node in nodes.items()}
+            dtypes = {key: node.dtype for key, node in nodes.items()}
+            stored = {key: node.id.get_storage_size() for key, node in nodes.items()}
+        except (OSError, RuntimeError, TypeError, ValueError, KeyError) as error:
+            raise DatasetError(f"{path}: cannot read the arrays' shapes and types, it is corrupt ({error})") from error
+        check_flat_shapes(str(path), shapes)
+        check_flat_dtypes(str(path), dtypes)
         # Floats are read as float32; the product in float64 cannot overflow on absurd shapes.
         declared = {
-            key: float(np.prod(node.shape, dtype=np.float64)) * (4 if node.dtype.kind == "f" else node.dtype.itemsize)
-            for key, node in nodes.items()
+            key: float(np.prod(shape, dtype=np.float64)) * (4 if dtypes[key].kind == "f" else dtypes[key].itemsize)
+            for key, shape in shapes.items()
         }
         check_allocation(str(path), declared)
-        for key, node in nodes.items():
-            if node.size and node.id.get_storage_size() == 0:
-                raise DatasetError(f"{path}: key {key!r} declares shape {node.shape} but the file holds no data for it")
+        for key in nodes:
+            if declared[key] and stored[key] == 0:
+                raise DatasetError(f"{path}: key {key!r} declares shape {shapes[key]} but holds no data")
         arrays = {}
         for key, node in nodes.items():
             try:
                 if key in ("terminals", "timeouts"):
                     arrays[key] = node[()]
                 else:
-                    arrays[key] = node.astype(np.float32)[()] if node.dtype.kind == "f" else node[()]
-            except (OSError, RuntimeError, TypeError) as error:
+                    arrays[key] = node.astype(np.float32)[()] if dtypes[key].kind == "f" else node[()]
+            except (OSError, RuntimeError, TypeError, ValueError) as error:
                 raise DatasetError(
                     f"{path}: key {key!r} cannot be read, the file is truncated or corrupt ({error})"
                 ) from error
@@ -590,14 +596,21 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
     for file in files:
         try:
             tables.append(pq.read_table(file))
-        except (OSError, pa.ArrowException) as error:
+        except (OSError, ValueError, pa.ArrowException) as error:
             raise DatasetError(f"{file}: cannot read as parquet, the file is truncated or corrupt ({error})") from error
-    table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+    try:
+        table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+    except pa.ArrowException as error:
+        raise DatasetError(f"{path}: the parquet files have different columns or types ({error})") from error
     where = str(path)
-    done_key = "terminals" if "terminals" in table.column_names and "dones" not in table.column_names else "dones"
+    try:
+        names = table.column_names
+    except UnicodeDecodeError as error:
+        raise DatasetError(f"{where}: a column name is not valid UTF-8, the file is corrupt ({error})") from error
+    done_key = "terminals" if "terminals" in names and "dones" not in names else "dones"
     for key in ("observations", "actions", "rewards", done_key):
-        if key not in table.column_names:
-            raise DatasetError(f"{where}: missing required column {key!r} (found columns: {table.column_names})")
+        if key not in names:
+            raise DatasetError(f"{where}: missing required column {key!r} (found columns: {names})")
     if table.num_rows == 0:
         raise DatasetError(f"{where}: empty file (0 trajectories)")
     columns = {key: table.column(key).combine_chunks() for key in ("observations", "actions", "rewards", done_key)}
@@ -684,6 +697,8 @@ def load_package(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
         raise DatasetError(f"{path}: the data file declares arrays larger than available memory ({error})") from error
     except IndexError as error:  # storage expands next_observations before it checks the row counts
         raise DatasetError(f"{path}: the data file's arrays have inconsistent lengths ({error})") from error
+    except NotImplementedError as error:  # zipfile, on a damaged compression-method field
+        raise DatasetError(f"{path}: the data file is corrupt ({error})") from error
     except ValueError as error:
         message = str(error)
         raise DatasetError(message if str(Path(path).with_suffix("")) in message else f"{path}: {message}") from error
@@ -704,7 +719,8 @@ def load_npz(
             wanted = [key for key in found if key in (*REQUIRED_KEYS, *OPTIONAL_KEYS)]
             _check_npy_sizes(path, archive.zip, wanted)
             arrays = {key: archive[key] for key in wanted}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as error:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError) as error:
+        # NotImplementedError: zipfile's answer to a damaged compression-method field
         raise DatasetError(f"{path}: cannot read as .npz, the file is truncated or corrupt ({error})") from error
     options.setdefault("name", path.stem)
     options["metadata"] = {"source": "npz", "path": str(path), **dict(options.get("metadata") or {})}
