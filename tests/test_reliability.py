@@ -207,6 +207,32 @@ def test_every_damage_is_exercised(saved, tmp_path) -> None:
     assert sorted(_damaged_files(saved, tmp_path)) == sorted(DAMAGES)
 
 
+def test_every_single_byte_corruption_of_the_zip_structure_is_refused_or_harmless(saved, tmp_path) -> None:
+    """Each byte of every entry's fixed header fields and of the end record inverted in turn, with every
+    third byte of the central directory and 100 positions through the data: the file is refused, naming
+    it, or (a timestamp, an attribute, a comment length) it still loads a working model."""
+    good = saved.read_bytes()
+    with zipfile.ZipFile(saved) as archive:
+        infos, directory = archive.infolist(), archive.start_dir
+    positions = {i for info in infos for i in range(info.header_offset, info.header_offset + 30)}
+    positions |= set(range(directory, len(good) - 22, 3)) | set(range(len(good) - 22, len(good)))
+    positions |= set(range(0, len(good), len(good) // 100))
+    path = tmp_path / "damaged.zip"
+    refusals = 0
+    for position in sorted(positions):
+        damaged = bytearray(good)
+        damaged[position] ^= 0xFF
+        path.write_bytes(bytes(damaged))
+        try:
+            model = MODT.load(path)
+        except ValueError as error:
+            assert str(path) in str(error), (position, str(error))
+            refusals += 1
+        else:
+            assert np.all(np.isfinite(model.predict(np.zeros(11, dtype=np.float32))[0]))
+    assert refusals > len(positions) // 3, (refusals, len(positions))
+
+
 @pytest.mark.parametrize("saved_cls", MODEL_LIST, **by_name)
 def test_a_file_of_another_algorithm_is_refused(saved_cls, toy_dataset, tmp_path) -> None:
     make(saved_cls, toy_dataset).save(tmp_path / "model")

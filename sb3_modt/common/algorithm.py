@@ -535,6 +535,8 @@ class OfflineAlgorithm(BaseAlgorithm):
                 payloads = {key: archive.read(key) for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth") if key in files}
         except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError, zlib.error) as error:
             raise ValueError(f"{name}: truncated or corrupt model file ({type(error).__name__}: {error})") from error
+        except NotImplementedError as error:  # zipfile, on a damaged compression-method field
+            raise ValueError(f"{name}: corrupt model file ({error})") from error
         if not isinstance(data, dict):
             raise ValueError(f"{name}: 'data' is not a JSON object")
         # Checked before anything else in the file is trusted, whatever format it claims.
