@@ -217,10 +217,10 @@ class TransformerPolicy(BasePolicy):
         )
         # Cut after the longest row's s_t token: the current step's region and action are not known yet.
         n_seen = (steps - 1) * self.tokens_per_step + self.state_token + 1
-        hidden, cache = self.transformer(tokens[:, :n_seen])
-        rows = th.arange(context.n_envs, device=device)
         state_pos = th.from_numpy(slot).to(device) * self.tokens_per_step + self.state_token
-        at_state = hidden[rows, state_pos]  # (n, C)
+        # Only each row's s_t token is read: the last block runs on it alone (and caches all keys/values).
+        hidden, cache = self.transformer(tokens[:, :n_seen], query=state_pos)
+        at_state = hidden[:, 0]  # (n, C)
         head = self.action_head
         actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
         actions_np = actions.cpu().numpy()

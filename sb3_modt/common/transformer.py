@@ -89,19 +89,32 @@ class CausalSelfAttention(nn.Module):
         self._causal_bias: th.Tensor | None = None
 
     def forward(
-        self, x: th.Tensor, past: tuple[th.Tensor, th.Tensor] | None = None, attn_mask: th.Tensor | None = None
+        self,
+        x: th.Tensor,
+        past: tuple[th.Tensor, th.Tensor] | None = None,
+        attn_mask: th.Tensor | None = None,
+        query: th.Tensor | None = None,
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """Attention output before the residual dropout (the block applies it fused with the residual add)."""
+        """Attention output before the residual dropout (the block applies it fused with the residual add).
+
+        With ``query`` (B,) only the token at ``query[b]`` of each row attends (to the keys up to it):
+        (B, 1, C) out, while keys and values of every token still go to the cache.
+        """
         batch, length, channels = x.shape
-        # One permuting copy puts q, k and v head-major: (3, B, nh, T, hs).
-        q, k, v = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4).contiguous().unbind(0)
+        if query is not None:
+            return self._attend_at(x, query)
+        dropout = self.dropout if self.training else 0.0
+        fused = dropout > 0.0 and past is None and attn_mask is None and x.device.type == "cpu" and self.capture is None
+        qkv = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4)  # (3, B, nh, T, hs)
+        if fused:
+            qkv = qkv.contiguous()  # one copy makes q, k and v head-major for the batched matmuls
+        q, k, v = qkv.unbind(0)
         if past is not None:
             k = th.cat([past[0], k], dim=2)  # (B, nh, T_past + T, hs)
             v = th.cat([past[1], v], dim=2)
-        dropout = self.dropout if self.training else 0.0
         if self.capture is not None:
             y = self._attend_explicitly(q, k, v, attn_mask)
-        elif dropout > 0.0 and past is None and attn_mask is None and x.device.type == "cpu":
+        elif fused:
             y = self._attend_with_dropout(q, k, v, dropout)
         elif attn_mask is None:
             # Without a cache the sequence is square: the plain causal kernel is the fastest path.
@@ -110,6 +123,18 @@ class CausalSelfAttention(nn.Module):
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=dropout)
         y = y.transpose(1, 2).reshape(batch, length, channels)  # (B, T, C)
         return self.proj(y), (k, v)
+
+    def _attend_at(self, x: th.Tensor, query: th.Tensor) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """Inference: queries of one token per row, keys and values of all (the last block of ``act``)."""
+        batch, length, channels = x.shape
+        weight, bias = self.qkv.weight, self.qkv.bias
+        kv = F.linear(x, weight[channels:], bias[channels:]).view(batch, length, 2, self.n_head, -1)
+        k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
+        at = x[th.arange(batch, device=x.device), query][:, None]  # (B, 1, C)
+        q = F.linear(at, weight[:channels], bias[:channels]).view(batch, 1, self.n_head, -1).transpose(1, 2)
+        visible = (th.arange(length, device=x.device) <= query[:, None])[:, None, None]  # (B, 1, 1, T)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=visible)  # (B, nh, 1, hs)
+        return self.proj(y.transpose(1, 2).reshape(batch, 1, channels)), (k, v)
 
     def _attend_with_dropout(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float) -> th.Tensor:
         """Causal attention with dropout on the weights, as SDPA's composite path computes it, in fewer passes."""
@@ -167,9 +192,15 @@ class Block(nn.Module):
         self.dropout = config.dropout
 
     def forward(
-        self, x: th.Tensor, past: tuple[th.Tensor, th.Tensor] | None = None, attn_mask: th.Tensor | None = None
+        self,
+        x: th.Tensor,
+        past: tuple[th.Tensor, th.Tensor] | None = None,
+        attn_mask: th.Tensor | None = None,
+        query: th.Tensor | None = None,
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        attended, kv = self.attn(self.ln_1(x), past, attn_mask)
+        attended, kv = self.attn(self.ln_1(x), past, attn_mask, query)
+        if query is not None:
+            x = x[th.arange(len(x), device=x.device), query][:, None]  # (B, 1, C): the residual stream there
         x = dropout_add(x, attended, self.dropout, self.training)
         return dropout_add(x, self.mlp(self.ln_2(x)), self.dropout, self.training), kv
 
@@ -196,17 +227,22 @@ class CausalTransformer(nn.Module):
                 nn.init.zeros_(module.bias)
 
     def forward(
-        self, tokens: th.Tensor, past: KVCache | None = None, attn_mask: th.Tensor | None = None
+        self, tokens: th.Tensor, past: KVCache | None = None, attn_mask: th.Tensor | None = None, query: th.Tensor | None = None
     ) -> tuple[th.Tensor, KVCache]:
         """``tokens`` (B, T, C) -> hidden states (B, T, C) and the per-block key/value cache.
 
         With ``past`` the tokens continue a cached sequence; ``attn_mask`` (B, 1, T, T_past + T), True
         where attention is allowed, must then say which cached keys each new token may see.
+
+        With ``query`` (B,) (inference, no ``past``) only the hidden state at position ``query[b]`` of each
+        row is returned, (B, 1, C): the last block then runs its attention queries, MLP and final norm on
+        that one token (no later token can change it), and still caches every token's keys and values.
         """
         x = dropout(tokens, self.config.dropout, self.training)
         cache: KVCache = []
+        last = len(self.blocks) - 1
         for index, block in enumerate(self.blocks):
-            x, kv = block(x, None if past is None else past[index], attn_mask)
+            x, kv = block(x, None if past is None else past[index], attn_mask, query if index == last else None)
             cache.append(kv)
         return self.ln_f(x), cache
 
