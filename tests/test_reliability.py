@@ -185,6 +185,7 @@ def _damaged_files(saved: Path, folder: Path) -> dict[str, Path]:
     )
     files["space_not_a_box"] = edit_data(saved, folder / "space2.zip", lambda d: d["action_space"].update(type="Dict"))
     files["timesteps_garbage"] = edit_data(saved, folder / "steps.zip", lambda d: d.update(num_timesteps="many"))
+    files["sampler_state_garbage"] = edit_data(saved, folder / "rng.zip", lambda d: d.update(sampler_rng={"a": 1}))
     return files
 
 
@@ -193,7 +194,7 @@ DAMAGES = [
     "flipped_byte_in_weights", "no_data_entry", "no_weights_entry", "data_not_json", "data_not_utf8", "data_is_a_list",
     "data_too_large", "weights_random", "weights_truncated", "optimizer_random", "weights_of_another_shape",
     "settings_missing", "settings_wrong_type", "settings_unknown_key", "huge_declared_network", "space_of_wrong_size",
-    "space_not_a_box", "timesteps_garbage",
+    "space_not_a_box", "timesteps_garbage", "sampler_state_garbage",
 ]  # fmt: skip
 
 
@@ -351,6 +352,20 @@ def test_resume_after_a_crash_follows_the_linear_schedule_of_the_uninterrupted_r
     resumed.learn(12 - 5, reset_num_timesteps=False)
     assert_same_parameters(whole, resumed)
     assert resumed.train(1)["learning_rate"] == pytest.approx(whole.train(1)["learning_rate"])
+
+
+@pytest.mark.parametrize("cls", [MODT, BC], **by_name)
+def test_resume_of_a_model_loaded_without_data_then_given_it_by_set_dataset(cls, tmp_path) -> None:
+    whole = make(cls, fresh_dataset(), learning_rate=1e-3)
+    whole.learn(10)
+    first = make(cls, fresh_dataset(), learning_rate=1e-3)
+    first.learn(4)
+    first.save(tmp_path / "a", include_optimizer=True)
+    cls.load(tmp_path / "a.zip").save(tmp_path / "b", include_optimizer=True)  # kept through a second save
+    resumed = cls.load(tmp_path / "b.zip")
+    resumed.set_dataset(fresh_dataset())
+    resumed.learn(6, reset_num_timesteps=False)
+    assert_same_parameters(whole, resumed)
 
 
 def test_top_fraction_bc_resumes_on_its_top_fraction(tmp_path) -> None:

@@ -245,6 +245,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Attach (or replace) the training data, e.g. after ``load`` to continue training."""
         self._adopt_dataset(dataset)
         self.sampler = self._make_sampler(self.dataset)
+        self._restore_sampler_rng()  # a model loaded without data continues where its sampler stopped
 
     # ------------------------------------------------------------------ training
     def _current_learning_rate(self) -> float:
@@ -440,7 +441,9 @@ class OfflineAlgorithm(BaseAlgorithm):
             "num_timesteps": int(self.num_timesteps),
             "n_updates": int(self._n_updates),
             "dataset_info": self.dataset_info,
-            "sampler_rng": None if self.sampler is None else self.sampler.rng.bit_generator.state,
+            "sampler_rng": (
+                self.sampler.rng.bit_generator.state if self.sampler else getattr(self, "_pending_sampler_rng", None)
+            ),
         }
         try:
             json.dumps(data)
@@ -606,9 +609,19 @@ class OfflineAlgorithm(BaseAlgorithm):
                 model._torch_rng_state = stored["pytorch_variables.pth"]["torch_rng_state"].cpu()
         except (RuntimeError, KeyError, ValueError, TypeError, AttributeError, IndexError) as error:
             raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
-        if model.sampler is not None and data.get("sampler_rng") is not None:
-            model.sampler.rng.bit_generator.state = data["sampler_rng"]
+        # The sampler's position: applied now, or kept until set_dataset() attaches the data.
+        model._pending_sampler_rng = data.get("sampler_rng")
+        try:
+            model._restore_sampler_rng()
+        except (TypeError, ValueError, KeyError) as error:
+            raise ValueError(f"{name}: the stored sampler state is not a NumPy generator state ({error!r})") from error
         return model
+
+    def _restore_sampler_rng(self) -> None:
+        pending = getattr(self, "_pending_sampler_rng", None)
+        if self.sampler is not None and pending is not None:
+            self.sampler.rng.bit_generator.state = pending
+            self._pending_sampler_rng = None
 
     def _check_declared_size(self, state_dict: dict[str, Any], name: str) -> None:
         """Refuse settings that declare a policy larger than the file's weights, before allocating it.
