@@ -361,8 +361,7 @@ def test_the_parquet_loader_refuses_wrong_typed_columns(kind, tmp_path) -> None:
 
 @pytest.mark.parametrize("suffix", [".hdf5", ".npz", ".parquet"])
 def test_every_single_byte_corruption_loads_valid_data_or_is_refused(suffix, tmp_path) -> None:
-    """A sweep over the file: each byte in turn inverted (every byte of the npz and parquet files, a
-    spread of about 400 positions of the larger HDF5 file)."""
+    """A sweep over the file: one byte inverted at a time, at 400 to 530 positions spread evenly through it."""
     good = WRITERS[suffix](tmp_path / f"good{suffix}", good_arrays()).read_bytes()
     path = tmp_path / f"damaged{suffix}"
     for position in range(0, len(good), max(1, len(good) // 400)):
