@@ -221,26 +221,34 @@ def plot_attention(maps: AttentionMaps, path: str | Path, title: str | None = No
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import PowerNorm
 
     n_layer, n_tokens = maps.weights.shape[0], maps.weights.shape[-1]
-    figure, axes = plt.subplots(1, n_layer, figsize=(3.2 * n_layer + 0.6, 3.6), dpi=110, squeeze=False)
-    font = max(3.0, min(7.0, 240.0 / n_tokens))
+    side = max(3.2, 0.075 * n_tokens)  # inches per panel: about 5 points per token label
+    figure, axes = plt.subplots(1, n_layer, figsize=(side * n_layer + 0.8, side + 0.6), dpi=100, squeeze=False)
+    font = max(3.5, min(7.0, 240.0 / n_tokens))
     vmax = float(np.quantile(maps.weights[maps.weights > 0], 0.99)) if (maps.weights > 0).any() else 1.0
+    # A square-root colour scale: the first rows (few visible tokens) would otherwise wash out the rest.
+    norm = PowerNorm(gamma=0.5, vmin=0.0, vmax=vmax)
+    # Tokens by type; the step number only on each step's return token (g1 s ā a g2 ...).
+    short = [label if label.startswith("g") else label.rstrip("0123456789") for label in maps.labels]
     image = None
     for block, axis in enumerate(axes[0]):
-        image = axis.imshow(maps.weights[block], cmap="viridis", vmin=0.0, vmax=vmax, interpolation="nearest")
+        image = axis.imshow(maps.weights[block], cmap="viridis", norm=norm, interpolation="nearest")
         row = maps.metrics.iloc[block]
-        axis.set_title(f"block {block + 1}  H={row['normalized_entropy']:.2f}", fontsize=8)
+        axis.set_title(f"block {block + 1}  H/Hmax={row['normalized_entropy']:.2f}", fontsize=9)
+        axis.set_xlabel("key token", fontsize=7)
         ticks = np.arange(n_tokens)
-        axis.set_xticks(ticks, maps.labels, rotation=90, fontsize=font)
-        axis.set_yticks(ticks, maps.labels if block == 0 else [""] * n_tokens, fontsize=font)
+        axis.set_xticks(ticks, short, rotation=90, fontsize=font)
+        axis.set_yticks(ticks, short if block == 0 else [""] * n_tokens, fontsize=font)
         axis.tick_params(length=1.5, pad=1)
     figure.suptitle(
         title or f"{maps.name}: attention during action prediction ({maps.n_contexts} contexts, mean over heads)",
-        fontsize=9,
+        fontsize=10,
+        y=1.0,
     )
     if image is not None:
-        figure.colorbar(image, ax=axes[0].tolist(), fraction=0.02, pad=0.01)
+        figure.colorbar(image, ax=axes[0].tolist(), fraction=0.02, pad=0.01, label="attention weight (sqrt scale)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, bbox_inches="tight")

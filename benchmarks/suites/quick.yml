@@ -8,7 +8,7 @@ description: >
   (embedding 64, 2 blocks, 4 heads, K=20) trained for a short budget. A smoke-sized comparison,
   not the paper's numbers: one seed cannot separate the algorithms.
 seeds: 1
-updates: 1500
+updates: 1000
 eval_episodes: 20
 eval_envs: 10
 datasets:
@@ -20,7 +20,7 @@ defaults:
     batch_size: 64
     context_len: 20
     learning_rate: 0.001
-    warmup_steps: 150
+    warmup_steps: 100
     policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4, dropout: 0.1}
 algorithms:
   DT: {class: DT}

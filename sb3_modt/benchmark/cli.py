@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import shlex
+import signal
 import sys
 import time
 from datetime import datetime, timezone
@@ -51,8 +52,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    # kill (SIGTERM) stops like Ctrl-C: the worker processes are ended with the harness.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes)
     except SuiteError as error:

@@ -152,7 +152,7 @@ def run_one(
 
     if threads is not None:
         th.set_num_threads(threads)
-    started = time.time()
+    started, cpu_started = time.time(), time.process_time()
     row: dict[str, Any] = {
         "key": run.key,
         "run_id": run.run_id,
@@ -199,6 +199,8 @@ def run_one(
     except Exception as error:  # a failed run is a result too: record it and let the others go on
         row.update(status="failed", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc(limit=8))
     row["wall_time_s"] = time.time() - started
+    # CPU seconds of this process (all its threads): what the run costs on a machine shared with other jobs.
+    row["cpu_time_s"] = time.process_time() - cpu_started
     row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     return row
 
@@ -273,7 +275,10 @@ def _run_local(
                     except Exception as error:  # the worker process died (killed, out of memory)
                         on_row(_failed_row(run, error))
         except BaseException:
+            # Interrupted: stop the runs in flight too (their rows are not written, so resume redoes them).
             pool.shutdown(wait=False, cancel_futures=True)
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()
             raise
 
 

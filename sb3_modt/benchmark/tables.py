@@ -635,7 +635,13 @@ def render_suite(
         else None
     )
     if not aggregates.empty:
-        write("aggregates.md", render_aggregates_markdown(aggregates, differences, baseline))
+        text = render_aggregates_markdown(aggregates, differences, baseline)
+        if int(table.count.drop(index=TOTAL).to_numpy().min()) < 2:
+            text += (
+                "\nSome datasets have a single run per algorithm: the stratified bootstrap has nothing to resample "
+                "there, so these intervals understate the uncertainty (they collapse to the point with one seed).\n"
+            )
+        write("aggregates.md", text)
         write("aggregates.csv", aggregates.to_csv(float_format="%.4f"))
         written["performance_profile.png"] = plot_performance_profile(
             main, out / "performance_profile.png", algorithms, datasets
