@@ -122,6 +122,8 @@ def _log_session(out: Path, suite: Suite, args: argparse.Namespace, started: flo
         "wall_time_s": round(time.time() - started, 1),
         "backend": args.backend,
         "niceness": os.nice(0),
+        # Other jobs on the machine stretch the wall time: the load at the end says how busy it was.
+        "load_average_1_5_15min": [round(load, 2) for load in os.getloadavg()],
         "counts": counts,
         "machine": machine_info(),
     }
