@@ -10,8 +10,8 @@ serve the rest of the package:
 Training on a CPU spends much of an update outside the matrix products: ``F.dropout`` draws one
 Bernoulli variate per element from a serial generator, and attention with dropout leaves the fused
 SDPA kernel for PyTorch's composite path (extra mask, scaling and NaN-guard passes). So, on CPU, dropout
-masks come from 16-bit lanes of 64-bit random words (4x fewer draws), the scale and the residual add
-are folded into one ``addcmul``, and attention with dropout is written out as two ``baddbmm`` (scale and
+masks come from 16-bit lanes of 64-bit random words (4x fewer draws), the rescale is folded into the
+residual add, and attention with dropout is written out as two ``baddbmm`` (scale and
 causal bias in the first, the dropout rescale in the second). Same distributions, same math; CUDA and
 dropout-free paths keep PyTorch's own kernels.
 """
@@ -43,12 +43,13 @@ def keep_mask(like: th.Tensor, p: float) -> th.Tensor:
 
 
 def dropout_add(residual: th.Tensor, x: th.Tensor, p: float, training: bool) -> th.Tensor:
-    """``residual + dropout(x)`` in one pass on CPU (mask and ``1 / (1 - p)`` rescale fused in ``addcmul``)."""
+    """``residual + dropout(x)``; on CPU the ``1 / (1 - p)`` rescale is folded into the residual add."""
     if not training or p == 0.0:
         return residual + x
     if x.device.type != "cpu":
         return residual + F.dropout(x, p, training=True)
-    return th.addcmul(residual, x, keep_mask(x, p), value=1.0 / (1.0 - p))
+    # The mask in x's dtype: a bool operand would be converted to a full float copy by type promotion.
+    return residual.add(x * keep_mask(x, p).to(x.dtype), alpha=1.0 / (1.0 - p))
 
 
 def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
@@ -57,7 +58,7 @@ def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
         return x
     if x.device.type != "cpu":
         return F.dropout(x, p, training=True)
-    return x * keep_mask(x, p) * (1.0 / (1.0 - p))
+    return x * keep_mask(x, p).to(x.dtype) * (1.0 / (1.0 - p))
 
 
 @dataclass
@@ -142,7 +143,7 @@ class CausalSelfAttention(nn.Module):
         q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
         scores = th.baddbmm(self.causal_bias(length, q.device), q3, k3.transpose(1, 2), alpha=size**-0.5)
         weights = scores.softmax(dim=-1)  # (B * nh, T, T)
-        dropped = weights * keep_mask(weights, p)
+        dropped = weights * keep_mask(weights, p).to(weights.dtype)
         y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
         return y.view(batch, heads, length, size)
 
