@@ -9,7 +9,9 @@ Two phases, each sampled throughout:
 Resident memory is read from ``/proc/self/statm`` and the time of every call is recorded. The run is
 cut into ten deciles; the first and the last are compared. A growth counts as "beyond noise" when
 the last decile exceeds the first by more than the spread of the middle deciles plus a floor
-(``--latency-floor`` of the first decile's median for latency, ``--memory-floor-mib`` for memory).
+(``--latency-floor`` of the first decile's value for latency, ``--memory-floor-mib`` for memory).
+Latency is judged on each decile's 5th percentile, the figure least moved by other processes on a
+shared machine (the median and p99 are printed too); the load average is printed at start and end.
 
     python benchmarks/soak.py                           # 100k predict calls x 16 envs, 5k updates
     python benchmarks/soak.py --steps 20000 --updates 2000 --out benchmarks/results/soak.md
@@ -65,7 +67,7 @@ def synthetic_dataset(
 def deployment(model: MODT, steps: int, n_envs: int, samples: int, seed: int) -> Phase:
     rng = np.random.default_rng(seed)
     obs_dim = model.observation_space.shape[0]
-    latencies = np.empty(steps)
+    latencies = np.full(steps, np.nan)  # written now: untouched pages would become resident during the run
     memory = []
     every = max(1, steps // samples)
     remaining = rng.integers(20, 1000, size=n_envs)  # steps left in each env's episode
@@ -85,7 +87,7 @@ def deployment(model: MODT, steps: int, n_envs: int, samples: int, seed: int) ->
 
 
 def training(model: MODT, updates: int, samples: int) -> Phase:
-    latencies = np.empty(updates)
+    latencies = np.full(updates, np.nan)
     memory = []
     every = max(1, updates // samples)
     for update in range(updates):
@@ -107,25 +109,27 @@ def verdict(first: float, last: float, middle: np.ndarray, floor: float) -> tupl
 def report(phase: Phase, latency_floor: float, memory_floor: float) -> list[str]:
     deciles = np.array_split(phase.latencies, 10)
     medians = np.array([np.median(d) for d in deciles]) * 1e3
+    p5 = np.array([np.percentile(d, 5) for d in deciles]) * 1e3
     p99 = np.array([np.percentile(d, 99) for d in deciles]) * 1e3
     index, rss = phase.memory[:, 0], phase.memory[:, 1]
     edges = np.linspace(0, len(phase.latencies), 11)
     rss_deciles = np.array([rss[(index >= a) & (index < b)].mean() for a, b in itertools.pairwise(edges)])
-    latency_growth, latency_grew = verdict(medians[0], medians[-1], medians[1:-1], latency_floor * medians[0])
+    latency_growth, latency_grew = verdict(p5[0], p5[-1], p5[1:-1], latency_floor * p5[0])
     memory_growth, memory_grew = verdict(rss_deciles[0], rss_deciles[-1], rss_deciles[1:-1], memory_floor)
     slope = np.polyfit(index[len(index) // 2 :], rss[len(rss) // 2 :], 1)[0] * 1e4 if len(rss) > 3 else 0.0
     lines = [
         f"### {phase.name}: {len(phase.latencies)} calls",
         "",
-        "| decile | median latency (ms) | p99 latency (ms) | mean RSS (MiB) |",
-        "|---|---|---|---|",
+        "| decile | p5 latency (ms) | median latency (ms) | p99 latency (ms) | mean RSS (MiB) |",
+        "|---|---|---|---|---|",
     ]
     for i in range(10):
-        lines.append(f"| {i + 1} | {medians[i]:.3f} | {p99[i]:.3f} | {rss_deciles[i]:.1f} |")
+        lines.append(f"| {i + 1} | {p5[i]:.3f} | {medians[i]:.3f} | {p99[i]:.3f} | {rss_deciles[i]:.1f} |")
     lines += [
         "",
-        f"- latency, first -> last decile median: {medians[0]:.3f} -> {medians[-1]:.3f} ms "
-        f"({latency_growth:+.3f} ms; middle-decile spread {np.ptp(medians[1:-1]):.3f} ms): "
+        f"- latency (p5), first -> last decile: {p5[0]:.3f} -> {p5[-1]:.3f} ms "
+        f"({latency_growth:+.3f} ms; middle-decile spread {np.ptp(p5[1:-1]):.3f} ms; "
+        f"median {medians[0]:.3f} -> {medians[-1]:.3f} ms): "
         f"**{'growth beyond noise' if latency_grew else 'no growth beyond noise'}**",
         f"- RSS, first -> last decile: {rss_deciles[0]:.1f} -> {rss_deciles[-1]:.1f} MiB "
         f"({memory_growth:+.2f} MiB; middle-decile spread {np.ptp(rss_deciles[1:-1]):.2f} MiB; "
@@ -135,6 +139,13 @@ def report(phase: Phase, latency_floor: float, memory_floor: float) -> list[str]
         "",
     ]
     return lines
+
+
+def load_average() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "n/a"
 
 
 def machine() -> str:
@@ -180,7 +191,7 @@ def main() -> None:
         device="cpu",
     )
     n_parameters = sum(p.numel() for p in model.policy.parameters())
-    start = time.time()
+    start, load_start = time.time(), load_average()
     phases = [
         deployment(model, args.steps, args.n_envs, args.samples, args.seed),
         training(model, args.updates, args.samples),
@@ -193,7 +204,7 @@ def main() -> None:
         f"- model: MODT, embed_dim {args.embed_dim}, {args.n_layer} layers, context {args.context_len}, "
         f"{n_parameters} parameters; predict over {args.n_envs} envs (episodes of 20-999 steps, reset per env); "
         f"training batch {args.batch_size}",
-        f"- wall time {time.time() - start:.0f} s",
+        f"- wall time {time.time() - start:.0f} s; load average (1 min) {load_start} at start, {load_average()} at end",
         "",
     ]
     for phase in phases:
