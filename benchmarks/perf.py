@@ -139,7 +139,12 @@ def make_model(name: str, args: Args, precision: str, dataset: Any) -> Any:
         context_len=args.context_len,
         precision=precision,
         warmup_steps=1000,
-        policy_kwargs={"embed_dim": args.embed_dim, "n_layer": args.n_layer, "n_head": args.n_head, "dropout": args.dropout},
+        policy_kwargs={
+            "embed_dim": args.embed_dim,
+            "n_layer": args.n_layer,
+            "n_head": args.n_head,
+            "dropout": args.dropout,
+        },
         seed=args.seed,
         device=args.device,
     )
@@ -381,10 +386,8 @@ def run(args: Args) -> str:
                 f"{1 / median:.2f} | {100 * share:.0f}% ({flops / 1e9:.1f} GFLOP) | {hours:.1f} h |"
             )
         first = next(iter(timing["models"]))
-        sample = timing["sampler"]
-        sampler_rows.append(
-            f"| {precision} | {fmt_ms(sample)} | {100 * sample / statistics.median(times[first]):.2f}% of a {first} update |"
-        )
+        sample, update = timing["sampler"], statistics.median(times[first])
+        sampler_rows.append(f"| {precision} | {fmt_ms(sample)} | {100 * sample / update:.2f}% of a {first} update |")
         model = timing["models"][first]
         for n_envs in (int(n) for n in args.predict_envs.split(",")):
             result = time_predict(args, precision, model, n_envs)
@@ -417,7 +420,11 @@ def run(args: Args) -> str:
     if memory_rows:
         lines += ["", "### Peak memory of a training process (RSS, MiB)", "", "| precision | model | MiB |",
                   "|---|---|---|", *memory_rows]  # fmt: skip
-    lines += ["", f"Load average at end: {load()}; this process peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:,.0f} MiB"]
+    lines += [
+        "",
+        f"Load average at end: {load()}; "
+        f"this process peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:,.0f} MiB",
+    ]
     return "\n".join(lines)
 
 

@@ -18,7 +18,6 @@ dropout-free paths keep PyTorch's own kernels.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch as th
@@ -141,17 +140,17 @@ class CausalSelfAttention(nn.Module):
         """Causal attention with dropout on the weights, as SDPA's composite path computes it, in fewer passes."""
         batch, heads, length, size = q.shape
         q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
-        scores = th.baddbmm(self.causal_bias(length, q.device), q3, k3.transpose(1, 2), alpha=size**-0.5)
+        scores = th.baddbmm(self.causal_bias(length, q.device, q.dtype), q3, k3.transpose(1, 2), alpha=size**-0.5)
         weights = scores.softmax(dim=-1)  # (B * nh, T, T)
         dropped = weights * keep_mask(weights, p).to(weights.dtype)
         y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
         return y.view(batch, heads, length, size)
 
-    def causal_bias(self, length: int, device: th.device) -> th.Tensor:
-        """(T, T) additive mask: 0 on and below the diagonal, -inf above (cached per length and device)."""
+    def causal_bias(self, length: int, device: th.device, dtype: th.dtype) -> th.Tensor:
+        """(T, T) additive mask: 0 on and below the diagonal, -inf above (cached per length, device, dtype)."""
         bias = self._causal_bias
-        if bias is None or bias.shape[0] != length or bias.device != device:
-            bias = th.full((length, length), float("-inf"), device=device).triu(1)
+        if bias is None or bias.shape[0] != length or bias.device != device or bias.dtype != dtype:
+            bias = th.full((length, length), float("-inf"), device=device, dtype=dtype).triu(1)
             self._causal_bias = bias
         return bias
 
@@ -228,7 +227,11 @@ class CausalTransformer(nn.Module):
                 nn.init.zeros_(module.bias)
 
     def forward(
-        self, tokens: th.Tensor, past: KVCache | None = None, attn_mask: th.Tensor | None = None, query: th.Tensor | None = None
+        self,
+        tokens: th.Tensor,
+        past: KVCache | None = None,
+        attn_mask: th.Tensor | None = None,
+        query: th.Tensor | None = None,
     ) -> tuple[th.Tensor, KVCache]:
         """``tokens`` (B, T, C) -> hidden states (B, T, C) and the per-block key/value cache.
 

@@ -1,0 +1,104 @@
+"""The fast paths added for speed compute what the plain paths compute (no timings here)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+import torch.nn.functional as F
+from conftest import TINY, TINY_KWARGS
+
+from sb3_modt import DT, MODT, MOTRDT
+from sb3_modt.common.transformer import (
+    CausalSelfAttention,
+    CausalTransformer,
+    TransformerConfig,
+    dropout,
+    dropout_add,
+    keep_mask,
+)
+
+
+def test_keep_mask_drops_at_the_requested_rate_and_follows_the_seed() -> None:
+    like = th.empty(1_000_000)
+    th.manual_seed(0)
+    first = keep_mask(like, 0.1)
+    th.manual_seed(0)
+    again = keep_mask(like, 0.1)
+    assert first.dtype == th.bool and first.shape == like.shape
+    assert th.equal(first, again)
+    assert abs(1.0 - first.float().mean().item() - 0.1) < 2e-3
+    assert not th.equal(first, keep_mask(like, 0.1))  # the generator moved on
+
+
+def test_dropout_add_is_the_residual_plus_the_rescaled_kept_entries() -> None:
+    residual, x = th.randn(4, 6, 8), th.randn(4, 6, 8)
+    th.manual_seed(3)
+    out = dropout_add(residual, x, 0.25, training=True)
+    th.manual_seed(3)
+    kept = keep_mask(x, 0.25)
+    th.testing.assert_close(out, residual + th.where(kept, x / 0.75, 0.0))
+    th.testing.assert_close(dropout_add(residual, x, 0.25, training=False), residual + x)
+    th.manual_seed(3)
+    th.testing.assert_close(dropout(x, 0.25, training=True), th.where(kept, x / 0.75, 0.0))
+
+
+def test_attention_with_dropout_matches_the_explicit_formula_and_its_gradient() -> None:
+    attention = CausalSelfAttention(TransformerConfig(embed_dim=16, n_head=2, dropout=0.3)).double().train()
+    x = th.randn(3, 7, 16, dtype=th.float64, requires_grad=True)
+    th.manual_seed(5)
+    fast, _ = attention(x)
+    (grad_fast,) = th.autograd.grad(fast.square().sum(), x)
+
+    th.manual_seed(5)
+    q, k, v = attention.qkv(x).view(3, 7, 3, 2, 8).permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
+    scores = (q @ k.transpose(-2, -1)) / 8**0.5
+    scores = scores.masked_fill(~th.ones(7, 7, dtype=th.bool).tril(), float("-inf"))
+    weights = scores.softmax(dim=-1)
+    kept = keep_mask(weights.reshape(6, 7, 7), 0.3).view_as(weights)
+    y = (weights * kept / 0.7) @ v
+    plain = attention.proj(y.transpose(1, 2).reshape(3, 7, 16))
+    (grad_plain,) = th.autograd.grad(plain.square().sum(), x)
+    th.testing.assert_close(fast, plain)
+    th.testing.assert_close(grad_fast, grad_plain)
+
+
+def test_without_dropout_attention_is_pytorchs_causal_sdpa() -> None:
+    attention = CausalSelfAttention(TransformerConfig(embed_dim=16, n_head=2, dropout=0.0)).train()
+    x = th.randn(2, 5, 16)
+    q, k, v = attention.qkv(x).view(2, 5, 3, 2, 8).permute(2, 0, 3, 1, 4).unbind(0)
+    expected = F.scaled_dot_product_attention(q, k, v, is_causal=True).transpose(1, 2).reshape(2, 5, 16)
+    th.testing.assert_close(attention(x)[0], attention.proj(expected))
+
+
+def test_query_positions_give_the_full_forwards_hidden_state_and_cache() -> None:
+    transformer = CausalTransformer(TransformerConfig(embed_dim=32, n_layer=3, n_head=4)).eval()
+    tokens = th.randn(4, 11, 32)
+    query = th.tensor([10, 4, 0, 7])
+    with th.no_grad():
+        full, full_cache = transformer(tokens)
+        at_query, cache = transformer(tokens, query=query)
+    assert at_query.shape == (4, 1, 32)
+    th.testing.assert_close(at_query[:, 0], full[th.arange(4), query])
+    for (k, v), (k_full, v_full) in zip(cache, full_cache):
+        th.testing.assert_close(k, k_full)
+        th.testing.assert_close(v, v_full)
+
+
+@pytest.mark.parametrize("cls", [MODT, MOTRDT, DT], ids=lambda c: c.__name__)
+def test_bf16_training_with_dropout_and_bf16_predict_work(cls, toy_dataset) -> None:
+    model = cls(
+        "TransformerPolicy",
+        dataset=toy_dataset,
+        precision="bf16",
+        **{**TINY_KWARGS, "policy_kwargs": {**TINY, "dropout": 0.1}},
+    )
+    losses = model.train(3)
+    assert all(np.isfinite(value) for value in losses.values())
+    observations = np.random.default_rng(0).normal(size=(5, 2, 11)).astype(np.float32)
+    state, rewards = None, np.zeros(2, dtype=np.float32)
+    with th.autocast("cpu", dtype=th.bfloat16):
+        for obs in observations:
+            actions, state = model.predict(obs, state=state, reward=rewards)
+            assert actions.shape == (2, 3) and np.all(np.isfinite(actions))
+            assert np.all(actions >= model.action_space.low) and np.all(actions <= model.action_space.high)
