@@ -81,7 +81,7 @@ class Args:
     """timed predict() calls per env count"""
     predict_envs: str = "1,16"
     """comma-separated env counts for predict()"""
-    eval_steps: int = 1000
+    eval_steps: int = 500
     """vectorized steps of the 16-env Hopper-v5 evaluation (0 skips it)"""
     memory: bool = True
     """measure the peak RSS of a training process (one subprocess per algorithm and precision)"""
@@ -288,8 +288,16 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
         for obs in observations:  # fill the context
             _, state = model.predict(obs, state=state, deterministic=True)
         reference = Reference(args, precision) if args.reference else None
-        if reference is not None:
-            inputs = Reference.inputs(n_envs, args.context_len, args, th.Generator().manual_seed(args.seed))
+        if reference is not None:  # the same K steps, as the network sees them
+            inputs = {
+                "states": th.from_numpy(state.observations),
+                "actions": th.from_numpy(state.actions),
+                "rewards": th.zeros(n_envs, args.context_len, 1),
+                "returns_to_go": th.from_numpy(state.returns)[..., None],
+                "timesteps": th.from_numpy(state.timesteps),
+                "attention_mask": th.ones(n_envs, args.context_len, dtype=th.long),
+            }
+            inputs = {key: value.to(args.device) for key, value in inputs.items()}
             reference.act(inputs)
         for call in range(args.predict_calls):
             start = time.perf_counter()
@@ -321,8 +329,8 @@ def evaluation_speed(args: Args, precision: str, model: Any) -> float:
     return 16 * args.eval_steps / elapsed
 
 
-def peak_memory(args: Args, name: str, precision: str) -> float:
-    """Peak RSS (MiB) of a fresh process that builds the dataset and the model and runs a few updates."""
+def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
+    """Peak RSS and peak CUDA memory (MiB) of a fresh process that builds the data and the model and trains."""
     settings = {**dataclasses.asdict(args), "algorithms": name}
     code = (
         "import json, resource, sys, torch\n"
@@ -332,7 +340,8 @@ def peak_memory(args: Args, name: str, precision: str) -> float:
         "torch.set_num_threads(args.threads)\n"
         "model = perf.make_model(args.algorithms, args, sys.argv[3], perf.synthetic_dataset(args))\n"
         "model.train(3)\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\n"
+        "gpu = torch.cuda.max_memory_allocated() / 2**20 if torch.cuda.is_available() else 0.0\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, gpu)\n"
     )
     here = os.path.dirname(os.path.abspath(__file__))
     done = subprocess.run(
@@ -340,7 +349,8 @@ def peak_memory(args: Args, name: str, precision: str) -> float:
     )
     if done.returncode != 0:
         raise RuntimeError(f"memory run of {name} {precision} failed:\n{done.stderr[-2000:]}")
-    return float(done.stdout.strip().splitlines()[-1])
+    rss, gpu = done.stdout.strip().splitlines()[-1].split()
+    return float(rss), float(gpu)
 
 
 # ---------------------------------------------------------------------- report
@@ -398,7 +408,8 @@ def run(args: Args) -> str:
             eval_rows.append(f"| {precision} | {evaluation_speed(args, precision, model):,.0f} |")
         if args.memory:
             for name in args.algorithms.split(","):
-                memory_rows.append(f"| {precision} | {name} | {peak_memory(args, name, precision):,.0f} |")
+                rss, gpu = peak_memory(args, name, precision)
+                memory_rows.append(f"| {precision} | {name} | {rss:,.0f} | {gpu:,.0f} |")
         del timing
     lines += [
         "",
@@ -418,8 +429,8 @@ def run(args: Args) -> str:
         lines += ["", f"### 16-env Hopper-v5 evaluation ({args.eval_steps} vectorized steps)", "",
                   "| precision | env steps/s |", "|---|---|", *eval_rows]  # fmt: skip
     if memory_rows:
-        lines += ["", "### Peak memory of a training process (RSS, MiB)", "", "| precision | model | MiB |",
-                  "|---|---|---|", *memory_rows]  # fmt: skip
+        lines += ["", "### Peak memory of a training process (MiB)", "", "| precision | model | RSS | CUDA |",
+                  "|---|---|---|---|", *memory_rows]  # fmt: skip
     lines += [
         "",
         f"Load average at end: {load()}; "
