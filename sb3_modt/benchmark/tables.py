@@ -628,15 +628,20 @@ def render_suite(
         render_latex(table, reported=reported, caption=f"{suite.name}: D4RL-normalized score, mean ± std over seeds"),
     )
     write("table.csv", table_csv(table, reported))
-    aggregates = aggregate_scores(main, algorithms, datasets, reps=reps) if not main.empty else pd.DataFrame()
+    # Aggregates compare like with like: only the datasets on which every algorithm has a run.
+    complete = [d for d in datasets if (table.count.loc[d, algorithms] > 0).all()]
+    main_complete = main[main["dataset"].isin(complete)] if not main.empty else main
+    aggregates = aggregate_scores(main_complete, algorithms, complete, reps=reps) if complete else pd.DataFrame()
     differences = (
-        iqm_difference(main, baseline, algorithms, datasets, reps=reps)
-        if not main.empty and baseline in set(main["algorithm"])
+        iqm_difference(main_complete, baseline, algorithms, complete, reps=reps)
+        if complete and baseline in algorithms
         else None
     )
     if not aggregates.empty:
         text = render_aggregates_markdown(aggregates, differences, baseline)
-        if int(table.count.drop(index=TOTAL).to_numpy().min()) < 2:
+        if len(complete) < len(datasets):
+            text += f"\nOver the datasets every algorithm has finished so far: {', '.join(complete)}.\n"
+        if int(table.count.loc[complete, algorithms].to_numpy().min()) < 2:
             text += (
                 "\nSome datasets have a single run per algorithm: the stratified bootstrap has nothing to resample "
                 "there, so these intervals understate the uncertainty (they collapse to the point with one seed).\n"
@@ -644,7 +649,7 @@ def render_suite(
         write("aggregates.md", text)
         write("aggregates.csv", aggregates.to_csv(float_format="%.4f"))
         written["performance_profile.png"] = plot_performance_profile(
-            main, out / "performance_profile.png", algorithms, datasets
+            main_complete, out / "performance_profile.png", algorithms, complete
         )
     sections = [
         f"# {suite.name}\n",
@@ -700,6 +705,9 @@ def _status(frame: pd.DataFrame, suite: Suite) -> str:
         if machines:
             text += f" on {machines}"
         text += "."
+        if "cpu_time_s" in mine and mine["cpu_time_s"].notna().all():
+            # Wall time grows with whatever else runs on the machine; CPU time does not.
+            text += f" CPU time, summed over runs: {float(mine['cpu_time_s'].sum()) / 60:.1f} min."
     return (
         text
         + " Scores are D4RL-normalized with the v2 reference returns applied to Gymnasium v5 envs (an approximation).\n"
