@@ -4,6 +4,8 @@
 #   sb3-modt benchmark d4rl --backend ray --ray-address auto
 # Needs the D4RL files on every node ($D4RL_DATASET_DIR or ~/.d4rl/datasets); evaluation runs on the
 # Gymnasium v5 envs, so the D4RL v2 reference scores are an approximation.
+# Result rows come back to the driver; the models kept for the attention maps are written by the
+# worker that trained them, so give --out a folder every node shares (or run `sb3-modt attention` there).
 name: d4rl
 description: >
   The paper's Table 1 (D4RL v2 locomotion, normalized score, 10 seeds) at the paper's size and budget,
