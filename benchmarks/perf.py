@@ -102,6 +102,15 @@ def load() -> str:
     return f"{one:.2f} / {five:.2f} / {fifteen:.2f}"
 
 
+def peak_rss_mib() -> float:
+    """This process's peak resident memory (``VmHWM``; ``ru_maxrss`` would carry the parent's over fork + exec)."""
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def synchronize(device: str) -> None:
     if device.startswith("cuda"):
         th.cuda.synchronize()
@@ -283,10 +292,11 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
     rng = np.random.default_rng(args.seed)
     observations = [rng.normal(size=(n_envs, args.obs_dim)).astype(np.float32) for _ in range(args.context_len + 1)]
     results: dict[str, list[float]] = {"ours": [], "reference": []}
+    rewards = np.zeros(n_envs, dtype=np.float32)
     state = None
     with autocast(args.device, precision):
         for obs in observations:  # fill the context
-            _, state = model.predict(obs, state=state, deterministic=True)
+            _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
         reference = Reference(args, precision) if args.reference else None
         if reference is not None:  # the same K steps, as the network sees them
             inputs = {
@@ -301,7 +311,7 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
             reference.act(inputs)
         for call in range(args.predict_calls):
             start = time.perf_counter()
-            model.predict(observations[call % len(observations)], state=state, deterministic=True)
+            model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
             synchronize(args.device)
             results["ours"].append(time.perf_counter() - start)
             if reference is not None:
@@ -333,7 +343,7 @@ def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
     """Peak RSS and peak CUDA memory (MiB) of a fresh process that builds the data and the model and trains."""
     settings = {**dataclasses.asdict(args), "algorithms": name}
     code = (
-        "import json, resource, sys, torch\n"
+        "import json, sys, torch\n"
         "sys.path.insert(0, sys.argv[1])\n"
         "import perf\n"
         "args = perf.Args(**json.loads(sys.argv[2]))\n"
@@ -341,7 +351,7 @@ def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
         "model = perf.make_model(args.algorithms, args, sys.argv[3], perf.synthetic_dataset(args))\n"
         "model.train(3)\n"
         "gpu = torch.cuda.max_memory_allocated() / 2**20 if torch.cuda.is_available() else 0.0\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, gpu)\n"
+        "print(perf.peak_rss_mib(), gpu)\n"
     )
     here = os.path.dirname(os.path.abspath(__file__))
     done = subprocess.run(
@@ -399,11 +409,14 @@ def run(args: Args) -> str:
         sample, update = timing["sampler"], statistics.median(times[first])
         sampler_rows.append(f"| {precision} | {fmt_ms(sample)} | {100 * sample / update:.2f}% of a {first} update |")
         model = timing["models"][first]
-        for n_envs in (int(n) for n in args.predict_envs.split(",")):
-            result = time_predict(args, precision, model, n_envs)
-            ours, ref = result["ours"], result.get("reference")
-            versus = ("", "") if ref is None else (fmt_ms(ref), f"{ours / ref:.2f}")
-            predict_rows.append(f"| {precision} | {n_envs} | {fmt_ms(ours)} | {versus[0]} | {versus[1]} |")
+        # MO-DT reads its next return from the return head (a second, cached pass per call); DT subtracts
+        # the reward, as the reference's get_action does.
+        for name in [n for n in ("MODT", "DT") if n in timing["models"]] or [first]:
+            for n_envs in (int(n) for n in args.predict_envs.split(",")):
+                result = time_predict(args, precision, timing["models"][name], n_envs)
+                ours, ref = result["ours"], result.get("reference")
+                versus = ("", "") if ref is None else (fmt_ms(ref), f"{ours / ref:.2f}")
+                predict_rows.append(f"| {precision} | {name} | {n_envs} | {fmt_ms(ours)} | {versus[0]} | {versus[1]} |")
         if args.eval_steps > 0:
             eval_rows.append(f"| {precision} | {evaluation_speed(args, precision, model):,.0f} |")
         if args.memory:
@@ -415,8 +428,8 @@ def run(args: Args) -> str:
         "",
         "### predict() with a full context (ms per call, median)",
         "",
-        "| precision | envs | ours | reference forward | ours / reference |",
-        "|---|---|---|---|---|",
+        "| precision | model | envs | ours | reference forward | ours / reference |",
+        "|---|---|---|---|---|---|",
         *predict_rows,
         "",
         "### Sampler (ms per batch, median of 50)",
@@ -434,7 +447,7 @@ def run(args: Args) -> str:
     lines += [
         "",
         f"Load average at end: {load()}; "
-        f"this process peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:,.0f} MiB",
+        f"this process (all models and the reference) peak RSS {peak_rss_mib():,.0f} MiB",
     ]
     return "\n".join(lines)
 
