@@ -1,17 +1,18 @@
 # All six algorithms of the paper's Table 1 on the embedded Hopper datasets, 5 seeds, with the
-# paper's ablations on 3 seeds; sized to run in the background on 2 CPU cores in a few hours
+# paper's ablations on 2 seeds; sized to run in the background on 2 CPU cores in a few hours
 # (resumable: stop it at any time, the same command continues).
 #   nice -n 10 sb3-modt benchmark mini --threads 1   -> benchmarks/results/mini/
 name: mini
 description: >
   BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the embedded Hopper datasets (Gymnasium Hopper-v5),
   5 seeds, a small transformer (embedding 64, 2 blocks, 4 heads, K=20, batch 64) trained for
-  2000 updates, final policy evaluated over 30 episodes. Ablations on 3 seeds: Gaussian vs
+  1000 updates, final policy evaluated over 20 episodes. Ablations on hopper-medium-replay-mini
+  (the paper ablates on the medium-replay datasets), 2 seeds: Gaussian vs
   deterministic state/return heads (Fig. 4a), 1 vs 4 attention heads (Fig. 4b), predicted next
   return vs reward subtraction, and MO-TRDT's number of bins.
 seeds: 5
-updates: 2000
-eval_episodes: 30
+updates: 1000
+eval_episodes: 20
 eval_envs: 10
 datasets:
   - hopper-medium-mini
@@ -39,17 +40,21 @@ ablations:
   heads:          # Fig. 4a: Gaussian vs deterministic (MSE) state and return heads
     algorithms: [MO-DT, MO-TRDT]
     settings: {gaussian: {head: gaussian}, deterministic: {head: deterministic}}
-    seeds: 3
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
   attention_heads:  # Fig. 4b: 1 vs 4 attention heads
     algorithms: [MO-DT, MO-TRDT]
     settings: {4 heads: {policy_kwargs: {n_head: 4}}, 1 head: {policy_kwargs: {n_head: 1}}}
-    seeds: 3
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
   return_mode:    # §4.3: next return from the return head vs DT's g - r
     algorithms: [MO-DT]
     settings: {predicted: {return_mode: predicted}, subtract: {return_mode: subtract}}
-    seeds: 3
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
   n_bins:         # MO-TRDT's action-region bins per dimension (paper: 3)
     algorithms: [MO-TRDT]
     settings: {b=2: {n_bins: 2}, b=3: {n_bins: 3}, b=5: {n_bins: 5}}
-    seeds: 3
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
 attention: {dataset: hopper-medium-mini, algorithms: [DT, MO-DT, MO-TRDT], seed: 0, contexts: 64}
