@@ -175,6 +175,11 @@ def test_a_failing_run_is_recorded_and_the_others_finish(tiny_data: dict, tmp_pa
     assert all("nope.npz" in row["error"] and row["traceback"] for row in failed)
     # Failed runs are retried on resume; finished ones are not.
     assert run_suite(suite, tmp_path, workers=1, progress=False) == {"total": 4, "skipped": 2, "ok": 0, "failed": 2}
+    # The tables show the gap, and the aggregates compare the algorithms only where all of them have runs.
+    render_suite(suite, tmp_path, reps=100)
+    assert "| missing | - | - |" in (tmp_path / "table.md").read_text()
+    assert "every algorithm has finished so far: syn-0." in (tmp_path / "aggregates.md").read_text()
+    assert "2 failed, retried on resume" in (tmp_path / "report.md").read_text()
 
 
 def test_suite_errors_name_the_key(tiny_data: dict) -> None:
