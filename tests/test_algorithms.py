@@ -222,3 +222,11 @@ def test_bf16_training_follows_the_fp32_loss_curve(toy_dataset) -> None:
 def test_model_without_dataset_or_env_is_refused() -> None:
     with pytest.raises(ValueError, match="dataset: give a dataset"):
         MODT("TransformerPolicy", policy_kwargs=TINY)
+
+
+@pytest.mark.parametrize("cls", [MODT, DT], ids=lambda c: c.__name__)
+def test_absurdly_large_inputs_still_give_actions_inside_the_bounds(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset)
+    action, state = model.predict(np.full(11, 1e30, dtype=np.float32))
+    action, state = model.predict(np.full(11, -1e30, dtype=np.float32), state=state, reward=1e30)
+    assert np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1.0)

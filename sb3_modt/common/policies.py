@@ -35,6 +35,10 @@ from sb3_modt.common.heads import BernoulliHead, make_head
 from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
 
 
+# Bound on normalized observations and scaled returns fed to the network at inference.
+INPUT_LIMIT = 1e4
+
+
 def _default_optimizer() -> type[th.optim.Optimizer]:
     from pytorch_optimizer import Lamb
 
@@ -204,6 +208,10 @@ class TransformerPolicy(BasePolicy):
         inference, paper §4.3); otherwise the caller sets ``context.next_return`` from the reward.
         """
         normalized = (observations - self.state_mean.cpu().numpy()) / self.state_std.cpu().numpy()
+        # Far outside the data (thousands of standard deviations) the network's answer means nothing,
+        # but float32 LayerNorm would overflow to NaN: bound the inputs so actions stay defined.
+        np.clip(normalized, -INPUT_LIMIT, INPUT_LIMIT, out=normalized)
+        np.clip(context.next_return, -INPUT_LIMIT, INPUT_LIMIT, out=context.next_return)
         slot = context.push(normalized, self.max_timestep)
         steps = int(context.length.max())
         device = self.device
