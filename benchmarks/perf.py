@@ -18,7 +18,9 @@ one process, so that every ratio compares runs that shared the same machine load
 Each figure is given for ``precision="fp32"`` and ``"bf16"`` (the reference under bf16 autocast too;
 ``predict`` under a caller's ``torch.autocast`` for bf16, since models act in fp32 by default).
 Torch runs with ``--threads`` threads (2 by default: the development machine's core count), set
-before anything is timed. Needs the ``bench`` extra (``pip install sb3-modt[bench]``) for the reference.
+before anything is timed. On a machine shared with other busy processes use ``--threads 1``: with two
+threads every parallel region waits until both are scheduled, and timings spread 3x.
+Needs the ``bench`` extra (``pip install sb3-modt[bench]``) for the reference.
 
     python benchmarks/perf.py                       # everything, a few minutes on 2 CPU cores
     python benchmarks/perf.py --quick               # smoke test: MODT only, fewer repetitions
