@@ -230,3 +230,22 @@ def test_absurdly_large_inputs_still_give_actions_inside_the_bounds(cls, toy_dat
     action, state = model.predict(np.full(11, 1e30, dtype=np.float32))
     action, state = model.predict(np.full(11, -1e30, dtype=np.float32), state=state, reward=1e30)
     assert np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1.0)
+
+
+@pytest.mark.parametrize("cls", [MODT, MOTRDT], ids=lambda c: c.__name__)
+def test_predicted_next_return_equals_the_return_head_on_the_full_sequence(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset, context_len=3)
+    policy = model.policy
+    rng = np.random.default_rng(2)
+    state = None
+    for step in range(5):  # past the context length, so the window slides
+        _, state = model.predict(rng.normal(size=(2, 11)).astype(np.float32), state=state)
+        steps = int(state.length.max())
+        tensor = lambda a: th.from_numpy(np.ascontiguousarray(a[:, :steps]))  # noqa: E731
+        with th.no_grad():
+            hidden = policy.hidden_states(
+                tensor(state.observations), tensor(state.returns), tensor(state.actions), tensor(state.timesteps),
+                None if state.regions is None else tensor(state.regions),
+            )  # fmt: skip
+            expected = policy.return_head.mode(hidden[np.arange(2), state.length - 1, policy.action_token]).squeeze(-1)
+        np.testing.assert_allclose(state.next_return, expected.numpy(), rtol=1e-4, atol=1e-5, err_msg=f"step {step}")
