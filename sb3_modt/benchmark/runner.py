@@ -154,17 +154,7 @@ def run_one(
         th.set_num_threads(threads)
     started, cpu_started = time.time(), time.process_time()
     row: dict[str, Any] = {
-        "key": run.key,
-        "run_id": run.run_id,
-        "suite": run.suite,
-        "dataset": run.dataset.name,
-        "algorithm": run.algorithm,
-        "class": run.class_name,
-        "setting": run.setting,
-        "seed": run.seed,
-        "updates": run.updates,
-        "eval_episodes": run.eval_episodes,
-        "kwargs": run.kwargs,
+        **run.labels(),
         "started_at": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(device, threads),
     }
@@ -217,17 +207,7 @@ def _init_worker(threads: int) -> None:
 
 def _failed_row(run: Run, error: BaseException) -> dict[str, Any]:
     return {
-        "key": run.key,
-        "run_id": run.run_id,
-        "suite": run.suite,
-        "dataset": run.dataset.name,
-        "algorithm": run.algorithm,
-        "class": run.class_name,
-        "setting": run.setting,
-        "seed": run.seed,
-        "updates": run.updates,
-        "eval_episodes": run.eval_episodes,
-        "kwargs": run.kwargs,
+        **run.labels(),
         "status": "failed",
         "error": f"{type(error).__name__}: {error}",
         "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),

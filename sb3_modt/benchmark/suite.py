@@ -151,6 +151,22 @@ class Run:
     setting: str = DEFAULT_SETTING
     save_model: bool = False
 
+    def labels(self) -> dict[str, Any]:
+        """The fields that name this run in a result row."""
+        return {
+            "key": self.key,
+            "run_id": self.run_id,
+            "suite": self.suite,
+            "dataset": self.dataset.name,
+            "algorithm": self.algorithm,
+            "class": self.class_name,
+            "setting": self.setting,
+            "seed": self.seed,
+            "updates": self.updates,
+            "eval_episodes": self.eval_episodes,
+            "kwargs": self.kwargs,
+        }
+
     @property
     def key(self) -> str:
         """Hash of everything that determines the result (not the labels, not ``eval_envs``); keywords
