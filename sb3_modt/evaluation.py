@@ -114,7 +114,9 @@ def evaluate(
     state, episode_start, rewards = None, np.ones(n, dtype=bool), np.zeros(n, dtype=np.float32)
     start, steps = time.perf_counter(), 0
     while (counts < targets).any():
-        actions, state = model.predict(observations, state=state, episode_start=episode_start, deterministic=deterministic, reward=rewards)
+        actions, state = model.predict(
+            observations, state=state, episode_start=episode_start, deterministic=deterministic, reward=rewards
+        )
         observations, rewards, dones, _ = env.step(actions)
         steps += n
         current_returns += rewards

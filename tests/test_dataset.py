@@ -111,7 +111,10 @@ def test_top_fraction_keeps_exactly_the_best_episodes_with_ties_in_dataset_order
     dataset = TrajectoryDataset.from_arrays(
         np.zeros((n, 1)), np.zeros((n, 1)), np.array(rewards), np.ones(n, dtype=bool)
     )
-    assert dataset.top_fraction(0.2, by="episodes").episode_returns.tolist() == [5.0, 5.0]  # episodes 0 and 2 (ties: earliest)
+    assert dataset.top_fraction(0.2, by="episodes").episode_returns.tolist() == [
+        5.0,
+        5.0,
+    ]  # episodes 0 and 2 (ties: earliest)
     assert dataset.top_fraction(0.25, by="episodes").num_episodes == 3  # ceil(2.5): the boundary episode is kept
     assert dataset.top_fraction(0.4, by="episodes").episode_returns.tolist() == [5.0, 5.0, 5.0, 4.0]
 
@@ -122,11 +125,19 @@ def test_top_fraction_keeps_exactly_the_best_episodes_with_ties_in_dataset_order
         (lambda d: d.update(actions=d["actions"][:-1]), "actions: length"),
         (lambda d: d.update(rewards=d["rewards"][:-2]), "rewards: length"),
         (lambda d: d.update(terminals=d["terminals"][:-1]), "terminals: length"),
-        (lambda d: d["observations"].__setitem__((30, 2), np.nan), r"observations: non-finite value at transition 30 \(episode 1\)"),
+        (
+            lambda d: d["observations"].__setitem__((30, 2), np.nan),
+            r"observations: non-finite value at transition 30 \(episode 1\)",
+        ),
         (lambda d: d["rewards"].__setitem__(5, np.inf), r"rewards: non-finite value at transition 5 \(episode 0\)"),
         (lambda d: d["actions"].__setitem__((3, 0), 1.5), "actions: transition 3 .*outside the declared bounds"),
         (lambda d: d.update(observations=np.array([["a"] * 11] * len(d["rewards"]))), "observations: cannot be cast"),
-        (lambda d: d.update(observations=np.zeros((0, 11)), actions=np.zeros((0, 3)), rewards=np.zeros(0), terminals=np.zeros(0)), "empty"),
+        (
+            lambda d: d.update(
+                observations=np.zeros((0, 11)), actions=np.zeros((0, 3)), rewards=np.zeros(0), terminals=np.zeros(0)
+            ),
+            "empty",
+        ),
     ],
 )
 def test_bad_input_names_the_field_and_the_problem(change, message) -> None:

@@ -41,7 +41,9 @@ def test_tokens_are_interleaved_step_by_step(policy) -> None:
     data = inputs(policy)
     policy.set_training_mode(False)
     with th.no_grad():
-        tokens = policy.embed(data["observations"], data["returns"], data["actions"], data["timesteps"], data.get("regions"))
+        tokens = policy.embed(
+            data["observations"], data["returns"], data["actions"], data["timesteps"], data.get("regions")
+        )
         n = policy.tokens_per_step
         per_type = [policy.embed_return(data["returns"].unsqueeze(-1)), policy.embed_state(data["observations"])]
         if policy.region_dim:

@@ -50,11 +50,21 @@ class BCPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
         obs_dim, act_dim = int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
         self._kwargs = {"net_arch": list(net_arch), "activation": activation, "dropout": dropout}
-        self.register_buffer("state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32))
-        self.register_buffer("state_std", th.as_tensor(np.ones(obs_dim) if state_std is None else state_std, dtype=th.float32))
+        self.register_buffer(
+            "state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32)
+        )
+        self.register_buffer(
+            "state_std", th.as_tensor(np.ones(obs_dim) if state_std is None else state_std, dtype=th.float32)
+        )
         layers: list[nn.Module] = []
         width = obs_dim
         for hidden in net_arch:

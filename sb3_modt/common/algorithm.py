@@ -200,7 +200,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             "ref_min_score": dataset.ref_min_score,
             "ref_max_score": dataset.ref_max_score,
         }
-        if not (np.allclose(dataset.action_space.low, action_space.low) and np.allclose(dataset.action_space.high, action_space.high)):
+        if not (
+            np.allclose(dataset.action_space.low, action_space.low)
+            and np.allclose(dataset.action_space.high, action_space.high)
+        ):
             raise ValueError(
                 f"dataset: action bounds [{dataset.action_space.low.tolist()}, {dataset.action_space.high.tolist()}] of "
                 f"dataset {dataset.name!r} differ from the env's [{action_space.low.tolist()}, {action_space.high.tolist()}]"
@@ -397,7 +400,9 @@ class OfflineAlgorithm(BaseAlgorithm):
                 f"nor a batch (n_envs, {', '.join(map(str, shape))})"
             )
         if not np.all(np.isfinite(obs)):
-            raise ValueError(f"observation: contains non-finite values (rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})")
+            raise ValueError(
+                f"observation: contains non-finite values (rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})"
+            )
         return obs.reshape(len(obs), -1), single
 
     def _unscale_action(self, scaled: np.ndarray) -> np.ndarray:
@@ -432,7 +437,8 @@ class OfflineAlgorithm(BaseAlgorithm):
             "algorithm": type(self).__name__,
             "sb3_modt_version": _package_version(),
             "policy_class": next(
-                (alias for alias, cls in self.policy_aliases.items() if cls is self.policy_class), self.policy_class.__name__
+                (alias for alias, cls in self.policy_aliases.items() if cls is self.policy_class),
+                self.policy_class.__name__,
             ),
             "settings": self._settings(),
             "policy_kwargs": policy_kwargs,
@@ -448,7 +454,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         try:
             json.dumps(data)
         except TypeError as error:
-            raise ValueError(f"save: a setting cannot be written as plain data ({error}); settings={data['settings']}") from error
+            raise ValueError(
+                f"save: a setting cannot be written as plain data ({error}); settings={data['settings']}"
+            ) from error
         return data
 
     def save(  # type: ignore[override]
@@ -521,7 +529,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param kwargs: settings to override
         """
         name = str(path) if not isinstance(path, io.BufferedIOBase) else "<stream>"
-        if isinstance(path, (str, pathlib.Path)) and not pathlib.Path(path).exists() and pathlib.Path(f"{path}.zip").exists():
+        if (
+            isinstance(path, (str, pathlib.Path))
+            and not pathlib.Path(path).exists()
+            and pathlib.Path(f"{path}.zip").exists()
+        ):
             path = f"{path}.zip"
             name = str(path)
         try:
@@ -535,7 +547,11 @@ class OfflineAlgorithm(BaseAlgorithm):
                         f"can need ({MAX_DATA_BYTES}); refused unread"
                     )
                 data = json.loads(archive.read("data"))
-                payloads = {key: archive.read(key) for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth") if key in files}
+                payloads = {
+                    key: archive.read(key)
+                    for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth")
+                    if key in files
+                }
         except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError, zlib.error) as error:
             raise ValueError(f"{name}: truncated or corrupt model file ({type(error).__name__}: {error})") from error
         except NotImplementedError as error:  # zipfile, on a damaged compression-method field
@@ -563,7 +579,8 @@ class OfflineAlgorithm(BaseAlgorithm):
             raise ValueError(f"{name}: not a complete model file (no 'policy.pth' entry), found {sorted(files)}")
         try:
             stored = {
-                key: th.load(io.BytesIO(payload), map_location="cpu", weights_only=True) for key, payload in payloads.items()
+                key: th.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+                for key, payload in payloads.items()
             }
         except pickle.UnpicklingError as error:
             raise ValueError(
@@ -608,7 +625,9 @@ class OfflineAlgorithm(BaseAlgorithm):
             if "pytorch_variables.pth" in stored:
                 model._torch_rng_state = stored["pytorch_variables.pth"]["torch_rng_state"].cpu()
         except (RuntimeError, KeyError, ValueError, TypeError, AttributeError, IndexError) as error:
-            raise ValueError(f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})") from error
+            raise ValueError(
+                f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})"
+            ) from error
         # The sampler's position: applied now, or kept until set_dataset() attaches the data.
         model._pending_sampler_rng = data.get("sampler_rng")
         try:

@@ -34,7 +34,6 @@ from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.heads import BernoulliHead, make_head
 from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
 
-
 # Bound on normalized observations and scaled returns fed to the network at inference.
 INPUT_LIMIT = 1e4
 
@@ -201,7 +200,9 @@ class TransformerPolicy(BasePolicy):
         )
 
     @th.inference_mode()
-    def act(self, context: DecisionContext, observations: np.ndarray, deterministic: bool, predict_return: bool) -> np.ndarray:
+    def act(
+        self, context: DecisionContext, observations: np.ndarray, deterministic: bool, predict_return: bool
+    ) -> np.ndarray:
         """Append ``observations`` (n, obs_dim) to ``context``, choose actions in ``[-1, 1]`` (n, act_dim).
 
         With ``predict_return`` the return head's ``g_{t+1}`` becomes each row's next return (MO-DT's

@@ -154,12 +154,12 @@ class CausalSelfAttention(nn.Module):
             self._causal_bias = bias
         return bias
 
-    def _attend_explicitly(
-        self, q: th.Tensor, k: th.Tensor, v: th.Tensor, attn_mask: th.Tensor | None
-    ) -> th.Tensor:
+    def _attend_explicitly(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, attn_mask: th.Tensor | None) -> th.Tensor:
         scores = (q @ k.transpose(-2, -1)) * q.shape[-1] ** -0.5  # (B, nh, T, T_k)
         if attn_mask is None:
-            attn_mask = th.ones(q.shape[-2], k.shape[-2], dtype=th.bool, device=q.device).tril(k.shape[-2] - q.shape[-2])
+            attn_mask = th.ones(q.shape[-2], k.shape[-2], dtype=th.bool, device=q.device).tril(
+                k.shape[-2] - q.shape[-2]
+            )
         scores = scores.masked_fill(~attn_mask, float("-inf"))
         weights = scores.softmax(dim=-1)
         assert self.capture is not None

@@ -142,8 +142,10 @@ class TrajectoryDataset:
         actions = _as_float_array("actions", actions)
         if actions.ndim == 1:
             actions = actions[:, None]
-        rewards = _as_float_array("rewards", rewards).reshape(-1) if np.ndim(rewards) == 2 else _as_float_array(
-            "rewards", rewards, ndim=1
+        rewards = (
+            _as_float_array("rewards", rewards).reshape(-1)
+            if np.ndim(rewards) == 2
+            else _as_float_array("rewards", rewards, ndim=1)
         )
         for key, array in (("actions", actions), ("rewards", rewards)):
             if len(array) != n:
@@ -155,7 +157,12 @@ class TrajectoryDataset:
                     f"next_observations: shape {next_observations.shape} does not match observations {observations.shape}"
                 )
         episode_ends = np.asarray(episode_ends, dtype=np.int64).reshape(-1)
-        if len(episode_ends) == 0 or episode_ends[-1] != n or np.any(np.diff(episode_ends) <= 0) or episode_ends[0] <= 0:
+        if (
+            len(episode_ends) == 0
+            or episode_ends[-1] != n
+            or np.any(np.diff(episode_ends) <= 0)
+            or episode_ends[0] <= 0
+        ):
             raise ValueError(f"episode_ends: must be strictly increasing positive indices ending at {n}")
         self.episode_ends = episode_ends
         self.episode_starts = np.concatenate([[0], episode_ends[:-1]]).astype(np.int64)
@@ -264,13 +271,19 @@ class TrajectoryDataset:
         lengths = np.array([len(e["rewards"]) for e in episodes])
         has_next = all("next_observations" in e for e in episodes)
         return cls(
-            np.concatenate([np.asarray(e["observations"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]),
-            np.concatenate([np.asarray(e["actions"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]),
+            np.concatenate(
+                [np.asarray(e["observations"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]
+            ),
+            np.concatenate(
+                [np.asarray(e["actions"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]
+            ),
             np.concatenate([np.asarray(e["rewards"], dtype=np.float32).reshape(-1) for e in episodes]),
             np.cumsum(lengths),
             np.array([bool(e.get("terminated", False)) for e in episodes]),
             next_observations=(
-                np.concatenate([np.asarray(e["next_observations"], dtype=np.float32) for e in episodes]) if has_next else None
+                np.concatenate([np.asarray(e["next_observations"], dtype=np.float32) for e in episodes])
+                if has_next
+                else None
             ),
             **kwargs,
         )
@@ -398,7 +411,9 @@ class TrajectoryDataset:
         """Actions mapped linearly from the action-space bounds to ``[-1, 1]``."""
         if self._scaled_actions is None:
             low, high = self.action_space.low, self.action_space.high
-            self._scaled_actions = np.clip(2.0 * (self.actions - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)
+            self._scaled_actions = np.clip(2.0 * (self.actions - low) / (high - low) - 1.0, -1.0, 1.0).astype(
+                np.float32
+            )
         return self._scaled_actions
 
     def regions(self, n_bins: int) -> np.ndarray:

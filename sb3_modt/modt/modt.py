@@ -176,7 +176,9 @@ class MODT(OfflineAlgorithm):
     def _objectives(self, hidden: th.Tensor, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
         """Each objective, in the order of ``loss_weights``."""
         policy, mask = self.policy, batch["mask"]
-        at_return, at_state, at_action = (hidden[:, :, i] for i in (policy.return_token, policy.state_token, policy.action_token))
+        at_return, at_state, at_action = (
+            hidden[:, :, i] for i in (policy.return_token, policy.state_token, policy.action_token)
+        )
         # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
         action_nll = policy.action_head.loss(at_state, batch["actions"], mask)
         # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
@@ -184,7 +186,9 @@ class MODT(OfflineAlgorithm):
         if self.state_from == "return":
             state_mask = mask.clone()
             state_mask[:, 0] = False
-            state_nll = policy.state_head.loss(at_return, policy.normalize_observations(batch["observations"]), state_mask)
+            state_nll = policy.state_head.loss(
+                at_return, policy.normalize_observations(batch["observations"]), state_mask
+            )
         else:
             target = policy.normalize_observations(batch["next_observations"])
             state_nll = policy.state_head.loss(at_action, target, batch["next_mask"])
@@ -222,7 +226,11 @@ class MODT(OfflineAlgorithm):
                 raise ValueError(
                     f"state: expected the context returned by the previous predict() for {n_envs} env(s), got {state!r:.80}"
                 )
-            starts = np.zeros(n_envs, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n_envs)
+            starts = (
+                np.zeros(n_envs, dtype=bool)
+                if episode_start is None
+                else np.asarray(episode_start, dtype=bool).reshape(n_envs)
+            )
         if self.return_mode == "subtract":
             self._subtract_rewards(state, starts, reward)
         state.reset(starts)
@@ -242,7 +250,9 @@ class MODT(OfflineAlgorithm):
             )
         rewards = np.broadcast_to(np.asarray(reward, dtype=np.float32).reshape(-1), (state.n_envs,))
         last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
-        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(np.float32)
+        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(
+            np.float32
+        )
 
 
 class DT(MODT):
