@@ -278,8 +278,8 @@ class DT(MODT):
         )
 
 
-class ODTO(MODT):
-    """ODT-O: the offline stage of Online Decision Transformer (Zheng et al., 2022) as a configuration of MO-DT.
+class ODTO(DT):
+    """ODT-O: the offline stage of Online Decision Transformer (Zheng et al., 2022), i.e. DT with a Gaussian policy.
 
     Tanh-squashed Gaussian action head trained by negative log-likelihood, action loss only, next return
     by reward subtraction at inference. Same arguments as :class:`MODT`.
@@ -291,11 +291,7 @@ class ODTO(MODT):
         env: GymEnv | str | None = None,
         dataset: TrajectoryDataset | None = None,
         *,
-        loss_weights: Sequence[float] = (1.0, 0.0, 0.0),
         action_head: str = "gaussian",
-        return_mode: str = "subtract",
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy, env, dataset, loss_weights=loss_weights, action_head=action_head, return_mode=return_mode, **kwargs
-        )
+        super().__init__(policy, env, dataset, action_head=action_head, **kwargs)
