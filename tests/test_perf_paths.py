@@ -25,10 +25,21 @@ def test_keep_mask_drops_at_the_requested_rate_and_follows_the_seed() -> None:
     first = keep_mask(like, 0.1)
     th.manual_seed(0)
     again = keep_mask(like, 0.1)
-    assert first.dtype == th.bool and first.shape == like.shape
+    assert first.dtype == like.dtype and first.shape == like.shape
     assert th.equal(first, again)
-    assert abs(1.0 - first.float().mean().item() - 0.1) < 2e-3
+    assert set(first.unique().tolist()) == {0.0, 1.0}
+    assert abs(1.0 - first.mean().item() - 0.1) < 2e-3
     assert not th.equal(first, keep_mask(like, 0.1))  # the generator moved on
+
+
+@pytest.mark.parametrize("dtype", [th.bfloat16, th.float64])
+def test_keep_mask_comes_in_the_inputs_dtype_with_the_same_draws(dtype) -> None:
+    th.manual_seed(1)
+    reference = keep_mask(th.empty(3, 1000), 0.2)
+    th.manual_seed(1)
+    mask = keep_mask(th.empty(3, 1000, dtype=dtype).transpose(0, 1), 0.2)  # a non-contiguous input too
+    assert mask.dtype == dtype and mask.shape == (1000, 3)
+    th.testing.assert_close(mask.contiguous().view(3, 1000).double(), reference.double())
 
 
 def test_dropout_add_is_the_residual_plus_the_rescaled_kept_entries() -> None:
@@ -37,10 +48,10 @@ def test_dropout_add_is_the_residual_plus_the_rescaled_kept_entries() -> None:
     out = dropout_add(residual, x, 0.25, training=True)
     th.manual_seed(3)
     kept = keep_mask(x, 0.25)
-    th.testing.assert_close(out, residual + th.where(kept, x / 0.75, 0.0))
+    th.testing.assert_close(out, residual + th.where(kept.bool(), x / 0.75, 0.0))
     th.testing.assert_close(dropout_add(residual, x, 0.25, training=False), residual + x)
     th.manual_seed(3)
-    th.testing.assert_close(dropout(x, 0.25, training=True), th.where(kept, x / 0.75, 0.0))
+    th.testing.assert_close(dropout(x, 0.25, training=True), th.where(kept.bool(), x / 0.75, 0.0))
 
 
 def test_attention_with_dropout_matches_the_explicit_formula_and_its_gradient() -> None:
@@ -102,3 +113,50 @@ def test_bf16_training_with_dropout_and_bf16_predict_work(cls, toy_dataset) -> N
             actions, state = model.predict(obs, state=state, reward=rewards)
             assert actions.shape == (2, 3) and np.all(np.isfinite(actions))
             assert np.all(actions >= model.action_space.low) and np.all(actions <= model.action_space.high)
+
+
+def _rollout(model, observations, rewards):
+    state, actions = None, []
+    for obs in observations:
+        action, state = model.predict(obs, state=state, reward=rewards)
+        actions.append(action)
+    return np.stack(actions), state
+
+
+@pytest.mark.parametrize("cls", [MODT, MOTRDT, DT], ids=lambda c: c.__name__)
+def test_bf16_predict_runs_on_a_bf16_copy_that_follows_the_weights(cls, toy_dataset) -> None:
+    model = cls("TransformerPolicy", dataset=toy_dataset, **TINY_KWARGS)
+    model.train(20)
+    observations = np.random.default_rng(0).normal(size=(7, 3, 11)).astype(np.float32)
+    rewards = np.ones(3, dtype=np.float32)
+    fp32_actions, fp32_state = _rollout(model, observations, rewards)
+
+    model.precision = "bf16"
+    bf16_actions, bf16_state = _rollout(model, observations, rewards)
+    policy = model.policy
+    copy = policy.inference_net(th.bfloat16)
+    assert copy is not policy and not copy.training
+    assert all(p.dtype == th.bfloat16 for p in copy.parameters())
+    assert all(p.dtype == th.float32 for p in policy.parameters())  # the trained weights are untouched
+    assert not any(key.startswith("_inference") for key in policy.state_dict())
+    assert not any(name.startswith("_inference") for name, _ in policy.named_modules())
+    # Same decisions up to bf16 rounding (actions live in [-1, 1] scaled to the action bounds).
+    np.testing.assert_allclose(bf16_actions, fp32_actions, atol=0.1)
+    np.testing.assert_allclose(bf16_state.returns, fp32_state.returns, atol=0.05)
+
+    assert policy.inference_net(th.bfloat16) is copy  # reused while the weights stand still
+    model.train(1)
+    refreshed = policy.inference_net(th.bfloat16)
+    assert refreshed is not copy
+    for ours, theirs in zip(refreshed.parameters(), policy.parameters()):
+        assert th.equal(ours, theirs.detach().to(th.bfloat16))
+
+
+def test_bf16_predict_follows_weights_loaded_in_place(toy_dataset, tmp_path) -> None:
+    trained = MODT("TransformerPolicy", dataset=toy_dataset, precision="bf16", **TINY_KWARGS)
+    fresh = MODT("TransformerPolicy", dataset=toy_dataset, precision="bf16", **{**TINY_KWARGS, "seed": 1})
+    trained.train(10)
+    observations = np.random.default_rng(1).normal(size=(4, 2, 11)).astype(np.float32)
+    _rollout(fresh, observations, None)  # builds fresh's bf16 copy from its own weights
+    fresh.set_parameters(trained.get_parameters())
+    np.testing.assert_array_equal(_rollout(fresh, observations, None)[0], _rollout(trained, observations, None)[0])

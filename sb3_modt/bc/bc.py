@@ -162,7 +162,8 @@ class BC(OfflineAlgorithm):
     ) -> tuple[np.ndarray, None]:
         """Actions for one observation or a batch; BC is memoryless, so ``state`` stays None."""
         obs, single = self._check_observation(observation)
-        self.policy.set_training_mode(False)
+        if self.policy.training:  # a walk over every module: not on each call
+            self.policy.set_training_mode(False)
         with th.inference_mode():
             scaled = self.policy(th.from_numpy(obs).to(self.device)).cpu().numpy()
         actions = self._unscale_action(scaled)

@@ -113,7 +113,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     :param warmup_steps: linear learning-rate warmup, in updates
     :param weight_decay: optimizer weight decay
     :param max_grad_norm: gradient-norm clip
-    :param precision: ``"fp32"`` or ``"bf16"`` (autocast; on CPUs with AVX-512 BF16 / AMX, or CUDA)
+    :param precision: ``"fp32"`` or ``"bf16"`` (on CPUs with AVX-512 BF16 / AMX, or CUDA): training runs
+        under bf16 autocast, ``predict`` on a bf16 copy of the weights (refreshed when they change); set
+        ``model.precision = "fp32"`` to act in fp32 after bf16 training
     :param policy_kwargs: keyword arguments of the policy
     :param tensorboard_log: tensorboard folder, or None
     :param verbose: 0 silent, 1 training information
@@ -209,6 +211,11 @@ class OfflineAlgorithm(BaseAlgorithm):
                 f"dataset {dataset.name!r} differ from the env's [{action_space.low.tolist()}, {action_space.high.tolist()}]"
             )
         self.dataset = dataset
+
+    @property
+    def compute_dtype(self) -> th.dtype:
+        """``torch.bfloat16`` when ``precision="bf16"``: training autocasts to it, ``predict`` acts on bf16 weights."""
+        return th.bfloat16 if self.precision == "bf16" else th.float32
 
     @property
     def env_id(self) -> str | None:

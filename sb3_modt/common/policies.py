@@ -21,6 +21,7 @@ or next state ``s_{t+1}``  ``a_t`` (``state_from="action"``, online-dt's choice)
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -199,16 +200,81 @@ class TransformerPolicy(BasePolicy):
             n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target_return * self.reward_scale
         )
 
+    def _weights_key(self) -> tuple[Any, ...]:
+        """Changes whenever a parameter or buffer is replaced or modified in place (optimizer step, load).
+
+        The (module, name) slots are listed once: a walk of ``parameters()`` on every ``predict`` costs
+        more than the key itself.
+        """
+        slots = self.__dict__.get("_weight_slots")
+        if slots is None:
+            slots = [(module._parameters, name) for module in self.modules() for name in module._parameters]
+            slots += [(module._buffers, name) for module in self.modules() for name in module._buffers]
+            self.__dict__["_weight_slots"] = slots
+        return tuple((t.data_ptr(), t._version) for t in (table[name] for table, name in slots) if t is not None)
+
+    def inference_net(self, dtype: th.dtype = th.float32) -> TransformerPolicy:
+        """This policy, or for ``dtype=torch.bfloat16`` a bf16 copy of it for acting (no optimizer, eval mode).
+
+        The copy is rebuilt when any weight has changed since it was made, so it never acts on stale
+        weights; acting on bf16 weights skips autocast's per-call casts of every weight matrix.
+        """
+        if dtype == th.float32:
+            return self
+        key = (dtype, self._weights_key())
+        cached = self.__dict__.get("_inference_copy")
+        if cached is None or cached[0] != key:
+            optimizer, self.optimizer = self.optimizer, None  # type: ignore[assignment]
+            for attribute in ("_inference_copy", "_weight_slots"):
+                self.__dict__.pop(attribute, None)  # not carried into the copy
+            try:
+                net = copy.deepcopy(self)
+            finally:
+                self.optimizer = optimizer
+            net.to(dtype).eval()
+            self.__dict__["_inference_copy"] = cached = (key, net)
+        return cached[1]
+
+    def _numpy_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """``state_mean`` and ``state_std`` as float32 arrays (cached until the buffers change)."""
+        key = tuple((t.data_ptr(), t._version) for t in (self.state_mean, self.state_std))
+        cached = self.__dict__.get("_stats_copy")
+        if cached is None or cached[0] != key:
+            stats = (self.state_mean.cpu().numpy().copy(), self.state_std.cpu().numpy().copy())
+            self.__dict__["_stats_copy"] = cached = (key, stats)
+        return cached[1]
+
     @th.inference_mode()
     def act(
-        self, context: DecisionContext, observations: np.ndarray, deterministic: bool, predict_return: bool
+        self,
+        context: DecisionContext,
+        observations: np.ndarray,
+        deterministic: bool,
+        predict_return: bool,
+        dtype: th.dtype = th.float32,
     ) -> np.ndarray:
         """Append ``observations`` (n, obs_dim) to ``context``, choose actions in ``[-1, 1]`` (n, act_dim).
 
         With ``predict_return`` the return head's ``g_{t+1}`` becomes each row's next return (MO-DT's
         inference, paper §4.3); otherwise the caller sets ``context.next_return`` from the reward.
+        With ``dtype=torch.bfloat16`` the network runs on a bf16 copy of the weights, outside autocast.
         """
-        normalized = (observations - self.state_mean.cpu().numpy()) / self.state_std.cpu().numpy()
+        if dtype == th.float32:
+            return self._act(context, observations, deterministic, predict_return)
+        net = self.inference_net(dtype)
+        with th.autocast(self.device.type, enabled=False):
+            return net._act(context, observations, deterministic, predict_return, stats=self._numpy_stats())
+
+    def _act(
+        self,
+        context: DecisionContext,
+        observations: np.ndarray,
+        deterministic: bool,
+        predict_return: bool,
+        stats: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        mean, std = stats or self._numpy_stats()
+        normalized = (observations - mean) / std
         # Far outside the data (thousands of standard deviations) the network's answer means nothing,
         # but float32 LayerNorm would overflow to NaN: bound the inputs so actions stay defined.
         np.clip(normalized, -INPUT_LIMIT, INPUT_LIMIT, out=normalized)
@@ -216,12 +282,13 @@ class TransformerPolicy(BasePolicy):
         slot = context.push(normalized, self.max_timestep)
         steps = int(context.length.max())
         device = self.device
-        to_tensor = lambda array: th.from_numpy(np.ascontiguousarray(array[:, :steps])).to(device)  # noqa: E731
+        dtype = self.embed_ln.weight.dtype
+        to_tensor = lambda array: th.from_numpy(np.ascontiguousarray(array[:, :steps])).to(device, dtype)  # noqa: E731
         tokens = self.embed(
             to_tensor(context.observations),
             to_tensor(context.returns),
             to_tensor(context.actions),
-            to_tensor(context.timesteps),
+            th.from_numpy(np.ascontiguousarray(context.timesteps[:, :steps])).to(device),
             None if context.regions is None else to_tensor(context.regions),
         )
         # Cut after the longest row's s_t token: the current step's region and action are not known yet.
@@ -234,32 +301,42 @@ class TransformerPolicy(BasePolicy):
         actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
         actions_np = actions.cpu().numpy()
         context.actions[np.arange(context.n_envs), slot] = actions_np
-        new_tokens = [self.embed_action(actions)]
+        codes = None
         if self.region_dim is not None:
             from sb3_modt.data.regions import ordinal_regions
 
             codes = ordinal_regions(actions_np, self.n_bins)  # type: ignore[arg-type]
-            assert context.regions is not None and self.embed_region is not None
+            assert context.regions is not None
             context.regions[np.arange(context.n_envs), slot] = codes
-            new_tokens.insert(0, self.embed_region(th.from_numpy(codes).to(device)))
         if predict_return:
-            context.next_return = self._predict_next_return(new_tokens, cache, state_pos, context, slot)
+            context.next_return = self._predict_next_return(actions, codes, cache, state_pos, context, slot)
         return actions_np
 
     def _predict_next_return(
-        self, new_tokens: list[th.Tensor], cache: Any, state_pos: th.Tensor, context: DecisionContext, slot: np.ndarray
+        self,
+        actions: th.Tensor,
+        codes: np.ndarray | None,
+        cache: Any,
+        state_pos: th.Tensor,
+        context: DecisionContext,
+        slot: np.ndarray,
     ) -> np.ndarray:
         """Feed the executed action's token(s) through the cached context and read ``g_{t+1}``."""
+        device, dtype = self.device, self.embed_ln.weight.dtype
+        new_tokens = [self.embed_action(actions.to(dtype))]
+        if codes is not None:
+            assert self.embed_region is not None
+            new_tokens.insert(0, self.embed_region(th.from_numpy(codes).to(device, dtype)))
         extra = th.stack(new_tokens, dim=1)  # (n, m, C): [ā_t,] a_t
         if self.embed_timestep is not None:
-            step = th.from_numpy(context.timesteps[np.arange(context.n_envs), slot]).to(self.device)
+            step = th.from_numpy(context.timesteps[np.arange(context.n_envs), slot]).to(device)
             extra = extra + self.embed_timestep(step).unsqueeze(1)
         extra = self.embed_ln(extra)
         n_cached, n_new = cache[0][0].shape[2], extra.shape[1]
         # Row i may see its cached tokens up to its own s_t (shorter rows carry padding after it) ...
-        seen = th.arange(n_cached, device=self.device) <= state_pos[:, None]  # (n, n_cached)
+        seen = th.arange(n_cached, device=device) <= state_pos[:, None]  # (n, n_cached)
         # ... and the new tokens causally among themselves.
-        causal = th.ones(n_new, n_new, dtype=th.bool, device=self.device).tril()
+        causal = th.ones(n_new, n_new, dtype=th.bool, device=device).tril()
         mask = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal.expand(len(seen), -1, -1)], dim=2)
         hidden, _ = self.transformer(extra, past=cache, attn_mask=mask[:, None])
         return self.return_head.mode(hidden[:, -1]).squeeze(-1).float().cpu().numpy()

@@ -10,10 +10,11 @@ serve the rest of the package:
 Training on a CPU spends much of an update outside the matrix products: ``F.dropout`` draws one
 Bernoulli variate per element from a serial generator, and attention with dropout leaves the fused
 SDPA kernel for PyTorch's composite path (extra mask, scaling and NaN-guard passes). So, on CPU, dropout
-masks come from 16-bit lanes of 64-bit random words (4x fewer draws), the rescale is folded into the
-residual add, and attention with dropout is written out as two ``baddbmm`` (scale and
-causal bias in the first, the dropout rescale in the second). Same distributions, same math; CUDA and
-dropout-free paths keep PyTorch's own kernels.
+masks come from 16-bit lanes of 64-bit random words (4x fewer draws), written straight in the
+activations' dtype; the rescale is folded into the residual add (one ``addcmul``); and training
+attention is written out as two ``baddbmm`` (scale and causal bias in the first, the dropout rescale
+in the second), which on CPU also beats SDPA's causal kernel for bf16 without dropout. Same
+distributions, same math; CUDA and inference keep PyTorch's own kernels.
 """
 
 from __future__ import annotations
@@ -30,25 +31,26 @@ KVCache = list[tuple[th.Tensor, th.Tensor]]
 
 
 def keep_mask(like: th.Tensor, p: float) -> th.Tensor:
-    """A Bernoulli(1 - p) boolean mask shaped like ``like``, drawn from the torch generator.
+    """A Bernoulli(1 - p) mask of 1s and 0s, shaped like ``like`` and in its dtype, from the torch generator.
 
     Each 64-bit random word gives four 16-bit lanes, so the drop probability is ``p`` rounded to a
     multiple of 2^-16 (0.1 -> 0.100006); ``bernoulli_`` on CPU draws one word per element, serially.
+    The comparison writes the mask straight in ``like``'s dtype: a bool mask converted afterwards costs
+    a slow extra pass.
     """
     n = like.numel()
     words = th.empty((n + 3) // 4, dtype=th.int64, device=like.device).random_(-(2**63), None)
     lanes = words.view(th.int16)[:n].view(like.shape)
-    return lanes >= round(p * 65536) - 32768
+    return th.ge(lanes, round(p * 65536) - 32768, out=th.empty_like(like, memory_format=th.contiguous_format))
 
 
 def dropout_add(residual: th.Tensor, x: th.Tensor, p: float, training: bool) -> th.Tensor:
-    """``residual + dropout(x)``; on CPU the ``1 / (1 - p)`` rescale is folded into the residual add."""
+    """``residual + dropout(x)``; on CPU one ``addcmul`` applies the mask, the ``1 / (1 - p)`` rescale and the add."""
     if not training or p == 0.0:
         return residual + x
     if x.device.type != "cpu":
         return residual + F.dropout(x, p, training=True)
-    # The mask in x's dtype: a bool operand would be converted to a full float copy by type promotion.
-    return residual.add(x * keep_mask(x, p).to(x.dtype), alpha=1.0 / (1.0 - p))
+    return th.addcmul(residual, x, keep_mask(x, p), value=1.0 / (1.0 - p))
 
 
 def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
@@ -57,7 +59,7 @@ def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
         return x
     if x.device.type != "cpu":
         return F.dropout(x, p, training=True)
-    return x * keep_mask(x, p).to(x.dtype) * (1.0 / (1.0 - p))
+    return x * keep_mask(x, p).mul_(1.0 / (1.0 - p))
 
 
 @dataclass
@@ -104,7 +106,8 @@ class CausalSelfAttention(nn.Module):
         if query is not None:
             return self._attend_at(x, query)
         dropout = self.dropout if self.training else 0.0
-        fused = dropout > 0.0 and past is None and attn_mask is None and x.device.type == "cpu" and self.capture is None
+        # Training on CPU: the explicit path also beats SDPA's causal kernel for bf16 without dropout.
+        fused = self.training and past is None and attn_mask is None and x.device.type == "cpu" and self.capture is None
         qkv = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4)  # (3, B, nh, T, hs)
         if fused:
             qkv = qkv.contiguous()  # one copy makes q, k and v head-major for the batched matmuls
@@ -141,8 +144,9 @@ class CausalSelfAttention(nn.Module):
         batch, heads, length, size = q.shape
         q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
         scores = th.baddbmm(self.causal_bias(length, q.device, q.dtype), q3, k3.transpose(1, 2), alpha=size**-0.5)
+        # bf16 softmax over rows of T is several times slower on CPU than fp32 plus the casts.
         weights = scores.softmax(dim=-1)  # (B * nh, T, T)
-        dropped = weights * keep_mask(weights, p).to(weights.dtype)
+        dropped = weights * keep_mask(weights, p) if p > 0.0 else weights
         y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
         return y.view(batch, heads, length, size)
 
@@ -172,6 +176,7 @@ class MLP(nn.Module):
 
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
+        # In place, ReLU spares a fresh (B, T, 4C) buffer (its backward needs only the output).
         self.net = nn.Sequential(
             nn.Linear(config.embed_dim, 4 * config.embed_dim),
             ACTIVATIONS[config.activation](),

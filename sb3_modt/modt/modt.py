@@ -234,8 +234,11 @@ class MODT(OfflineAlgorithm):
         if self.return_mode == "subtract":
             self._subtract_rewards(state, starts, reward)
         state.reset(starts)
-        self.policy.set_training_mode(False)
-        scaled = self.policy.act(state, obs, deterministic, predict_return=self.return_mode == "predicted")
+        if self.policy.training:  # a walk over every module: not on each call
+            self.policy.set_training_mode(False)
+        scaled = self.policy.act(
+            state, obs, deterministic, predict_return=self.return_mode == "predicted", dtype=self.compute_dtype
+        )
         actions = self._unscale_action(scaled)
         return (actions[0] if single else actions), state
 
