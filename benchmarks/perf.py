@@ -15,8 +15,9 @@ one process, so that every ratio compares runs that shared the same machine load
 - environment steps per second of a 16-env vectorized Hopper-v5 evaluation;
 - the peak resident memory of a training process (a fresh subprocess per algorithm and precision).
 
-Each figure is given for ``precision="fp32"`` and ``"bf16"`` (the reference under bf16 autocast too;
-``predict`` under a caller's ``torch.autocast`` for bf16, since models act in fp32 by default).
+Each figure is given for ``precision="fp32"`` and ``"bf16"``: the reference trains under bf16 autocast
+too; in bf16 our ``predict`` runs on the model's bf16 copy of its weights, and the reference's forward
+is timed both under autocast and on a bf16 copy of its weights, the faster of the two counting.
 Torch runs with ``--threads`` threads (2 by default: the development machine's core count), set
 before anything is timed. On a machine shared with other busy processes use ``--threads 1``: with two
 threads every parallel region waits until both are scheduled, and timings spread 3x.
@@ -89,6 +90,8 @@ class Args:
     """measure the peak RSS of a training process (one subprocess per algorithm and precision)"""
     reference: bool = True
     """time Hugging Face's DecisionTransformerModel (needs transformers)"""
+    breakdown: bool = True
+    """profile one update of each contender: time in matrix products vs everything else"""
     projected_updates: int = 100_000
     """updates of a paper-scale run, for the projected wall time"""
     quick: bool = False
@@ -205,11 +208,21 @@ class Reference:
         synchronize(self.device)
 
     @th.inference_mode()
-    def act(self, inputs: dict[str, th.Tensor]) -> th.Tensor:
-        """One forward over the context, action read at the last state token (HF's ``get_action``)."""
+    def act(self, inputs: dict[str, th.Tensor], bf16_weights: bool = False) -> th.Tensor:
+        """One forward over the context, action read at the last state token (HF's ``get_action``).
+
+        In bf16, under autocast (fp32 weights) or, with ``bf16_weights``, on a bf16 copy of the model.
+        """
         self.model.eval()
-        with autocast(self.device, self.precision):
-            output = self.model(**inputs)
+        if bf16_weights:
+            if getattr(self, "_bf16_model", None) is None:
+                import copy
+
+                self._bf16_model = copy.deepcopy(self.model).to(th.bfloat16).eval()
+            output = self._bf16_model(**{k: v.to(th.bfloat16) if v.is_floating_point() else v for k, v in inputs.items()})
+        else:
+            with autocast(self.device, self.precision):
+                output = self.model(**inputs)
         action = output.action_preds[:, -1].float().cpu()
         synchronize(self.device)
         return action
@@ -286,41 +299,53 @@ def time_updates(args: Args, precision: str, dataset: Any) -> dict[str, Any]:
         start = time.perf_counter()
         sampler.sample(args.batch_size)
         sample_times.append(time.perf_counter() - start)
-    return {"times": times, "sampler": statistics.median(sample_times), "models": models}
+    breakdown = {name: update_breakdown(update) for name, update in contenders.items()} if args.breakdown else {}
+    return {"times": times, "sampler": statistics.median(sample_times), "models": models, "breakdown": breakdown}
 
 
 def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[str, float]:
-    """predict() with a full context (K steps held) vs the reference's forward on that context."""
+    """predict() with a full context (K steps held) vs the reference's forward on that context.
+
+    In bf16 ours acts as ``precision="bf16"`` models do (on a bf16 copy of the weights), and the
+    reference is timed both under autocast and on a bf16 copy of its weights: the faster counts.
+    """
     rng = np.random.default_rng(args.seed)
     observations = [rng.normal(size=(n_envs, args.obs_dim)).astype(np.float32) for _ in range(args.context_len + 1)]
-    results: dict[str, list[float]] = {"ours": [], "reference": []}
+    results: dict[str, list[float]] = {"ours": [], "reference": [], "reference_bf16_weights": []}
     rewards = np.zeros(n_envs, dtype=np.float32)
     state = None
-    with autocast(args.device, precision):
-        for obs in observations:  # fill the context
-            _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
-        reference = Reference(args, precision) if args.reference else None
-        if reference is not None:  # the same K steps, as the network sees them
-            inputs = {
-                "states": th.from_numpy(state.observations),
-                "actions": th.from_numpy(state.actions),
-                "rewards": th.zeros(n_envs, args.context_len, 1),
-                "returns_to_go": th.from_numpy(state.returns)[..., None],
-                "timesteps": th.from_numpy(state.timesteps),
-                "attention_mask": th.ones(n_envs, args.context_len, dtype=th.long),
-            }
-            inputs = {key: value.to(args.device) for key, value in inputs.items()}
-            reference.act(inputs)
-        for call in range(args.predict_calls):
-            start = time.perf_counter()
-            model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
-            synchronize(args.device)
-            results["ours"].append(time.perf_counter() - start)
-            if reference is not None:
+    for obs in observations:  # fill the context
+        _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
+    reference = Reference(args, precision) if args.reference else None
+    variants = [False] if precision != "bf16" else [False, True]
+    if reference is not None:  # the same K steps, as the network sees them
+        inputs = {
+            "states": th.from_numpy(state.observations),
+            "actions": th.from_numpy(state.actions),
+            "rewards": th.zeros(n_envs, args.context_len, 1),
+            "returns_to_go": th.from_numpy(state.returns)[..., None],
+            "timesteps": th.from_numpy(state.timesteps),
+            "attention_mask": th.ones(n_envs, args.context_len, dtype=th.long),
+        }
+        inputs = {key: value.to(args.device) for key, value in inputs.items()}
+        for bf16_weights in variants:
+            reference.act(inputs, bf16_weights)
+    for call in range(args.predict_calls):
+        start = time.perf_counter()
+        model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
+        synchronize(args.device)
+        results["ours"].append(time.perf_counter() - start)
+        if reference is not None:
+            for bf16_weights in variants:
                 start = time.perf_counter()
-                reference.act(inputs)
-                results["reference"].append(time.perf_counter() - start)
-    return {name: statistics.median(values) for name, values in results.items() if values}
+                reference.act(inputs, bf16_weights)
+                results["reference_bf16_weights" if bf16_weights else "reference"].append(time.perf_counter() - start)
+    medians = {name: statistics.median(values) for name, values in results.items() if values}
+    if "reference_bf16_weights" in medians:
+        medians["reference_best"] = min(medians["reference"], medians["reference_bf16_weights"])
+    elif "reference" in medians:
+        medians["reference_best"] = medians["reference"]
+    return medians
 
 
 def evaluation_speed(args: Args, precision: str, model: Any) -> float:
@@ -331,12 +356,11 @@ def evaluation_speed(args: Args, precision: str, model: Any) -> float:
     observations, state = env.reset(), None
     episode_start = np.ones(16, dtype=bool)
     rewards = np.zeros(16, dtype=np.float32)
-    with autocast(args.device, precision):
-        start = time.perf_counter()
-        for _ in range(args.eval_steps):
-            actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
-            observations, rewards, episode_start, _ = env.step(actions)
-        elapsed = time.perf_counter() - start
+    start = time.perf_counter()  # the model's precision decides how predict computes
+    for _ in range(args.eval_steps):
+        actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
+        observations, rewards, episode_start, _ = env.step(actions)
+    elapsed = time.perf_counter() - start
     env.close()
     return 16 * args.eval_steps / elapsed
 
@@ -365,6 +389,21 @@ def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
     return float(rss), float(gpu)
 
 
+MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::_addmm_activation")
+
+
+def update_breakdown(update: Callable[[], None]) -> tuple[float, float]:
+    """(total, matrix products) self time in seconds of one profiled update (profiling adds a little)."""
+    from torch.profiler import profile
+
+    with profile() as prof:
+        update()
+    events = prof.key_averages()
+    total = sum(event.self_cpu_time_total for event in events) / 1e6
+    matmul = sum(event.self_cpu_time_total for event in events if event.key in MATMUL_OPS) / 1e6
+    return total, matmul
+
+
 # ---------------------------------------------------------------------- report
 def run(args: Args) -> str:
     th.set_num_threads(args.threads)
@@ -389,7 +428,7 @@ def run(args: Args) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     dataset = synthetic_dataset(args)
-    predict_rows, sampler_rows, eval_rows, memory_rows = [], [], [], []
+    predict_rows, sampler_rows, eval_rows, memory_rows, breakdown_rows = [], [], [], [], []
     for precision in args.precisions.split(","):
         timing = time_updates(args, precision, dataset)
         times = timing["times"]
@@ -407,6 +446,11 @@ def run(args: Args) -> str:
                 f"| {precision} | {name} | {fmt_ms(median)} | {fmt_ms(low)}-{fmt_ms(high)} | {ratio} | "
                 f"{1 / median:.2f} | {100 * share:.0f}% ({flops / 1e9:.1f} GFLOP) | {hours:.1f} h |"
             )
+        for name, (total, matmul) in timing["breakdown"].items():
+            breakdown_rows.append(
+                f"| {precision} | {name} | {fmt_ms(total)} | {fmt_ms(matmul)} ({100 * matmul / total:.0f}%) | "
+                f"{fmt_ms(total - matmul)} ({100 * (total - matmul) / total:.0f}%) |"
+            )
         first = next(iter(timing["models"]))
         sample, update = timing["sampler"], statistics.median(times[first])
         sampler_rows.append(f"| {precision} | {fmt_ms(sample)} | {100 * sample / update:.2f}% of a {first} update |")
@@ -416,8 +460,9 @@ def run(args: Args) -> str:
         for name in [n for n in ("MODT", "DT") if n in timing["models"]] or [first]:
             for n_envs in (int(n) for n in args.predict_envs.split(",")):
                 result = time_predict(args, precision, timing["models"][name], n_envs)
-                ours, ref = result["ours"], result.get("reference")
-                versus = ("", "") if ref is None else (fmt_ms(ref), f"{ours / ref:.2f}")
+                ours, ref = result["ours"], result.get("reference_best")
+                forms = " / ".join(fmt_ms(result[k]) for k in ("reference", "reference_bf16_weights") if k in result)
+                versus = ("", "") if ref is None else (forms, f"{ours / ref:.2f}")
                 predict_rows.append(f"| {precision} | {name} | {n_envs} | {fmt_ms(ours)} | {versus[0]} | {versus[1]} |")
         if args.eval_steps > 0:
             eval_rows.append(f"| {precision} | {evaluation_speed(args, precision, model):,.0f} |")
@@ -426,9 +471,15 @@ def run(args: Args) -> str:
                 rss, gpu = peak_memory(args, name, precision)
                 memory_rows.append(f"| {precision} | {name} | {rss:,.0f} | {gpu:,.0f} |")
         del timing
+    if breakdown_rows:
+        lines += ["", "### Where an update's time goes (one profiled update, self time of every op)", "",
+                  "| precision | model | profiled total | matrix products | everything else |", "|---|---|---|---|---|",
+                  *breakdown_rows]  # fmt: skip
     lines += [
         "",
         "### predict() with a full context (ms per call, median)",
+        "",
+        "Reference forward: fp32; in bf16, under autocast / on bf16 weights. The ratio is against the faster.",
         "",
         "| precision | model | envs | ours | reference forward | ours / reference |",
         "|---|---|---|---|---|---|",
@@ -475,9 +526,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     report = run(args)
     print(report)
-    if args.output:
-        with open(args.output, "w") as stream:
+    if args.output:  # atomically: a crash leaves no half-written report
+        temporary = f"{args.output}.tmp"
+        with open(temporary, "w") as stream:
             stream.write(report + "\n")
+        os.replace(temporary, args.output)
 
 
 if __name__ == "__main__":

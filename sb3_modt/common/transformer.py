@@ -184,7 +184,11 @@ class MLP(nn.Module):
         )
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.net(x)
+        first, activation, second = self.net
+        hidden = first(x)
+        if isinstance(activation, nn.ReLU) and not th.is_grad_enabled():
+            return second(hidden.relu_())  # inference: no fresh (B, T, 4C) buffer (in training, out of place is faster)
+        return second(activation(hidden))
 
 
 class Block(nn.Module):

@@ -1,0 +1,46 @@
+"""benchmarks/perf.py keeps running: a miniature run of every section except the reference (no timing checks)."""
+
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+import sys
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "perf.py"
+
+
+@pytest.fixture(scope="module")
+def perf():
+    spec = importlib.util.spec_from_file_location("perf_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["perf_script"] = module  # dataclasses resolve annotations through sys.modules
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop("perf_script", None)
+
+
+def test_miniature_run_reports_every_section(perf, tmp_path) -> None:
+    output = tmp_path / "report.md"
+    perf.main([
+        "--threads", "1", "--embed-dim", "16", "--n-layer", "1", "--n-head", "2", "--context-len", "4",
+        "--batch-size", "8", "--warmup", "1", "--repeats", "2", "--predict-calls", "3", "--eval-steps", "5",
+        "--no-memory", "--no-reference", "--output", str(output),
+    ])  # fmt: skip
+    report = output.read_text()
+    for heading in ("Training update", "Where an update's time goes", "predict()", "Sampler", "Hopper-v5 evaluation"):
+        assert heading in report
+    for precision in ("fp32", "bf16"):
+        for name in ("MODT", "MOTRDT", "DT"):
+            assert f"| {precision} | {name} |" in report
+    rows = [line for line in report.splitlines() if line.startswith("| fp32 | MODT | 16 |")]
+    assert len(rows) == 1  # predict with 16 envs
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_flop_count_grows_with_the_tokens_per_step(perf) -> None:
+    args = perf.Args()
+    three, four = perf.update_flops(args, 3, 1), perf.update_flops(args, 4, 1)
+    assert 1.3 < four / three < 1.4  # 4/3 more tokens, attention quadratic in them
+    assert 2.5e11 < three < 3.5e11  # ~301 GFLOP at the paper's size
