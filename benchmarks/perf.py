@@ -31,6 +31,7 @@ Needs the ``bench`` extra (``pip install sb3-modt[bench]``) for the reference.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -314,8 +315,11 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
     results: dict[str, list[float]] = {"ours": [], "reference": [], "reference_bf16_weights": []}
     rewards = np.zeros(n_envs, dtype=np.float32)
     state = None
-    for obs in observations:  # fill the context
-        _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
+    # Library versions without ``compute_dtype`` acted in bf16 only under a caller's autocast.
+    legacy = autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
+    with legacy:
+        for obs in observations:  # fill the context
+            _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
     reference = Reference(args, precision) if args.reference else None
     variants = [False] if precision != "bf16" else [False, True]
     if reference is not None:  # the same K steps, as the network sees them
@@ -332,7 +336,8 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
             reference.act(inputs, bf16_weights)
     for call in range(args.predict_calls):
         start = time.perf_counter()
-        model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
+        with legacy:
+            model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
         synchronize(args.device)
         results["ours"].append(time.perf_counter() - start)
         if reference is not None:
@@ -356,10 +361,12 @@ def evaluation_speed(args: Args, precision: str, model: Any) -> float:
     observations, state = env.reset(), None
     episode_start = np.ones(16, dtype=bool)
     rewards = np.zeros(16, dtype=np.float32)
+    legacy = autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
     start = time.perf_counter()  # the model's precision decides how predict computes
-    for _ in range(args.eval_steps):
-        actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
-        observations, rewards, episode_start, _ = env.step(actions)
+    with legacy:
+        for _ in range(args.eval_steps):
+            actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
+            observations, rewards, episode_start, _ = env.step(actions)
     elapsed = time.perf_counter() - start
     env.close()
     return 16 * args.eval_steps / elapsed
