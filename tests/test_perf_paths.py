@@ -160,3 +160,28 @@ def test_bf16_predict_follows_weights_loaded_in_place(toy_dataset, tmp_path) -> 
     _rollout(fresh, observations, None)  # builds fresh's bf16 copy from its own weights
     fresh.set_parameters(trained.get_parameters())
     np.testing.assert_array_equal(_rollout(fresh, observations, None)[0], _rollout(trained, observations, None)[0])
+
+
+def test_bf16_predict_leaves_the_global_random_stream_alone(toy_dataset) -> None:
+    model = MODT("TransformerPolicy", dataset=toy_dataset, precision="bf16", **TINY_KWARGS)
+    observations = np.random.default_rng(2).normal(size=(3, 1, 11)).astype(np.float32)
+    th.manual_seed(123)
+    expected = th.rand(5)
+    th.manual_seed(123)
+    _rollout(model, observations, None)  # builds the bf16 copy, then acts deterministically
+    th.testing.assert_close(th.rand(5), expected)
+
+
+@pytest.mark.parametrize("rows", [1, 2, 16])
+def test_mixed_linear_matches_a_bf16_linear_at_any_batch(rows) -> None:
+    from sb3_modt.common.policies import _MixedLinear
+
+    source = th.nn.Linear(32, 48)
+    mixed = _MixedLinear(source, th.bfloat16)
+    assert mixed.weight.dtype == th.bfloat16 and mixed.weight32.dtype == th.float32
+    x = th.randn(rows, 32).to(th.bfloat16)
+    expected = F.linear(x.float(), source.weight, source.bias)
+    with th.no_grad():
+        out = mixed(x)
+    assert out.dtype == th.bfloat16 and out.shape == (rows, 48)
+    th.testing.assert_close(out.float(), expected, atol=0.05, rtol=0.02)

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
@@ -37,6 +38,34 @@ from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
 
 # Bound on normalized observations and scaled returns fed to the network at inference.
 INPUT_LIMIT = 1e4
+
+
+def _version_key(tensors: Any) -> tuple[tuple[int, int], ...]:
+    """Storage address and in-place version of each tensor: changes when one is replaced or modified."""
+    return tuple((t.data_ptr(), t._version) for t in tensors if t is not None)
+
+
+class _MixedLinear(nn.Linear):
+    """A bf16 linear layer of an inference copy that keeps its fp32 weights for inputs of a few rows.
+
+    oneDNN's bf16 matrix product re-lays out the weight matrix on every call: for up to
+    ``SMALL_ROWS`` rows (one env's single token) the fp32 product plus two casts is about twice as fast.
+    """
+
+    SMALL_ROWS = 4
+
+    def __init__(self, source: nn.Linear, dtype: th.dtype) -> None:
+        # Built on the meta device: no initialization draws from the caller's random generator.
+        super().__init__(source.in_features, source.out_features, bias=source.bias is not None, device="meta")
+        self.weight = nn.Parameter(source.weight.detach().to(dtype), requires_grad=False)
+        self.bias = None if source.bias is None else nn.Parameter(source.bias.detach().to(dtype), requires_grad=False)
+        self.weight32 = source.weight.detach().clone()
+        self.bias32 = None if source.bias is None else source.bias.detach().clone()
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if x.numel() <= self.SMALL_ROWS * self.in_features and x.device.type == "cpu":
+            return F.linear(x.float(), self.weight32, self.bias32).to(x.dtype)
+        return F.linear(x, self.weight, self.bias)
 
 
 def _default_optimizer() -> type[th.optim.Optimizer]:
@@ -211,7 +240,7 @@ class TransformerPolicy(BasePolicy):
             slots = [(module._parameters, name) for module in self.modules() for name in module._parameters]
             slots += [(module._buffers, name) for module in self.modules() for name in module._buffers]
             self.__dict__["_weight_slots"] = slots
-        return tuple((t.data_ptr(), t._version) for t in (table[name] for table, name in slots) if t is not None)
+        return _version_key(table[name] for table, name in slots)
 
     def inference_net(self, dtype: th.dtype = th.float32) -> TransformerPolicy:
         """This policy, or for ``dtype=torch.bfloat16`` a bf16 copy of it for acting (no optimizer, eval mode).
@@ -232,12 +261,18 @@ class TransformerPolicy(BasePolicy):
             finally:
                 self.optimizer = optimizer
             net.to(dtype).eval()
+            originals = dict(self.named_modules())
+            for parent_name, parent in list(net.named_modules()):
+                for name, child in list(parent.named_children()):
+                    if type(child) is nn.Linear:
+                        source = originals[f"{parent_name}.{name}" if parent_name else name]
+                        setattr(parent, name, _MixedLinear(source, dtype))
             self.__dict__["_inference_copy"] = cached = (key, net)
         return cached[1]
 
     def _numpy_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """``state_mean`` and ``state_std`` as float32 arrays (cached until the buffers change)."""
-        key = tuple((t.data_ptr(), t._version) for t in (self.state_mean, self.state_std))
+        key = _version_key((self.state_mean, self.state_std))
         cached = self.__dict__.get("_stats_copy")
         if cached is None or cached[0] != key:
             stats = (self.state_mean.cpu().numpy().copy(), self.state_std.cpu().numpy().copy())
