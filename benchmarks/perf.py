@@ -91,6 +91,8 @@ class Args:
     """measure the peak RSS of a training process (one subprocess per algorithm and precision)"""
     reference: bool = True
     """time Hugging Face's DecisionTransformerModel (needs transformers)"""
+    keep_freed_memory: bool = False
+    """call sb3_modt.common.allocator.keep_freed_memory() first (as the sb3-modt commands do); whole process"""
     breakdown: bool = True
     """profile one update of each contender: time in matrix products vs everything else"""
     projected_updates: int = 100_000
@@ -381,6 +383,8 @@ def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
         "import perf\n"
         "args = perf.Args(**json.loads(sys.argv[2]))\n"
         "torch.set_num_threads(args.threads)\n"
+        "if args.keep_freed_memory:\n"
+        "    from sb3_modt.common.allocator import keep_freed_memory; keep_freed_memory()\n"
         "model = perf.make_model(args.algorithms, args, sys.argv[3], perf.synthetic_dataset(args))\n"
         "model.train(3)\n"
         "gpu = torch.cuda.max_memory_allocated() / 2**20 if torch.cuda.is_available() else 0.0\n"
@@ -415,6 +419,11 @@ def update_breakdown(update: Callable[[], None]) -> tuple[float, float]:
 def run(args: Args) -> str:
     th.set_num_threads(args.threads)
     th.manual_seed(args.seed)
+    kept = False
+    if args.keep_freed_memory:
+        from sb3_modt.common.allocator import keep_freed_memory
+
+        kept = keep_freed_memory()
     lines = [
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {th.__version__}, "
         f"{th.get_num_threads()} threads, device {args.device}"
@@ -422,6 +431,7 @@ def run(args: Args) -> str:
         f"Size: embed {args.embed_dim}, {args.n_layer} layers, {args.n_head} heads, K={args.context_len}, "
         f"batch {args.batch_size}, obs {args.obs_dim}, act {args.act_dim}, dropout {args.dropout}",
         f"Load average (1/5/15 min) at start: {load()}",
+        f"Freed memory kept in the process (keep_freed_memory, ours and the reference alike): {'yes' if kept else 'no'}",
         "",
     ]
     peaks = {"fp32": matmul_peak(args.device, th.float32), "bf16": matmul_peak(args.device, th.bfloat16)}

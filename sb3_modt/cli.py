@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
             module.configure_parser(sub_parser)
             sub_parser.set_defaults(_main=module.main)
     args = parser.parse_args(argv)
+    from sb3_modt.common.allocator import keep_freed_memory
+
+    keep_freed_memory()  # training-sized buffers are reused instead of faulted in afresh
     return int(args._main(args) or 0)
 
 

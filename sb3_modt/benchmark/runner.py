@@ -200,6 +200,10 @@ def _init_worker(threads: int) -> None:
     os.environ["MKL_NUM_THREADS"] = str(threads)
     import torch as th
 
+    from sb3_modt.common.allocator import keep_freed_memory
+
+    keep_freed_memory()
+
     th.set_num_threads(threads)
     with contextlib.suppress(RuntimeError):
         th.set_num_interop_threads(1)
