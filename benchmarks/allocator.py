@@ -63,11 +63,8 @@ def main(argv: list[str] | None = None) -> None:
         for keep in (False, True):
             row = measure(args.algorithm, precision, keep, args.warmup, args.repeats)
             kept = "kept (keep_freed_memory)" if row["applied"] else "returned (glibc default)"
-            print(
-                f"| {precision} | {kept} | {1e3 * row['median']:,.0f} ({1e3 * row['low']:,.0f}-{1e3 * row['high']:,.0f}) "
-                f"| {row['rss']:,.0f} |",
-                flush=True,
-            )
+            median, low, high = (1e3 * row[key] for key in ("median", "low", "high"))
+            print(f"| {precision} | {kept} | {median:,.0f} ({low:,.0f}-{high:,.0f}) | {row['rss']:,.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -222,7 +222,9 @@ class Reference:
                 import copy
 
                 self._bf16_model = copy.deepcopy(self.model).to(th.bfloat16).eval()
-            output = self._bf16_model(**{k: v.to(th.bfloat16) if v.is_floating_point() else v for k, v in inputs.items()})
+            output = self._bf16_model(
+                **{k: v.to(th.bfloat16) if v.is_floating_point() else v for k, v in inputs.items()}
+            )
         else:
             with autocast(self.device, self.precision):
                 output = self.model(**inputs)
@@ -431,7 +433,8 @@ def run(args: Args) -> str:
         f"Size: embed {args.embed_dim}, {args.n_layer} layers, {args.n_head} heads, K={args.context_len}, "
         f"batch {args.batch_size}, obs {args.obs_dim}, act {args.act_dim}, dropout {args.dropout}",
         f"Load average (1/5/15 min) at start: {load()}",
-        f"Freed memory kept in the process (keep_freed_memory, ours and the reference alike): {'yes' if kept else 'no'}",
+        "Freed memory kept in the process (keep_freed_memory, ours and the reference alike): "
+        + ("yes" if kept else "no"),
         "",
     ]
     peaks = {"fp32": matmul_peak(args.device, th.float32), "bf16": matmul_peak(args.device, th.bfloat16)}

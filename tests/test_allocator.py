@@ -28,7 +28,9 @@ def _released_mib(env_value: str | None) -> tuple[bool, int]:
     env = {key: value for key, value in os.environ.items() if key != "SB3_MODT_KEEP_FREED_MEMORY"}
     if env_value is not None:
         env["SB3_MODT_KEEP_FREED_MEMORY"] = env_value
-    done = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, env=env, timeout=120, check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", CODE], capture_output=True, text=True, env=env, timeout=120, check=True
+    )
     applied, released = done.stdout.split()
     return applied == "True", int(released)
 

@@ -127,7 +127,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     policy: Any
     # Names of the constructor arguments that are not settings (not written to the model file).
     _not_settings: ClassVar[tuple[str, ...]] = (
-        "self", "policy", "env", "dataset", "device", "_init_setup_model", "tensorboard_log", "verbose", "policy_kwargs",
+        "self", "policy", "env", "dataset", "device", "_init_setup_model", "tensorboard_log", "verbose",
+        "policy_kwargs",
     )  # fmt: skip
 
     def __init__(
@@ -207,8 +208,9 @@ class OfflineAlgorithm(BaseAlgorithm):
             and np.allclose(dataset.action_space.high, action_space.high)
         ):
             raise ValueError(
-                f"dataset: action bounds [{dataset.action_space.low.tolist()}, {dataset.action_space.high.tolist()}] of "
-                f"dataset {dataset.name!r} differ from the env's [{action_space.low.tolist()}, {action_space.high.tolist()}]"
+                f"dataset: action bounds [{dataset.action_space.low.tolist()}, "
+                f"{dataset.action_space.high.tolist()}] of dataset {dataset.name!r} differ from the env's "
+                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]"
             )
         self.dataset = dataset
 
@@ -408,7 +410,8 @@ class OfflineAlgorithm(BaseAlgorithm):
             )
         if not np.all(np.isfinite(obs)):
             raise ValueError(
-                f"observation: contains non-finite values (rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})"
+                "observation: contains non-finite values "
+                f"(rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})"
             )
         return obs.reshape(len(obs), -1), single
 

@@ -154,7 +154,8 @@ class TrajectoryDataset:
             next_observations = _as_float_array("next_observations", next_observations)
             if next_observations.shape != observations.shape:
                 raise ValueError(
-                    f"next_observations: shape {next_observations.shape} does not match observations {observations.shape}"
+                    f"next_observations: shape {next_observations.shape} does not match "
+                    f"observations {observations.shape}"
                 )
         episode_ends = np.asarray(episode_ends, dtype=np.int64).reshape(-1)
         if (
@@ -198,7 +199,8 @@ class TrajectoryDataset:
             observation_space = spaces.Box(-np.inf, np.inf, shape=observations.shape[1:], dtype=np.float32)
         if observation_space.shape != observations.shape[1:]:
             raise ValueError(
-                f"observation_space: shape {observation_space.shape} does not match observations {observations.shape[1:]}"
+                f"observation_space: shape {observation_space.shape} does not match "
+                f"observations {observations.shape[1:]}"
             )
 
         self.observations = observations
@@ -402,7 +404,8 @@ class TrajectoryDataset:
     def __repr__(self) -> str:
         return (
             f"TrajectoryDataset(name={self.name!r}, env_id={self.env_id!r}, episodes={self.num_episodes}, "
-            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, act_dim={self.actions.shape[1]})"
+            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, "
+            f"act_dim={self.actions.shape[1]})"
         )
 
     # ------------------------------------------------------------------ training views

@@ -129,7 +129,8 @@ class MODT(OfflineAlgorithm):
             self.target_return = default_target_return(self.env_id or self.dataset_info.get("name"))
             if self.target_return is None:
                 raise ValueError(
-                    f"target_return: the paper gives no return prompt for {self.env_id or self.dataset_info.get('name')!r}; "
+                    "target_return: the paper gives no return prompt for "
+                    f"{self.env_id or self.dataset_info.get('name')!r}; "
                     "pass target_return= (e.g. about twice the best return in the dataset)"
                 )
         super()._setup_model()
@@ -224,7 +225,8 @@ class MODT(OfflineAlgorithm):
         else:
             if not isinstance(state, DecisionContext) or state.n_envs != n_envs:
                 raise ValueError(
-                    f"state: expected the context returned by the previous predict() for {n_envs} env(s), got {state!r:.80}"
+                    f"state: expected the context returned by the previous predict() for {n_envs} env(s), "
+                    f"got {state!r:.80}"
                 )
             starts = (
                 np.zeros(n_envs, dtype=bool)
