@@ -241,7 +241,7 @@ def test_predicted_next_return_equals_the_return_head_on_the_full_sequence(cls, 
     for step in range(5):  # past the context length, so the window slides
         _, state = model.predict(rng.normal(size=(2, 11)).astype(np.float32), state=state)
         steps = int(state.length.max())
-        tensor = lambda a: th.from_numpy(np.ascontiguousarray(a[:, :steps]))  # noqa: E731
+        tensor = lambda a: th.from_numpy(np.ascontiguousarray(a[:, :steps]))  # noqa: E731, B023 (used in this iteration only)
         with th.no_grad():
             hidden = policy.hidden_states(
                 tensor(state.observations), tensor(state.returns), tensor(state.actions), tensor(state.timesteps),
