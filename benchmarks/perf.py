@@ -94,7 +94,7 @@ class Args:
     keep_freed_memory: bool = False
     """call sb3_modt.common.allocator.keep_freed_memory() first (as the sb3-modt commands do); whole process"""
     breakdown: bool = True
-    """profile one update of each contender: time in matrix products vs everything else"""
+    """profile one update of each contender (CPU only): time in matrix products vs everything else"""
     projected_updates: int = 100_000
     """updates of a paper-scale run, for the projected wall time"""
     quick: bool = False
@@ -304,7 +304,9 @@ def time_updates(args: Args, precision: str, dataset: Any) -> dict[str, Any]:
         start = time.perf_counter()
         sampler.sample(args.batch_size)
         sample_times.append(time.perf_counter() - start)
-    breakdown = {name: update_breakdown(update) for name, update in contenders.items()} if args.breakdown else {}
+    # Self CPU time says where a CPU update goes; on CUDA it would count kernel launches only.
+    profiled = args.breakdown and th.device(args.device).type == "cpu"
+    breakdown = {name: update_breakdown(update) for name, update in contenders.items()} if profiled else {}
     return {"times": times, "sampler": statistics.median(sample_times), "models": models, "breakdown": breakdown}
 
 
