@@ -1,4 +1,4 @@
-"""benchmarks/perf.py keeps running: a miniature run of every section except the reference (no timing checks)."""
+"""The benchmark scripts keep running: miniature runs of perf.py and return_probe.py (no timing checks)."""
 
 from __future__ import annotations
 
@@ -44,3 +44,14 @@ def test_flop_count_grows_with_the_tokens_per_step(perf) -> None:
     three, four = perf.update_flops(args, 3, 1), perf.update_flops(args, 4, 1)
     assert 1.3 < four / three < 1.4  # 4/3 more tokens, attention quadratic in them
     assert 2.5e11 < three < 3.5e11  # ~301 GFLOP at the paper's size
+
+
+def test_return_probe_reports_the_fit_and_one_row_per_prompt(capsys) -> None:
+    spec = importlib.util.spec_from_file_location("return_probe", SCRIPT.parent / "return_probe.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    probe.main(["--dataset", "hopper-medium-mini", "--updates", "3", "--prompts", "100,3000", "--episodes", "1"])
+    out = capsys.readouterr().out
+    assert "slope of ĝ_{t+1} on g_t" in out
+    rows = [line for line in out.splitlines() if line.startswith("| 100 |") or line.startswith("| 3,000 |")]
+    assert len(rows) == 2 and all(line.count("|") == 7 for line in rows)
