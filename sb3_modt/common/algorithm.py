@@ -114,8 +114,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     :param weight_decay: optimizer weight decay
     :param max_grad_norm: gradient-norm clip
     :param precision: ``"fp32"`` or ``"bf16"`` (on CPUs with AVX-512 BF16 / AMX, or CUDA): training runs
-        under bf16 autocast, ``predict`` on a bf16 copy of the weights (refreshed when they change); set
-        ``model.precision = "fp32"`` to act in fp32 after bf16 training
+        under bf16 autocast; the transformer algorithms also ``predict`` on a bf16 copy of the weights
+        (refreshed when they change; ``model.precision = "fp32"`` acts in fp32 after bf16 training)
     :param policy_kwargs: keyword arguments of the policy
     :param tensorboard_log: tensorboard folder, or None
     :param verbose: 0 silent, 1 training information
