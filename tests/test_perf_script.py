@@ -1,4 +1,4 @@
-"""The benchmark scripts keep running: miniature runs of perf.py and return_probe.py (no timing checks)."""
+"""The benchmark scripts keep running: miniature runs of perf.py, return_probe.py, kernels.py (no timing checks)."""
 
 from __future__ import annotations
 
@@ -55,3 +55,14 @@ def test_return_probe_reports_the_fit_and_one_row_per_prompt(capsys) -> None:
     assert "slope of ĝ_{t+1} on g_t" in out
     rows = [line for line in out.splitlines() if line.startswith("| 100 |") or line.startswith("| 3,000 |")]
     assert len(rows) == 2 and all(line.count("|") == 7 for line in rows)
+
+
+def test_kernel_measurements_print_every_section(capsys) -> None:
+    spec = importlib.util.spec_from_file_location("kernels", SCRIPT.parent / "kernels.py")
+    kernels = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(kernels)
+    kernels.main([])
+    out = capsys.readouterr().out
+    for title in ("1. Linear 256 -> 1024", "2. Training attention", "3. Dropout mask"):
+        assert title in out
+    assert sum(line.startswith("| ") and line[2].isdigit() for line in out.splitlines()) >= 7  # the row counts
