@@ -136,6 +136,7 @@ def test_bf16_predict_runs_on_a_bf16_copy_that_follows_the_weights(cls, toy_data
     policy = model.policy
     copy = policy.inference_net(th.bfloat16)
     assert copy is not policy and not copy.training
+    assert copy.optimizer is None and policy.optimizer is not None  # no optimizer state is duplicated
     assert all(p.dtype == th.bfloat16 for p in copy.parameters())
     assert all(p.dtype == th.float32 for p in policy.parameters())  # the trained weights are untouched
     assert not any(key.startswith("_inference") for key in policy.state_dict())
