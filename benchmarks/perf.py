@@ -128,6 +128,12 @@ def autocast(device: str, precision: str) -> th.autocast:
     return th.autocast(device_type=th.device(device).type, dtype=th.bfloat16, enabled=precision == "bf16")
 
 
+def legacy_autocast(args: Args, precision: str, model: Any) -> contextlib.AbstractContextManager:
+    """What ``predict`` runs under: nothing (the model's precision decides), or, for library versions
+    without ``compute_dtype``, the caller's autocast, their only way to act in bf16."""
+    return autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
+
+
 def synthetic_dataset(args: Args, n_episodes: int = 100, length: int = 1000) -> Any:
     """Hopper-shaped random episodes (the update time does not depend on the values)."""
     from sb3_modt.data import TrajectoryDataset
@@ -321,8 +327,7 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
     results: dict[str, list[float]] = {"ours": [], "reference": [], "reference_bf16_weights": []}
     rewards = np.zeros(n_envs, dtype=np.float32)
     state = None
-    # Library versions without ``compute_dtype`` acted in bf16 only under a caller's autocast.
-    legacy = autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
+    legacy = legacy_autocast(args, precision, model)
     with legacy:
         for obs in observations:  # fill the context
             _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
@@ -352,10 +357,9 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
                 reference.act(inputs, bf16_weights)
                 results["reference_bf16_weights" if bf16_weights else "reference"].append(time.perf_counter() - start)
     medians = {name: statistics.median(values) for name, values in results.items() if values}
-    if "reference_bf16_weights" in medians:
-        medians["reference_best"] = min(medians["reference"], medians["reference_bf16_weights"])
-    elif "reference" in medians:
-        medians["reference_best"] = medians["reference"]
+    forms = [medians[name] for name in ("reference", "reference_bf16_weights") if name in medians]
+    if forms:
+        medians["reference_best"] = min(forms)
     return medians
 
 
@@ -367,7 +371,7 @@ def evaluation_speed(args: Args, precision: str, model: Any) -> float:
     observations, state = env.reset(), None
     episode_start = np.ones(16, dtype=bool)
     rewards = np.zeros(16, dtype=np.float32)
-    legacy = autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
+    legacy = legacy_autocast(args, precision, model)
     start = time.perf_counter()  # the model's precision decides how predict computes
     with legacy:
         for _ in range(args.eval_steps):

@@ -5,8 +5,8 @@ and hands freed blocks back to the kernel. A training update at the paper's size
 buffers of 15-80 MiB many times over, so each one is faulted in and zeroed page by page on every
 update. ``keep_freed_memory()`` turns both off for the rest of the process (``mallopt``): freed blocks
 stay in the heap for the next allocation. The process then keeps its peak resident memory until it
-exits, which is what a training run needs anyway. ``python benchmarks/perf.py --keep-freed-memory``
-measures the difference.
+exits, which is what a training run needs anyway. ``python benchmarks/allocator.py`` measures the
+difference in a fresh training process.
 
 The ``sb3-modt`` commands and the benchmark workers call it; set ``SB3_MODT_KEEP_FREED_MEMORY=0`` to
 leave the allocator alone. Elsewhere than glibc on Linux it does nothing.

@@ -140,11 +140,10 @@ class CausalSelfAttention(nn.Module):
         return self.proj(y.transpose(1, 2).reshape(batch, 1, channels)), (k, v)
 
     def _attend_with_dropout(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float) -> th.Tensor:
-        """Causal attention with dropout on the weights, as SDPA's composite path computes it, in fewer passes."""
+        """Causal attention with dropout ``p`` (0 allowed) on the weights, as SDPA's composite path computes it."""
         batch, heads, length, size = q.shape
         q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
         scores = th.baddbmm(self.causal_bias(length, q.device, q.dtype), q3, k3.transpose(1, 2), alpha=size**-0.5)
-        # bf16 softmax over rows of T is several times slower on CPU than fp32 plus the casts.
         weights = scores.softmax(dim=-1)  # (B * nh, T, T)
         dropped = weights * keep_mask(weights, p) if p > 0.0 else weights
         y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
@@ -176,7 +175,6 @@ class MLP(nn.Module):
 
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
-        # In place, ReLU spares a fresh (B, T, 4C) buffer (its backward needs only the output).
         self.net = nn.Sequential(
             nn.Linear(config.embed_dim, 4 * config.embed_dim),
             ACTIVATIONS[config.activation](),
