@@ -94,7 +94,7 @@ class Args:
     keep_freed_memory: bool = False
     """call sb3_modt.common.allocator.keep_freed_memory() first (as the sb3-modt commands do); whole process"""
     breakdown: bool = True
-    """profile one update of each contender (CPU only): time in matrix products vs everything else"""
+    """split an update of each contender (CPU only): its matrix products replayed alone vs everything else"""
     projected_updates: int = 100_000
     """updates of a paper-scale run, for the projected wall time"""
     quick: bool = False
@@ -310,9 +310,9 @@ def time_updates(args: Args, precision: str, dataset: Any) -> dict[str, Any]:
         start = time.perf_counter()
         sampler.sample(args.batch_size)
         sample_times.append(time.perf_counter() - start)
-    # Self CPU time says where a CPU update goes; on CUDA it would count kernel launches only.
-    profiled = args.breakdown and th.device(args.device).type == "cpu"
-    breakdown = {name: update_breakdown(update) for name, update in contenders.items()} if profiled else {}
+    # On CUDA the products overlap the launches of everything else: the split is for CPUs.
+    split = args.breakdown and th.device(args.device).type == "cpu"
+    breakdown = {name: matmul_replay(update, args.device) for name, update in contenders.items()} if split else {}
     return {"times": times, "sampler": statistics.median(sample_times), "models": models, "breakdown": breakdown}
 
 
@@ -408,19 +408,51 @@ def peak_memory(args: Args, name: str, precision: str) -> tuple[float, float]:
     return float(rss), float(gpu)
 
 
-MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::_addmm_activation")
+MATMUL_OPS = ("mm", "addmm", "bmm", "baddbmm", "_addmm_activation")
+# Issue 7's update targets, ours / reference: where "everything else" must fit at that ratio.
+TARGETS = {("MODT", "fp32"): 0.8, ("MODT", "bf16"): 0.4, ("MOTRDT", "fp32"): 1.0, ("MOTRDT", "bf16"): 0.55}
 
 
-def update_breakdown(update: Callable[[], None]) -> tuple[float, float]:
-    """(total, matrix products) self time in seconds of one profiled update (profiling adds a little)."""
-    from torch.profiler import profile
+def matmul_replay(update: Callable[[], None], device: str, repeats: int = 3) -> float:
+    """Seconds that the matrix products of one ``update`` take alone (median of ``repeats`` replays).
 
-    with profile() as prof:
+    Every mm / addmm / bmm / baddbmm the update dispatches (forward and backward) is recorded with its
+    shapes, strides and dtypes, then replayed back to back on fresh random tensors of that layout. The
+    profiler's self times would also split an update, but on the development CPU they inflate the
+    short element-wise passes several-fold (a ReLU backward timed alone vs profiled), so the split
+    there put too little in the products.
+    """
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    calls: list[tuple[Any, list[Any], dict[str, Any]]] = []
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
+            kwargs = kwargs or {}
+            if func.overloadpacket.__name__ in MATMUL_OPS:
+                layout = [(a.shape, a.stride(), a.dtype) if isinstance(a, th.Tensor) else a for a in args]
+                calls.append((func, layout, kwargs))
+            return func(*args, **kwargs)
+
+    with Record():
         update()
-    events = prof.key_averages()
-    total = sum(event.self_cpu_time_total for event in events) / 1e6
-    matmul = sum(event.self_cpu_time_total for event in events if event.key in MATMUL_OPS) / 1e6
-    return total, matmul
+
+    def fresh(spec: Any) -> Any:
+        if not isinstance(spec, tuple) or len(spec) != 3 or not isinstance(spec[2], th.dtype):
+            return spec
+        shape, stride, dtype = spec
+        return th.empty_strided(shape, stride, dtype=dtype, device=device).normal_()
+
+    replay = [(func, [fresh(spec) for spec in layout], kwargs) for func, layout, kwargs in calls]
+    times = []
+    for _ in range(repeats + 1):  # the first replay warms up
+        synchronize(device)
+        start = time.perf_counter()
+        for func, operands, kwargs in replay:
+            func(*operands, **kwargs)
+        synchronize(device)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times[1:])
 
 
 # ---------------------------------------------------------------------- report
@@ -472,10 +504,13 @@ def run(args: Args) -> str:
                 f"| {precision} | {name} | {fmt_ms(median)} | {fmt_ms(low)}-{fmt_ms(high)} | {ratio} | "
                 f"{1 / median:.2f} | {100 * share:.0f}% ({flops / 1e9:.1f} GFLOP) | {hours:.1f} h |"
             )
-        for name, (total, matmul) in timing["breakdown"].items():
+        for name, matmul in timing["breakdown"].items():
+            total = statistics.median(times[name])
+            target = TARGETS.get((name, precision))
+            budget = f"{target} -> {fmt_ms(target * reference - matmul)}" if target and reference else ""
             breakdown_rows.append(
                 f"| {precision} | {name} | {fmt_ms(total)} | {fmt_ms(matmul)} ({100 * matmul / total:.0f}%) | "
-                f"{fmt_ms(total - matmul)} ({100 * (total - matmul) / total:.0f}%) |"
+                f"{fmt_ms(total - matmul)} | {budget} |"
             )
         first = next(iter(timing["models"]))
         sample, update = timing["sampler"], statistics.median(times[first])
@@ -498,9 +533,10 @@ def run(args: Args) -> str:
                 memory_rows.append(f"| {precision} | {name} | {rss:,.0f} | {gpu:,.0f} |")
         del timing
     if breakdown_rows:
-        lines += ["", "### Where an update's time goes (one profiled update, self time of every op)", "",
-                  "| precision | model | profiled total | matrix products | everything else |", "|---|---|---|---|---|",
-                  *breakdown_rows]  # fmt: skip
+        lines += ["", "### Where an update's time goes (ms; matrix products replayed alone, the rest by difference)",
+                  "", "Last column: the target ratio ours / reference, and what everything else may then take.", "",
+                  "| precision | model | ms / update | matrix products | everything else | target -> budget |",
+                  "|---|---|---|---|---|---|", *breakdown_rows]  # fmt: skip
     lines += [
         "",
         "### predict() with a full context (ms per call, median)",

@@ -1,9 +1,10 @@
-"""The benchmark scripts keep running: miniature runs of perf.py, return_probe.py, kernels.py (no timing checks)."""
+"""The benchmark scripts keep running: miniature runs of perf.py, return_probe.py, kernel_timings.py."""
 
 from __future__ import annotations
 
 import importlib.util
 import pathlib
+import subprocess
 import sys
 
 import pytest
@@ -58,7 +59,7 @@ def test_return_probe_reports_the_fit_and_one_row_per_prompt(capsys) -> None:
 
 
 def test_kernel_measurements_print_every_section(capsys) -> None:
-    spec = importlib.util.spec_from_file_location("kernels", SCRIPT.parent / "kernels.py")
+    spec = importlib.util.spec_from_file_location("kernel_timings", SCRIPT.parent / "kernel_timings.py")
     kernels = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(kernels)
     kernels.main([])
@@ -66,3 +67,24 @@ def test_kernel_measurements_print_every_section(capsys) -> None:
     for title in ("1. Linear 256 -> 1024", "2. Training attention", "3. Dropout mask"):
         assert title in out
     assert sum(line.startswith("| ") and line[2].isdigit() for line in out.splitlines()) >= 7  # the row counts
+
+
+@pytest.mark.skipif(importlib.util.find_spec("transformers") is None, reason="needs transformers (the bench extra)")
+def test_script_runs_against_the_reference(tmp_path) -> None:
+    """As users run it: ``python benchmarks/perf.py`` puts benchmarks/ first on sys.path, so a script
+    there named like a module the reference imports (once: kernels.py) breaks it."""
+    output = tmp_path / "report.md"
+    subprocess.run(
+        [sys.executable, str(SCRIPT), "--threads", "1", "--embed-dim", "16", "--n-layer", "1", "--n-head", "2",
+         "--context-len", "4", "--batch-size", "8", "--warmup", "1", "--repeats", "2", "--predict-calls", "2",
+         "--predict-envs", "1", "--eval-steps", "0", "--no-memory", "--algorithms", "MODT", "--output", str(output)],
+        check=True, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    report = output.read_text()
+    for precision in ("fp32", "bf16"):
+        reference = next(line for line in report.splitlines() if line.startswith(f"| {precision} | reference |"))
+        ours = next(line for line in report.splitlines() if line.startswith(f"| {precision} | MODT | "))
+        assert float(ours.split("|")[5]) > 0  # ours / reference, from a timed reference
+        assert float(reference.split("|")[3].replace(",", "")) > 0
+        split = [line for line in report.splitlines() if line.startswith(f"| {precision} | MODT |") and "->" in line]
+        assert len(split) == 1  # the replayed split, with the target budget

@@ -9,7 +9,7 @@
 4. with ``--compile``: the transformer's forward + backward at the paper's size in bf16, eager vs
    ``torch.compile`` (compiling takes a minute on 2 cores).
 
-    python benchmarks/kernels.py [--compile]
+    python benchmarks/kernel_timings.py [--compile]
 """
 
 from __future__ import annotations
