@@ -1,7 +1,8 @@
 """The measurements behind the CPU fast paths of ``sb3_modt.common`` (one thread, median times).
 
-1. a 256 -> 1024 linear layer by number of rows: fp32, bf16, and fp32 weights on bf16 inputs (two
-   casts), which is why a bf16 inference copy keeps fp32 weights for inputs of up to 4 rows;
+1. a 256 -> 1024 linear layer by number of rows: fp32, bf16, bf16 on weights packed for oneDNN once,
+   and fp32 weights on bf16 inputs (two casts): why a bf16 inference copy packs its weights and keeps
+   fp32 ones for inputs of up to 4 rows;
 2. causal attention forward + backward at the training shape (256 x 4 heads, 60 tokens, 64 per head):
    SDPA's causal kernel vs the explicit two-``baddbmm`` path the transformer trains with on CPU;
 3. a dropout mask for a (256, 60, 256) bf16 activation: a bool mask converted afterwards vs the
@@ -39,6 +40,10 @@ def _fp32_product(x: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor
     return F.linear(x.float(), weight, bias).to(x.dtype)
 
 
+def _packed_product(x: th.Tensor, packed: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    return th.ops.mkldnn._linear_pointwise(x, packed, bias, "none", [], "")
+
+
 def _sdpa(q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> None:
     F.scaled_dot_product_attention(q, k, v, is_causal=True).sum().backward()
 
@@ -50,9 +55,13 @@ def _explicit(q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> None
 
 
 def linear_rows() -> list[str]:
-    lines = ["| rows | fp32 (µs) | bf16 (µs) | fp32 weights, bf16 in/out (µs) |", "|---|---|---|---|"]
+    from sb3_modt.common.policies import _pack_for_onednn
+
+    lines = ["| rows | fp32 (µs) | bf16 (µs) | bf16, packed weights (µs) | fp32 weights, bf16 in/out (µs) |",
+             "|---|---|---|---|---|"]  # fmt: skip
     weight, bias = th.randn(1024, 256), th.randn(1024)
     weight16, bias16 = weight.bfloat16(), bias.bfloat16()
+    packed = _pack_for_onednn(weight16, 60)
     for rows in (1, 2, 4, 8, 16, 60, 960):
         x = th.randn(rows, 256)
         x16 = x.bfloat16()
@@ -60,7 +69,10 @@ def linear_rows() -> list[str]:
         fp32 = median_us(functools.partial(F.linear, x, weight, bias), repeats)
         bf16 = median_us(functools.partial(F.linear, x16, weight16, bias16), repeats)
         mixed = median_us(functools.partial(_fp32_product, x16, weight, bias), repeats)
-        lines.append(f"| {rows} | {fp32:,.0f} | {bf16:,.0f} | {mixed:,.0f} |")
+        on_packed = "n/a"
+        if packed is not None:
+            on_packed = f"{median_us(functools.partial(_packed_product, x16, packed, bias16), repeats):,.0f}"
+        lines.append(f"| {rows} | {fp32:,.0f} | {bf16:,.0f} | {on_packed} | {mixed:,.0f} |")
     return lines
 
 

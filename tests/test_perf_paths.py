@@ -173,16 +173,46 @@ def test_bf16_predict_leaves_the_global_random_stream_alone(toy_dataset) -> None
     th.testing.assert_close(th.rand(5), expected)
 
 
-@pytest.mark.parametrize("rows", [1, 2, 16])
-def test_mixed_linear_matches_a_bf16_linear_at_any_batch(rows) -> None:
-    from sb3_modt.common.policies import _MixedLinear
+@pytest.mark.parametrize("shape", [(1, 32), (2, 32), (16, 32), (60, 32), (3, 70, 32)])
+def test_inference_linear_matches_a_bf16_linear_at_any_batch(shape) -> None:
+    from sb3_modt.common.policies import _InferenceLinear
 
     source = th.nn.Linear(32, 48)
-    mixed = _MixedLinear(source, th.bfloat16)
-    assert mixed.weight.dtype == th.bfloat16 and mixed.weight32.dtype == th.float32
-    x = th.randn(rows, 32).to(th.bfloat16)
+    layer = _InferenceLinear(source, th.bfloat16)
+    assert layer.weight.dtype == th.bfloat16 and layer.weight32.dtype == th.float32
+    x = th.randn(*shape).to(th.bfloat16)
+    if len(shape) == 3:
+        x = x[:, :60]  # a non-contiguous window, as predict() passes the context
     expected = F.linear(x.float(), source.weight, source.bias)
     with th.no_grad():
-        out = mixed(x)
-    assert out.dtype == th.bfloat16 and out.shape == (rows, 48)
+        out = layer(x)
+        part = layer.project(x, 16, 48)
+    assert out.dtype == th.bfloat16 and out.shape == (*x.shape[:-1], 48)
     th.testing.assert_close(out.float(), expected, atol=0.05, rtol=0.02)
+    th.testing.assert_close(part.float(), expected[..., 16:48], atol=0.05, rtol=0.02)
+
+
+@pytest.mark.skipif(
+    not (th.backends.mkldnn.is_available() and th.ops.mkldnn._is_mkldnn_bf16_supported()),
+    reason="no oneDNN bf16 on this CPU",
+)
+def test_inference_copy_acts_on_weights_packed_once(toy_dataset) -> None:
+    import copy
+    import pickle
+
+    from sb3_modt.common.policies import _InferenceLinear
+
+    model = MODT("TransformerPolicy", dataset=toy_dataset, precision="bf16", **TINY_KWARGS)
+    observations = np.random.default_rng(3).normal(size=(3, 8, 11)).astype(np.float32)
+    first = _rollout(model, observations, None)[0]
+    net = model.policy.inference_net(th.bfloat16)
+    layers = [m for m in net.modules() if isinstance(m, _InferenceLinear)]
+    packed = [t for m in layers for t in m._packed.values() if t is not None]
+    assert packed and all(t.is_mkldnn for t in packed)  # 8 envs x a few tokens: the packed path ran
+    qkv, width = net.transformer.blocks[-1].attn.qkv, net.config.embed_dim
+    assert {(width, 3 * width), (0, width)} <= set(qkv._packed)  # the last block's key/value and query slices
+    # Packed tensors have no storage: copies and pickles drop them and pack again when they act.
+    clone = copy.deepcopy(net)
+    assert all(not m._packed for m in clone.modules() if isinstance(m, _InferenceLinear))
+    pickle.loads(pickle.dumps(net))
+    np.testing.assert_array_equal(_rollout(model, observations, None)[0], first)

@@ -45,14 +45,32 @@ def _version_key(tensors: Any) -> tuple[tuple[int, int], ...]:
     return tuple((t.data_ptr(), t._version) for t in tensors if t is not None)
 
 
-class _MixedLinear(nn.Linear):
-    """A bf16 linear layer of an inference copy that keeps its fp32 weights for inputs of a few rows.
+def _pack_for_onednn(weight: th.Tensor, rows: int) -> th.Tensor | None:
+    """``weight`` laid out once in oneDNN's blocked format for products of about ``rows`` rows, or None
+    where this torch build or CPU has no such path (no oneDNN, or no bf16 support in it)."""
+    mkldnn = th.backends.mkldnn
+    if weight.device.type != "cpu" or not mkldnn.is_available():
+        return None
+    if weight.dtype == th.bfloat16 and not th.ops.mkldnn._is_mkldnn_bf16_supported():
+        return None
+    try:
+        return th.ops.mkldnn._reorder_linear_weight(weight.contiguous(), rows)
+    except (RuntimeError, AttributeError, NotImplementedError):
+        return None
 
-    oneDNN's bf16 matrix product re-lays out the weight matrix on every call: for up to
-    ``SMALL_ROWS`` rows (one env's single token) the fp32 product plus two casts is about twice as fast.
+
+class _InferenceLinear(nn.Linear):
+    """A bf16 linear layer of an inference copy, with its weight matrix laid out for oneDNN once.
+
+    oneDNN's bf16 product re-lays out (packs) the weight matrix on every ``F.linear`` call; packed once
+    here, a context of 60 tokens runs its products about a quarter faster (``python
+    benchmarks/kernel_timings.py``). For up to ``SMALL_ROWS`` rows (one env's single token) the fp32
+    product plus two casts is faster still. :meth:`project` computes a slice of the output features
+    (the query, or the keys and values, of a fused attention projection) with its own packed slice.
     """
 
     SMALL_ROWS = 4
+    PACKED_ROWS = 60  # oneDNN's layout hint: one env's full context at the paper's K = 20
 
     def __init__(self, source: nn.Linear, dtype: th.dtype) -> None:
         # Built on the meta device: no initialization draws from the caller's random generator.
@@ -61,11 +79,29 @@ class _MixedLinear(nn.Linear):
         self.bias = None if source.bias is None else nn.Parameter(source.bias.detach().to(dtype), requires_grad=False)
         self.weight32 = source.weight.detach().clone()
         self.bias32 = None if source.bias is None else source.bias.detach().clone()
+        self._packed: dict[tuple[int, int], th.Tensor | None] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        # oneDNN tensors have no storage to copy or pickle: a copy packs its own again when it acts.
+        return {**self.__dict__, "_packed": {}}
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        if x.numel() <= self.SMALL_ROWS * self.in_features and x.device.type == "cpu":
-            return F.linear(x.float(), self.weight32, self.bias32).to(x.dtype)
-        return F.linear(x, self.weight, self.bias)
+        return self.project(x, 0, self.out_features)
+
+    def project(self, x: th.Tensor, start: int, stop: int) -> th.Tensor:
+        """``x`` times output features ``start:stop`` of the layer."""
+        bias = None if self.bias is None else self.bias[start:stop]
+        if x.device.type == "cpu":
+            if x.numel() <= self.SMALL_ROWS * self.in_features:
+                bias32 = None if self.bias32 is None else self.bias32[start:stop]
+                return F.linear(x.float(), self.weight32[start:stop], bias32).to(x.dtype)
+            key = (start, stop)
+            if key not in self._packed:
+                self._packed[key] = _pack_for_onednn(self.weight[start:stop], self.PACKED_ROWS)
+            packed = self._packed[key]
+            if packed is not None and x.dtype == packed.dtype:
+                return th.ops.mkldnn._linear_pointwise(x, packed, bias, "none", [], "")
+        return F.linear(x, self.weight[start:stop], bias)
 
 
 def _default_optimizer() -> type[th.optim.Optimizer]:
@@ -266,7 +302,7 @@ class TransformerPolicy(BasePolicy):
                 for name, child in list(parent.named_children()):
                     if type(child) is nn.Linear:
                         source = originals[f"{parent_name}.{name}" if parent_name else name]
-                        setattr(parent, name, _MixedLinear(source, dtype))
+                        setattr(parent, name, _InferenceLinear(source, dtype))
             self.__dict__["_inference_copy"] = cached = (key, net)
         return cached[1]
 

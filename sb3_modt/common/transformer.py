@@ -130,14 +130,20 @@ class CausalSelfAttention(nn.Module):
     def _attend_at(self, x: th.Tensor, query: th.Tensor) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         """Inference: queries of one token per row, keys and values of all (the last block of ``act``)."""
         batch, length, channels = x.shape
-        weight, bias = self.qkv.weight, self.qkv.bias
-        kv = F.linear(x, weight[channels:], bias[channels:]).view(batch, length, 2, self.n_head, -1)
+        kv = self._project(x, channels, 3 * channels).view(batch, length, 2, self.n_head, -1)
         k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
         at = x[th.arange(batch, device=x.device), query][:, None]  # (B, 1, C)
-        q = F.linear(at, weight[:channels], bias[:channels]).view(batch, 1, self.n_head, -1).transpose(1, 2)
+        q = self._project(at, 0, channels).view(batch, 1, self.n_head, -1).transpose(1, 2)
         visible = (th.arange(length, device=x.device) <= query[:, None])[:, None, None]  # (B, 1, 1, T)
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=visible)  # (B, nh, 1, hs)
         return self.proj(y.transpose(1, 2).reshape(batch, 1, channels)), (k, v)
+
+    def _project(self, x: th.Tensor, start: int, stop: int) -> th.Tensor:
+        """Output features ``start:stop`` of the fused q/k/v projection (an inference copy's layer has its own)."""
+        project = getattr(self.qkv, "project", None)
+        if project is not None:
+            return project(x, start, stop)
+        return F.linear(x, self.qkv.weight[start:stop], self.qkv.bias[start:stop])
 
     def _attend_with_dropout(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float) -> th.Tensor:
         """Causal attention with dropout ``p`` (0 allowed) on the weights, as SDPA's composite path computes it."""
