@@ -88,12 +88,52 @@ def test_query_positions_give_the_full_forwards_hidden_state_and_cache() -> None
     query = th.tensor([10, 4, 0, 7])
     with th.no_grad():
         full, full_cache = transformer(tokens)
-        at_query, cache = transformer(tokens, query=query)
+        at_query, cache = transformer(tokens, query=query[:, None])  # one position per row, as act() asks
     assert at_query.shape == (4, 1, 32)
     th.testing.assert_close(at_query[:, 0], full[th.arange(4), query])
     for (k, v), (k_full, v_full) in zip(cache, full_cache):
         th.testing.assert_close(k, k_full)
         th.testing.assert_close(v, v_full)
+
+
+@pytest.mark.parametrize("training", [True, False], ids=["train", "eval"])
+def test_shared_query_positions_give_the_full_forwards_hidden_states_and_gradients(training) -> None:
+    """Positions shared by every row (training on the loss's token types): same values, same gradients."""
+    transformer = CausalTransformer(TransformerConfig(embed_dim=32, n_layer=2, n_head=4, dropout=0.0))
+    transformer.train(training)
+    tokens = th.randn(3, 12, 32, requires_grad=True)
+    positions = th.tensor([1, 4, 7, 10])  # the s_t tokens of 4 steps of 3 tokens
+    full, _ = transformer(tokens)
+    at, _ = transformer(tokens, query=positions)
+    assert at.shape == (3, 4, 32)
+    th.testing.assert_close(at, full[:, positions])
+    (expected,) = th.autograd.grad(full[:, positions].square().sum(), tokens)
+    (got,) = th.autograd.grad(at.square().sum(), tokens)
+    th.testing.assert_close(got, expected)
+
+
+def test_dt_trains_its_last_block_on_the_state_tokens_alone(toy_dataset) -> None:
+    """DT reads only s_t: its loss and gradients equal those of the full forward, at less cost."""
+    kwargs = {**TINY_KWARGS, "policy_kwargs": {**TINY, "dropout": 0.0}}
+    model = DT("TransformerPolicy", dataset=toy_dataset, **kwargs)
+    policy = model.policy
+    batch = model._batch_to_tensors(model.sampler.sample(8))
+    assert model._read_tokens() == {"action_nll": policy.state_token}
+    calls = []
+    hook = policy.transformer.blocks[-1].mlp.register_forward_hook(lambda m, i, o: calls.append(o.shape[1]))
+    loss, terms = model._loss_terms(batch)
+    hook.remove()
+    assert list(terms) == ["action_nll"] and calls == [model.context_len]  # K tokens, not 3K
+    full = policy.hidden_states(
+        policy.normalize_observations(batch["observations"]), batch["returns_to_go"] * model.reward_scale,
+        batch["actions"], batch["timesteps"],
+    )  # fmt: skip
+    expected = policy.action_head.loss(full[:, :, policy.state_token], batch["actions"], batch["mask"])
+    th.testing.assert_close(loss, expected)
+    grads = th.autograd.grad(loss, list(policy.transformer.parameters()))
+    expected_grads = th.autograd.grad(expected, list(policy.transformer.parameters()))
+    for got, want in zip(grads, expected_grads, strict=True):
+        th.testing.assert_close(got, want)
 
 
 @pytest.mark.parametrize("cls", [MODT, MOTRDT, DT], ids=lambda c: c.__name__)
@@ -216,3 +256,11 @@ def test_inference_copy_acts_on_weights_packed_once(toy_dataset) -> None:
     assert all(not m._packed for m in clone.modules() if isinstance(m, _InferenceLinear))
     pickle.loads(pickle.dumps(net))
     np.testing.assert_array_equal(_rollout(model, observations, None)[0], first)
+
+def test_objectives_weighted_zero_are_not_computed(toy_dataset) -> None:
+    model = MODT("TransformerPolicy", dataset=toy_dataset, loss_weights=(0.5, 0.0, 0.5), **TINY_KWARGS)
+    policy = model.policy
+    assert model._read_tokens() == {"action_nll": policy.state_token, "return_nll": policy.action_token}
+    assert set(model.train(2)) == {"loss", "action_nll", "return_nll", "learning_rate"}
+    with pytest.raises(ValueError, match="loss_weights: .*not all 0"):
+        MOTRDT("TransformerPolicy", dataset=toy_dataset, loss_weights=(0, 0, 0, 0), **TINY_KWARGS)

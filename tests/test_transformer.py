@@ -96,7 +96,7 @@ def test_hidden_states_have_no_nan_on_padded_windows(toy_dataset) -> None:
     model = MODT("TransformerPolicy", dataset=toy_dataset, **TINY_KWARGS)
     batch = model._batch_to_tensors(model.sampler.sample(64))
     assert not batch["mask"].all()
-    assert th.isfinite(model._hidden(batch)).all()
+    assert all(th.isfinite(hidden).all() for hidden in model._hidden(batch).values())
 
 
 def test_region_encoding_of_known_actions_including_the_bounds() -> None:

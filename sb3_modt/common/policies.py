@@ -22,6 +22,7 @@ or next state ``s_{t+1}``  ``a_t`` (``state_from="action"``, online-dt's choice)
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -259,6 +260,25 @@ class TransformerPolicy(BasePolicy):
         batch, length, channels = hidden.shape
         return hidden.view(batch, length // self.tokens_per_step, self.tokens_per_step, channels)
 
+    def hidden_by_type(self, *inputs: th.Tensor | None, token_types: Sequence[int]) -> dict[int, th.Tensor]:
+        """The hidden states (B, K, C) of each token type in ``token_types`` (offsets inside a step).
+
+        The same values as :meth:`hidden_states`; when a loss reads only some token types (DT's action
+        head reads the ``s_t`` tokens alone), the last block computes only those.
+        """
+        wanted = sorted(set(token_types))
+        if len(wanted) == self.tokens_per_step:
+            hidden = self.hidden_states(*inputs)
+            return {kind: hidden[:, :, kind] for kind in wanted}
+        tokens = self.embed(*inputs)  # type: ignore[arg-type]
+        batch, length, channels = tokens.shape
+        steps = length // self.tokens_per_step
+        offsets = th.as_tensor(wanted, device=tokens.device)
+        positions = (th.arange(steps, device=tokens.device)[:, None] * self.tokens_per_step + offsets).flatten()
+        hidden, _ = self.transformer(tokens, query=positions)  # (B, K * len(wanted), C)
+        hidden = hidden.view(batch, steps, len(wanted), channels)
+        return {kind: hidden[:, :, index] for index, kind in enumerate(wanted)}
+
     # ------------------------------------------------------------------ inference
     def new_context(self, n_envs: int, target_return: float) -> DecisionContext:
         return DecisionContext.empty(
@@ -366,7 +386,7 @@ class TransformerPolicy(BasePolicy):
         n_seen = (steps - 1) * self.tokens_per_step + self.state_token + 1
         state_pos = th.from_numpy(slot).to(device) * self.tokens_per_step + self.state_token
         # Only each row's s_t token is read: the last block runs on it alone (and caches all keys/values).
-        hidden, cache = self.transformer(tokens[:, :n_seen], query=state_pos)
+        hidden, cache = self.transformer(tokens[:, :n_seen], query=state_pos[:, None])
         at_state = hidden[:, 0]  # (n, C)
         head = self.action_head
         actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)

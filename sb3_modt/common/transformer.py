@@ -62,6 +62,13 @@ def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
     return x * keep_mask(x, p).mul_(1.0 / (1.0 - p))
 
 
+def gather_positions(x: th.Tensor, positions: th.Tensor) -> th.Tensor:
+    """``x`` (B, T, C) at ``positions``: (B, Q) per row, or (Q,) the same for every row -> (B, Q, C)."""
+    if positions.dim() == 1:
+        return x[:, positions]
+    return x[th.arange(len(x), device=x.device)[:, None], positions]
+
+
 @dataclass
 class TransformerConfig:
     """Size of the transformer (paper appendix: 256 / 4 layers / 4 heads, dropout 0.1, ReLU)."""
@@ -99,8 +106,8 @@ class CausalSelfAttention(nn.Module):
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         """Attention output before the residual dropout (the block applies it fused with the residual add).
 
-        With ``query`` (B,) only the token at ``query[b]`` of each row attends (to the keys up to it):
-        (B, 1, C) out, while keys and values of every token still go to the cache.
+        With ``query`` (positions as :func:`gather_positions` takes them) only those tokens attend, each
+        to the keys up to it: (B, Q, C) out, while keys and values of every token still go to the cache.
         """
         batch, length, channels = x.shape
         if query is not None:
@@ -127,16 +134,25 @@ class CausalSelfAttention(nn.Module):
         y = y.transpose(1, 2).reshape(batch, length, channels)  # (B, T, C)
         return self.proj(y), (k, v)
 
-    def _attend_at(self, x: th.Tensor, query: th.Tensor) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """Inference: queries of one token per row, keys and values of all (the last block of ``act``)."""
+    def _attend_at(self, x: th.Tensor, positions: th.Tensor) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """Queries at ``positions`` only, keys and values of all tokens (the last block, when only some
+        hidden states are read: one token per row in ``act``, the loss's token types in training)."""
         batch, length, channels = x.shape
         kv = self._project(x, channels, 3 * channels).view(batch, length, 2, self.n_head, -1)
-        k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
-        at = x[th.arange(batch, device=x.device), query][:, None]  # (B, 1, C)
-        q = self._project(at, 0, channels).view(batch, 1, self.n_head, -1).transpose(1, 2)
-        visible = (th.arange(length, device=x.device) <= query[:, None])[:, None, None]  # (B, 1, 1, T)
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=visible)  # (B, nh, 1, hs)
-        return self.proj(y.transpose(1, 2).reshape(batch, 1, channels)), (k, v)
+        at = gather_positions(x, positions)  # (B, Q, C)
+        n_query = at.shape[1]
+        q = self._project(at, 0, channels).view(batch, n_query, self.n_head, -1).transpose(1, 2)  # (B, nh, Q, hs)
+        visible = th.arange(length, device=x.device) <= positions[..., None]  # (Q, T) or (B, Q, T)
+        dropout = self.dropout if self.training else 0.0
+        if self.training and positions.dim() == 1 and x.device.type == "cpu":
+            k, v = kv.permute(2, 0, 3, 1, 4).contiguous().unbind(0)  # head-major for the batched matmuls
+            bias = th.zeros(visible.shape, device=x.device, dtype=q.dtype).masked_fill_(~visible, float("-inf"))
+            y = self._attend_with_dropout(q.contiguous(), k, v, dropout, bias)
+        else:
+            k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
+            mask = visible if visible.dim() == 2 else visible[:, None]
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=dropout)  # (B, nh, Q, hs)
+        return self.proj(y.transpose(1, 2).reshape(batch, n_query, channels)), (k, v)
 
     def _project(self, x: th.Tensor, start: int, stop: int) -> th.Tensor:
         """Output features ``start:stop`` of the fused q/k/v projection (an inference copy's layer has its own)."""
@@ -145,15 +161,24 @@ class CausalSelfAttention(nn.Module):
             return project(x, start, stop)
         return F.linear(x, self.qkv.weight[start:stop], self.qkv.bias[start:stop])
 
-    def _attend_with_dropout(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float) -> th.Tensor:
-        """Causal attention with dropout ``p`` (0 allowed) on the weights, as SDPA's composite path computes it."""
-        batch, heads, length, size = q.shape
-        q3, k3, v3 = (t.reshape(batch * heads, length, size) for t in (q, k, v))  # (B * nh, T, hs)
-        scores = th.baddbmm(self.causal_bias(length, q.device, q.dtype), q3, k3.transpose(1, 2), alpha=size**-0.5)
-        weights = scores.softmax(dim=-1)  # (B * nh, T, T)
+    def _attend_with_dropout(
+        self, q: th.Tensor, k: th.Tensor, v: th.Tensor, p: float, bias: th.Tensor | None = None
+    ) -> th.Tensor:
+        """Attention with dropout ``p`` (0 allowed) on the weights, as SDPA's composite path computes it.
+
+        ``bias`` (T_q, T_k) is added to the scores; by default the causal mask of a square sequence.
+        """
+        batch, heads, n_query, size = q.shape
+        n_key = k.shape[2]
+        q3 = q.reshape(batch * heads, n_query, size)
+        k3, v3 = (t.reshape(batch * heads, n_key, size) for t in (k, v))  # (B * nh, T, hs)
+        if bias is None:
+            bias = self.causal_bias(n_key, q.device, q.dtype)
+        scores = th.baddbmm(bias, q3, k3.transpose(1, 2), alpha=size**-0.5)
+        weights = scores.softmax(dim=-1)  # (B * nh, T_q, T_k)
         dropped = weights * keep_mask(weights, p) if p > 0.0 else weights
-        y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T, hs)
-        return y.view(batch, heads, length, size)
+        y = th.baddbmm(v3.new_zeros(()), dropped, v3, beta=0.0, alpha=1.0 / (1.0 - p))  # (B * nh, T_q, hs)
+        return y.view(batch, heads, n_query, size)
 
     def causal_bias(self, length: int, device: th.device, dtype: th.dtype) -> th.Tensor:
         """(T, T) additive mask: 0 on and below the diagonal, -inf above (cached per length, device, dtype)."""
@@ -213,7 +238,7 @@ class Block(nn.Module):
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         attended, kv = self.attn(self.ln_1(x), past, attn_mask, query)
         if query is not None:
-            x = x[th.arange(len(x), device=x.device), query][:, None]  # (B, 1, C): the residual stream there
+            x = gather_positions(x, query)  # (B, Q, C): the residual stream there
         x = dropout_add(x, attended, self.dropout, self.training)
         return dropout_add(x, self.mlp(self.ln_2(x)), self.dropout, self.training), kv
 
@@ -251,9 +276,11 @@ class CausalTransformer(nn.Module):
         With ``past`` the tokens continue a cached sequence; ``attn_mask`` (B, 1, T, T_past + T), True
         where attention is allowed, must then say which cached keys each new token may see.
 
-        With ``query`` (B,) (inference, no ``past``) only the hidden state at position ``query[b]`` of each
-        row is returned, (B, 1, C): the last block then runs its attention queries, MLP and final norm on
-        that one token (no later token can change it), and still caches every token's keys and values.
+        With ``query`` (no ``past``) only the hidden states at those positions are returned: (B, Q)
+        positions per row, or (Q,) the same for every row, give (B, Q, C). The last block then runs its
+        attention queries, MLP and final norm on those tokens alone (no later token can change them), and
+        still caches every token's keys and values: ``act`` reads one token per row, and training the
+        token types its loss reads (DT's action head reads only the ``s_t`` tokens).
         """
         x = dropout(tokens, self.config.dropout, self.training)
         cache: KVCache = []

@@ -109,9 +109,9 @@ class MODT(OfflineAlgorithm):
         )
         self.context_len = context_len
         self.loss_weights = tuple(float(w) for w in loss_weights)
-        if len(self.loss_weights) != self.n_loss_terms or min(self.loss_weights) < 0:
+        if len(self.loss_weights) != self.n_loss_terms or min(self.loss_weights) < 0 or max(self.loss_weights) == 0:
             raise ValueError(
-                f"loss_weights: expected {self.n_loss_terms} non-negative weights, got {list(loss_weights)}"
+                f"loss_weights: expected {self.n_loss_terms} non-negative weights, not all 0, got {list(loss_weights)}"
             )
         if return_mode not in RETURN_MODES:
             raise ValueError(f"return_mode: {return_mode!r} is not one of {RETURN_MODES}")
@@ -158,44 +158,62 @@ class MODT(OfflineAlgorithm):
         return WindowSampler(dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed)
 
     # ------------------------------------------------------------------ the loss
-    def _hidden(self, batch: dict[str, th.Tensor]) -> th.Tensor:
+    def _read_tokens(self) -> dict[str, int]:
+        """The token each objective with a positive weight reads (its name -> offset inside a step).
+
+        Objectives weighted 0 are neither computed nor logged, and the last block runs only on the
+        tokens read (DT's action loss reads the ``s_t`` tokens alone).
+        """
         policy = self.policy
-        return policy.hidden_states(
+        reads = {
+            "action_nll": policy.state_token,
+            "state_nll": policy.return_token if self.state_from == "return" else policy.action_token,
+            "return_nll": policy.action_token,
+        }
+        return {name: token for (name, token), weight in zip(reads.items(), self.loss_weights) if weight > 0}
+
+    def _hidden(self, batch: dict[str, th.Tensor]) -> dict[int, th.Tensor]:
+        """Hidden states (B, K, C) of the token types the weighted objectives read."""
+        policy = self.policy
+        return policy.hidden_by_type(
             policy.normalize_observations(batch["observations"]),
             batch["returns_to_go"] * self.reward_scale,
             batch["actions"],
             batch["timesteps"],
             batch.get("regions"),
-        )  # (B, K, tokens_per_step, C)
+            token_types=list(self._read_tokens().values()),
+        )
 
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
-        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)``."""
+        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights."""
         terms = self._objectives(self._hidden(batch), batch)
-        total = sum(weight * term for weight, term in zip(self.loss_weights, terms.values()))
+        weights = [weight for weight in self.loss_weights if weight > 0]
+        total = sum(weight * term for weight, term in zip(weights, terms.values()))
         return total, terms  # type: ignore[return-value]
 
-    def _objectives(self, hidden: th.Tensor, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
-        """Each objective, in the order of ``loss_weights``."""
+    def _objectives(self, hidden: dict[int, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+        """Each objective with a positive weight, in the order of ``loss_weights``."""
         policy, mask = self.policy, batch["mask"]
-        at_return, at_state, at_action = (
-            hidden[:, :, i] for i in (policy.return_token, policy.state_token, policy.action_token)
-        )
-        # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
-        action_nll = policy.action_head.loss(at_state, batch["actions"], mask)
-        # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
-        # or -log ρ(s_{t+1} | ... a_t) at the a_t token.
-        if self.state_from == "return":
-            state_mask = mask.clone()
-            state_mask[:, 0] = False
-            state_nll = policy.state_head.loss(
-                at_return, policy.normalize_observations(batch["observations"]), state_mask
-            )
-        else:
-            target = policy.normalize_observations(batch["next_observations"])
-            state_nll = policy.state_head.loss(at_action, target, batch["next_mask"])
-        # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t), read at the a_t token.
-        return_nll = policy.return_head.loss(at_action, (batch["next_returns"] * self.reward_scale).unsqueeze(-1), mask)
-        return {"action_nll": action_nll, "state_nll": state_nll, "return_nll": return_nll}
+        reads = self._read_tokens()
+        terms: dict[str, th.Tensor] = {}
+        if "action_nll" in reads:
+            # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
+            terms["action_nll"] = policy.action_head.loss(hidden[reads["action_nll"]], batch["actions"], mask)
+        if "state_nll" in reads:
+            # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
+            # or -log ρ(s_{t+1} | ... a_t) at the a_t token.
+            if self.state_from == "return":
+                state_mask = mask.clone()
+                state_mask[:, 0] = False
+                target = policy.normalize_observations(batch["observations"])
+            else:
+                state_mask, target = batch["next_mask"], policy.normalize_observations(batch["next_observations"])
+            terms["state_nll"] = policy.state_head.loss(hidden[reads["state_nll"]], target, state_mask)
+        if "return_nll" in reads:
+            # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t), read at the a_t token.
+            target = (batch["next_returns"] * self.reward_scale).unsqueeze(-1)
+            terms["return_nll"] = policy.return_head.loss(hidden[reads["return_nll"]], target, mask)
+        return terms
 
     # ------------------------------------------------------------------ acting
     def predict(  # type: ignore[override]

@@ -49,9 +49,18 @@ class MOTRDT(MODT):
     def n_bins(self) -> int:  # type: ignore[override]
         return self._n_bins
 
-    def _objectives(self, hidden: th.Tensor, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+    def _read_tokens(self) -> dict[str, int]:
+        reads = super()._read_tokens()
+        if self.loss_weights[3] > 0:
+            reads["region_bce"] = self.policy.state_token  # ā_t is read where a_t is, before either is seen
+        return reads
+
+    def _objectives(self, hidden: dict[int, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
         terms = super()._objectives(hidden, batch)
-        # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t): BCE of the ordinal code, read at the s_t token.
-        at_state = hidden[:, :, self.policy.state_token]
-        terms["region_bce"] = self.policy.region_head.loss(at_state, batch["regions"], batch["mask"])  # type: ignore[union-attr]
+        reads = self._read_tokens()
+        if "region_bce" in reads:
+            # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t): BCE of the ordinal code, read at the s_t token.
+            region_head = self.policy.region_head
+            assert region_head is not None
+            terms["region_bce"] = region_head.loss(hidden[reads["region_bce"]], batch["regions"], batch["mask"])
         return terms
