@@ -257,10 +257,11 @@ def test_inference_copy_acts_on_weights_packed_once(toy_dataset) -> None:
     pickle.loads(pickle.dumps(net))
     np.testing.assert_array_equal(_rollout(model, observations, None)[0], first)
 
+
 def test_objectives_weighted_zero_are_not_computed(toy_dataset) -> None:
     model = MODT("TransformerPolicy", dataset=toy_dataset, loss_weights=(0.5, 0.0, 0.5), **TINY_KWARGS)
     policy = model.policy
     assert model._read_tokens() == {"action_nll": policy.state_token, "return_nll": policy.action_token}
     assert set(model.train(2)) == {"loss", "action_nll", "return_nll", "learning_rate"}
-    with pytest.raises(ValueError, match="loss_weights: .*not all 0"):
+    with pytest.raises(ValueError, match=r"loss_weights: .*not all 0"):
         MOTRDT("TransformerPolicy", dataset=toy_dataset, loss_weights=(0, 0, 0, 0), **TINY_KWARGS)
