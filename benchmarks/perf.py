@@ -264,16 +264,23 @@ def matmul_peak(device: str, dtype: th.dtype, size: int = 2048, repeats: int = 1
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
-def update_flops(args: Args, tokens_per_step: int, head_outputs: int) -> float:
-    """FLOPs of one update: forward matmuls x 3 (forward, input and weight gradients)."""
+def update_flops(args: Args, tokens_per_step: int, head_outputs: int, read_per_step: int | None = None) -> float:
+    """FLOPs of one update: forward matmuls x 3 (forward, input and weight gradients).
+
+    ``read_per_step``: the tokens per step whose hidden states the loss reads (all by default); the last
+    block computes keys and values for every token, and queries, attention output and MLP for those.
+    """
+    read = tokens_per_step if read_per_step is None else read_per_step
     tokens = args.batch_size * args.context_len * tokens_per_step
     width, length = args.embed_dim, args.context_len * tokens_per_step
-    per_token_block = 2 * (3 * width * width + width * width + 8 * width * width)  # qkv, proj, 2 MLP layers
+    key_value = 2 * 2 * width * width  # per token
+    rest = 2 * (width * width + width * width + 8 * width * width)  # query, proj, 2 MLP layers
     attention = 2 * 2 * args.batch_size * length * length * width  # QK^T and AV, all heads
     embeddings = 2 * args.batch_size * args.context_len * width * (1 + args.obs_dim + args.act_dim)
     heads = 2 * args.batch_size * args.context_len * width * head_outputs
-    forward = args.n_layer * (tokens * per_token_block + attention) + embeddings + heads
-    return 3.0 * forward
+    blocks = (args.n_layer - 1) * (tokens * (key_value + rest) + attention)
+    last = tokens * key_value + tokens * read // tokens_per_step * rest + attention * read // tokens_per_step
+    return 3.0 * (blocks + last + embeddings + heads)
 
 
 def head_outputs(name: str, args: Args) -> int:
@@ -497,7 +504,9 @@ def run(args: Args) -> str:
             if name == "reference":
                 flops = update_flops(args, 3, args.act_dim + args.obs_dim + 1)
             else:
-                flops = update_flops(args, timing["models"][name].policy.tokens_per_step, head_outputs(name, args))
+                model = timing["models"][name]
+                read = len(set(model._read_tokens().values()))
+                flops = update_flops(args, model.policy.tokens_per_step, head_outputs(name, args), read)
             share = flops / median / 1e9 / peaks[precision]
             hours = args.projected_updates * median / 3600
             lines.append(

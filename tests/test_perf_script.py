@@ -88,3 +88,10 @@ def test_script_runs_against_the_reference(tmp_path) -> None:
         assert float(reference.split("|")[3].replace(",", "")) > 0
         split = [line for line in report.splitlines() if line.startswith(f"| {precision} | MODT |") and "->" in line]
         assert len(split) == 1  # the replayed split, with the target budget
+
+
+def test_flop_count_drops_when_the_loss_reads_fewer_tokens(perf) -> None:
+    args = perf.Args()
+    full, one = perf.update_flops(args, 3, 3), perf.update_flops(args, 3, 3, read_per_step=1)
+    assert perf.update_flops(args, 3, 3, read_per_step=3) == full
+    assert 0.85 < one / full < 0.9  # DT: the last of 4 blocks runs its query side on 1 token of 3
