@@ -505,7 +505,8 @@ def run(args: Args) -> str:
                 flops = update_flops(args, 3, args.act_dim + args.obs_dim + 1)
             else:
                 model = timing["models"][name]
-                read = len(set(model._read_tokens().values()))
+                reads = getattr(model, "_read_tokens", None)  # absent from library versions before it
+                read = len(set(reads().values())) if reads else None
                 flops = update_flops(args, model.policy.tokens_per_step, head_outputs(name, args), read)
             share = flops / median / 1e9 / peaks[precision]
             hours = args.projected_updates * median / 3600

@@ -54,10 +54,15 @@ def _pack_for_onednn(weight: th.Tensor, rows: int) -> th.Tensor | None:
         return None
     if weight.dtype == th.bfloat16 and not th.ops.mkldnn._is_mkldnn_bf16_supported():
         return None
-    try:
-        return th.ops.mkldnn._reorder_linear_weight(weight.contiguous(), rows)
-    except (RuntimeError, AttributeError, NotImplementedError):
+    try:  # private oneDNN ops: a torch without them, or with other signatures, keeps F.linear
+        packed = th.ops.mkldnn._reorder_linear_weight(weight.contiguous(), rows)
+        ones = weight.new_ones(2, weight.shape[1])
+        probe = th.ops.mkldnn._linear_pointwise(ones, packed, None, "none", [], "")
+    except (RuntimeError, AttributeError, NotImplementedError, TypeError):
         return None
+    expected = F.linear(ones, weight)
+    agrees = probe.shape == expected.shape and th.allclose(probe.float(), expected.float(), rtol=1e-2, atol=1e-2)
+    return packed if agrees else None
 
 
 class _InferenceLinear(nn.Linear):
