@@ -2,7 +2,7 @@
 
 1. a 256 -> 1024 linear layer by number of rows: fp32, bf16, bf16 on weights packed for oneDNN once,
    and fp32 weights on bf16 inputs (two casts): why a bf16 inference copy packs its weights and keeps
-   fp32 ones for inputs of up to 4 rows;
+   fp32 ones for inputs of up to 2 rows;
 2. causal attention forward + backward at the training shape (256 x 4 heads, 60 tokens, 64 per head):
    SDPA's causal kernel vs the explicit two-``baddbmm`` path the transformer trains with on CPU;
 3. a dropout mask for a (256, 60, 256) bf16 activation: a bool mask converted afterwards vs the

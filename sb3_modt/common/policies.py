@@ -69,13 +69,14 @@ class _InferenceLinear(nn.Linear):
     """A bf16 linear layer of an inference copy, with its weight matrix laid out for oneDNN once.
 
     oneDNN's bf16 product re-lays out (packs) the weight matrix on every ``F.linear`` call; packed once
-    here, a context of 60 tokens runs its products about a quarter faster (``python
-    benchmarks/kernel_timings.py``). For up to ``SMALL_ROWS`` rows (one env's single token) the fp32
-    product plus two casts is faster still. :meth:`project` computes a slice of the output features
-    (the query, or the keys and values, of a fused attention projection) with its own packed slice.
+    here, a context of 60 tokens runs its products about a quarter faster, 16 rows twice as fast
+    (``python benchmarks/kernel_timings.py``). Up to ``SMALL_ROWS`` rows (one env's single token) take
+    the fp32 product plus two casts, which is as fast; where oneDNN has no bf16, ``F.linear`` serves.
+    :meth:`project` computes a slice of the output features (the query, or the keys and values, of a
+    fused attention projection) with its own packed slice.
     """
 
-    SMALL_ROWS = 4
+    SMALL_ROWS = 2
     PACKED_ROWS = 60  # oneDNN's layout hint: one env's full context at the paper's K = 20
 
     def __init__(self, source: nn.Linear, dtype: th.dtype) -> None:
