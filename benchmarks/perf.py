@@ -91,8 +91,9 @@ class Args:
     """measure the peak RSS of a training process (one subprocess per algorithm and precision)"""
     reference: bool = True
     """time Hugging Face's DecisionTransformerModel (needs transformers)"""
-    keep_freed_memory: bool = False
-    """call sb3_modt.common.allocator.keep_freed_memory() first (as the sb3-modt commands do); whole process"""
+    keep_freed_memory: bool = True
+    """call sb3_modt.common.allocator.keep_freed_memory() first, as learn() does (whole process: the
+    reference too); --no-keep-freed-memory times glibc's default allocator"""
     breakdown: bool = True
     """split an update of each contender (CPU only): its matrix products replayed alone vs everything else"""
     projected_updates: int = 100_000

@@ -41,3 +41,40 @@ def test_freed_buffers_stay_in_the_process_unless_disabled() -> None:
     assert applied and released < 8  # the 64 MiB stayed, ready for the next update
     applied, released = _released_mib("0")
     assert not applied and released > 56  # the default allocator unmapped it at once
+
+
+LEARN = """
+import numpy as np, torch
+from sb3_modt import DT
+from sb3_modt.data import TrajectoryDataset
+
+def rss_kib():
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+
+rng = np.random.default_rng(0)
+terminals = np.zeros(200, dtype=bool)
+terminals[99::100] = True
+data = TrajectoryDataset.from_arrays(rng.normal(size=(200, 3)).astype(np.float32),
+                                     rng.uniform(-1, 1, (200, 1)).astype(np.float32), np.ones(200, np.float32),
+                                     terminals, name="toy")
+model = DT("TransformerPolicy", dataset=data, target_return=10.0, batch_size=4, context_len=2,
+           policy_kwargs=dict(embed_dim=8, n_layer=1, n_head=1))
+model.learn(1, log_interval=None)
+x = torch.ones(64 * 2**20 // 4)
+before = rss_kib()
+del x
+print((before - rss_kib()) // 1024)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+@pytest.mark.parametrize(("env_value", "kept"), [(None, True), ("0", False)])
+def test_learn_keeps_freed_memory_unless_disabled(env_value, kept) -> None:
+    env = {key: value for key, value in os.environ.items() if key != "SB3_MODT_KEEP_FREED_MEMORY"}
+    if env_value is not None:
+        env["SB3_MODT_KEEP_FREED_MEMORY"] = env_value
+    done = subprocess.run([sys.executable, "-c", LEARN], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    released = int(done.stdout.split()[-1])
+    assert (released < 8) if kept else (released > 56)

@@ -37,6 +37,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 
+from sb3_modt.common.allocator import keep_freed_memory
 from sb3_modt.data.dataset import TrajectoryDataset, WindowBatch, WindowSampler
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -352,9 +353,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param tb_log_name: name of the tensorboard run
         :param reset_num_timesteps: False continues the step count and the learning-rate schedule
         :param progress_bar: show a progress bar over updates
+
+        The first call in a process also calls :func:`sb3_modt.common.allocator.keep_freed_memory`
+        (glibc keeps freed training buffers for the next update instead of faulting them in afresh;
+        ``SB3_MODT_KEEP_FREED_MEMORY=0`` leaves the allocator alone).
         """
         if self.sampler is None:
             raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
+        keep_freed_memory()
         self._learning = False
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar

@@ -8,8 +8,8 @@ stay in the heap for the next allocation. The process then keeps its peak reside
 exits, which is what a training run needs anyway. ``python benchmarks/allocator.py`` measures the
 difference in a fresh training process.
 
-The ``sb3-modt`` commands and the benchmark workers call it; set ``SB3_MODT_KEEP_FREED_MEMORY=0`` to
-leave the allocator alone. Elsewhere than glibc on Linux it does nothing.
+``learn()``, the ``sb3-modt`` commands and the benchmark workers call it; set
+``SB3_MODT_KEEP_FREED_MEMORY=0`` to leave the allocator alone. Elsewhere than glibc on Linux it does nothing.
 """
 
 from __future__ import annotations
