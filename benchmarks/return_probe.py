@@ -33,7 +33,7 @@ def training_fit(model: MODT, batches: int = 8) -> tuple[float, float, float]:
             batch = model._batch_to_tensors(model.sampler.sample(256))
             hidden = model._hidden(batch)
             mask = batch["mask"]
-            guess = policy.return_head.mode(hidden[policy.action_token]).squeeze(-1) / scale
+            guess = policy.return_head.mode(hidden["return_nll"]).squeeze(-1) / scale
             predicted.append(guess[mask])
             target.append(batch["next_returns"][mask])
             conditioned.append(batch["returns_to_go"][mask])

@@ -158,48 +158,52 @@ class MODT(OfflineAlgorithm):
         return WindowSampler(dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed)
 
     # ------------------------------------------------------------------ the loss
-    def _read_tokens(self) -> dict[str, int]:
-        """The token each objective with a positive weight reads (its name -> offset inside a step).
-
-        Objectives weighted 0 are neither computed nor logged, and the last block runs only on the
-        tokens read (DT's action loss reads the ``s_t`` tokens alone).
-        """
+    def _term_tokens(self) -> dict[str, int]:
+        """Each objective, in the order of ``loss_weights``, and the token it reads (offset inside a step)."""
         policy = self.policy
-        reads = {
+        return {
             "action_nll": policy.state_token,
             "state_nll": policy.return_token if self.state_from == "return" else policy.action_token,
             "return_nll": policy.action_token,
         }
-        return {name: token for (name, token), weight in zip(reads.items(), self.loss_weights) if weight > 0}
 
-    def _hidden(self, batch: dict[str, th.Tensor]) -> dict[int, th.Tensor]:
-        """Hidden states (B, K, C) of the token types the weighted objectives read."""
-        policy = self.policy
-        return policy.hidden_by_type(
+    def _read_tokens(self) -> dict[str, int]:
+        """The objectives with a positive weight and the token each reads.
+
+        Objectives weighted 0 are neither computed nor logged, and the last block runs only on the
+        tokens read (DT's action loss reads the ``s_t`` tokens alone).
+        """
+        terms = self._term_tokens().items()
+        return {name: token for (name, token), weight in zip(terms, self.loss_weights) if weight > 0}
+
+    def _hidden(self, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+        """Hidden states (B, K, C) that each objective with a positive weight reads, by objective."""
+        policy, reads = self.policy, self._read_tokens()
+        by_type = policy.hidden_by_type(
             policy.normalize_observations(batch["observations"]),
             batch["returns_to_go"] * self.reward_scale,
             batch["actions"],
             batch["timesteps"],
             batch.get("regions"),
-            token_types=list(self._read_tokens().values()),
+            token_types=list(reads.values()),
         )
+        return {name: by_type[token] for name, token in reads.items()}
 
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights."""
         terms = self._objectives(self._hidden(batch), batch)
-        weights = [weight for weight in self.loss_weights if weight > 0]
-        total = sum(weight * term for weight, term in zip(weights, terms.values()))
+        weights = dict(zip(self._term_tokens(), self.loss_weights))
+        total = sum(weights[name] * term for name, term in terms.items())
         return total, terms  # type: ignore[return-value]
 
-    def _objectives(self, hidden: dict[int, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
-        """Each objective with a positive weight, in the order of ``loss_weights``."""
+    def _objectives(self, hidden: dict[str, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+        """Each objective with a positive weight (those ``hidden`` holds), in the order of ``loss_weights``."""
         policy, mask = self.policy, batch["mask"]
-        reads = self._read_tokens()
         terms: dict[str, th.Tensor] = {}
-        if "action_nll" in reads:
+        if "action_nll" in hidden:
             # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
-            terms["action_nll"] = policy.action_head.loss(hidden[reads["action_nll"]], batch["actions"], mask)
-        if "state_nll" in reads:
+            terms["action_nll"] = policy.action_head.loss(hidden["action_nll"], batch["actions"], mask)
+        if "state_nll" in hidden:
             # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
             # or -log ρ(s_{t+1} | ... a_t) at the a_t token.
             if self.state_from == "return":
@@ -208,11 +212,11 @@ class MODT(OfflineAlgorithm):
                 target = policy.normalize_observations(batch["observations"])
             else:
                 state_mask, target = batch["next_mask"], policy.normalize_observations(batch["next_observations"])
-            terms["state_nll"] = policy.state_head.loss(hidden[reads["state_nll"]], target, state_mask)
-        if "return_nll" in reads:
+            terms["state_nll"] = policy.state_head.loss(hidden["state_nll"], target, state_mask)
+        if "return_nll" in hidden:
             # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t), read at the a_t token.
             target = (batch["next_returns"] * self.reward_scale).unsqueeze(-1)
-            terms["return_nll"] = policy.return_head.loss(hidden[reads["return_nll"]], target, mask)
+            terms["return_nll"] = policy.return_head.loss(hidden["return_nll"], target, mask)
         return terms
 
     # ------------------------------------------------------------------ acting

@@ -49,18 +49,15 @@ class MOTRDT(MODT):
     def n_bins(self) -> int:  # type: ignore[override]
         return self._n_bins
 
-    def _read_tokens(self) -> dict[str, int]:
-        reads = super()._read_tokens()
-        if self.loss_weights[3] > 0:
-            reads["region_bce"] = self.policy.state_token  # ā_t is read where a_t is, before either is seen
-        return reads
+    def _term_tokens(self) -> dict[str, int]:
+        # ā_t is read where a_t is, at the s_t token, before either is seen.
+        return {**super()._term_tokens(), "region_bce": self.policy.state_token}
 
-    def _objectives(self, hidden: dict[int, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+    def _objectives(self, hidden: dict[str, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
         terms = super()._objectives(hidden, batch)
-        reads = self._read_tokens()
-        if "region_bce" in reads:
+        if "region_bce" in hidden:
             # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t): BCE of the ordinal code, read at the s_t token.
             region_head = self.policy.region_head
             assert region_head is not None
-            terms["region_bce"] = region_head.loss(hidden[reads["region_bce"]], batch["regions"], batch["mask"])
+            terms["region_bce"] = region_head.loss(hidden["region_bce"], batch["regions"], batch["mask"])
         return terms
