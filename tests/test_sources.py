@@ -624,3 +624,42 @@ def test_loading_never_modifies_files(tmp_path, monkeypatch):
         dataset.top_fraction(0.5).describe()
     assert tree_fingerprint(tmp_path) == before
     assert sorted(os.listdir(tmp_path)) == ["d4rl", "flat.npz", "minari", "toy.parquet"]
+
+
+def test_sac_replay_buffer_actions_are_unscaled_to_the_env_bounds():
+    """SAC stores actions scaled to [-1, 1]; the dataset holds them in Pendulum's Box(-2, 2) (issue 15, item 1)."""
+    from stable_baselines3 import SAC
+
+    env = gym.make("Pendulum-v1")
+    # Until learning_starts SAC samples the env's action space uniformly, then stores the scaled action.
+    model = SAC("MlpPolicy", env, learning_starts=400, buffer_size=400, seed=0, device="cpu")
+    model.learn(300)
+    buffer = model.replay_buffer
+    dataset = load_dataset(buffer)
+    assert dataset.action_space == env.action_space
+    stored = buffer.actions[: buffer.pos, 0]
+    np.testing.assert_allclose(dataset.actions, 2.0 * stored, rtol=1e-5, atol=1e-5)
+    assert np.abs(dataset.actions).max() > 1.5  # real Pendulum torques, not the scaled ones
+    # What the env received: the same uniform draws, unscaled by the policy.
+    np.testing.assert_allclose(dataset.actions, model.policy.unscale_action(stored), rtol=1e-5, atol=1e-5)
+    check_spaces(dataset, env)
+    # A buffer filled by hand with the env's own actions opts out.
+    raw = load_dataset(buffer, scaled_actions=False)
+    np.testing.assert_allclose(raw.actions, stored, rtol=1e-6)
+    with pytest.raises(TypeError, match="scaled_actions applies to Stable-Baselines3 replay buffers only"):
+        load_dataset(known_arrays(), scaled_actions=True)
+    env.close()
+
+
+def test_replay_buffer_with_unscaled_actions_is_refused_by_name():
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    box = spaces.Box(-2, 2, (1,), np.float32)
+    buffer = ReplayBuffer(8, box, box, device="cpu")
+    for step in range(4):
+        buffer.add(
+            np.array([[step]]), np.array([[step + 1]]), np.array([[1.5]]), np.array([0.0]), np.array([step == 3]), [{}]
+        )
+    with pytest.raises(DatasetError, match=r"scaled_actions=True but the actions range over \[1\.5, 1\.5\]"):
+        load_dataset(buffer)
+    assert load_dataset(buffer, scaled_actions=False).actions.max() == pytest.approx(1.5)

@@ -74,33 +74,43 @@ def load_dataset(source: Any, **options: Any) -> TrajectoryDataset:
     :param options: ``env_id``, ``name``, ``ref_min_score``, ``ref_max_score``, ``action_space``,
         ``observation_space``, ``metadata`` override what the source says; ``env`` (an env or env id)
         checks the dataset's spaces against that env; ``max_episode_steps`` (default 1000) splits
-        flat files that have no ``timeouts``
+        flat files that have no ``timeouts``; ``scaled_actions`` (SB3 replay buffers only, default True)
+        says the buffer holds actions scaled to [-1, 1], as SB3's off-policy algorithms store them
     :return: the dataset
     """
     env = options.pop("env", None)
     max_episode_steps = options.pop("max_episode_steps", D4RL_MAX_EPISODE_STEPS)
+    scaled_actions = options.pop("scaled_actions", None)
     unknown = sorted(set(options) - set(_DATASET_OPTIONS))
     if unknown:
         raise TypeError(
-            f"load_dataset: unknown option(s) {unknown}; known: {[*_DATASET_OPTIONS, 'env', 'max_episode_steps']}"
+            f"load_dataset: unknown option(s) {unknown}; known: "
+            f"{[*_DATASET_OPTIONS, 'env', 'max_episode_steps', 'scaled_actions']}"
+        )
+    if scaled_actions is not None and not _looks_like_replay_buffer(source):
+        raise TypeError(
+            f"load_dataset: scaled_actions applies to Stable-Baselines3 replay buffers only, not to a "
+            f"{type(source).__name__}"
         )
     if env is not None and options.get("env_id") is None:
         env_id = _env_id(env)
         if env_id is not None:
             options["env_id"] = env_id
-    dataset = _dispatch(source, max_episode_steps, options)
+    dataset = _dispatch(source, max_episode_steps, options, scaled_actions)
     if env is not None:
         check_spaces(dataset, env)
     return dataset
 
 
-def _dispatch(source: Any, max_episode_steps: int | None, options: dict[str, Any]) -> TrajectoryDataset:
+def _dispatch(
+    source: Any, max_episode_steps: int | None, options: dict[str, Any], scaled_actions: bool | None = None
+) -> TrajectoryDataset:
     if isinstance(source, TrajectoryDataset):
         return _with_options(source, options)
     if isinstance(source, Mapping):
         return dataset_from_flat_arrays("arrays", source, max_episode_steps=max_episode_steps, **options)
     if _looks_like_replay_buffer(source):
-        return from_replay_buffer(source, **options)
+        return from_replay_buffer(source, scaled_actions=True if scaled_actions is None else scaled_actions, **options)
     if isinstance(source, Sequence) and not isinstance(source, (str, bytes)):
         try:
             return TrajectoryDataset.from_episodes(source, **options)
@@ -756,8 +766,13 @@ def _looks_like_replay_buffer(source: Any) -> bool:
     )
 
 
-def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
+def from_replay_buffer(buffer: Any, scaled_actions: bool = True, **options: Any) -> TrajectoryDataset:
     """Turn a Stable-Baselines3 ``ReplayBuffer`` into an offline dataset.
+
+    SB3's off-policy algorithms (SAC, TD3, DDPG) store actions scaled to [-1, 1]
+    (``OffPolicyAlgorithm._sample_action``), so by default (``scaled_actions=True``) the actions are
+    mapped back to the env's bounds (the buffer's ``action_space``, or the ``action_space`` option);
+    pass ``scaled_actions=False`` for a buffer filled by hand with the env's own actions.
 
     Each env's column is read in time order (oldest first when the ring buffer has wrapped, so its
     first episode may lack its beginning) and split at ``dones``; with ``handle_timeout_termination``
@@ -800,11 +815,19 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
         space = getattr(buffer, attr, None)
         if isinstance(space, spaces.Box) and options.get(attr) is None:
             options[attr] = space
-    options["metadata"] = {"source": "replay_buffer", "buffer": where, **dict(options.get("metadata") or {})}
+    actions = columns(buffer.actions).reshape(n_envs * size, -1)
+    if scaled_actions:
+        actions = _unscale_buffer_actions(where, actions, options.get("action_space"))
+    options["metadata"] = {
+        "source": "replay_buffer",
+        "buffer": where,
+        "actions_unscaled": bool(scaled_actions),
+        **dict(options.get("metadata") or {}),
+    }
     try:
         return TrajectoryDataset.from_arrays(
             observations,
-            columns(buffer.actions).reshape(n_envs * size, -1),
+            actions,
             columns(buffer.rewards),
             columns(terminals, ordered=True),
             columns(timeouts, ordered=True),
@@ -813,6 +836,31 @@ def from_replay_buffer(buffer: Any, **options: Any) -> TrajectoryDataset:
         )
     except ValueError as error:
         raise DatasetError(f"{where}: {error}") from error
+
+
+def _unscale_buffer_actions(where: str, actions: np.ndarray, action_space: Any) -> np.ndarray:
+    """Map actions stored scaled to [-1, 1] back to ``action_space``'s bounds (SB3's ``unscale_action``)."""
+    if not isinstance(action_space, spaces.Box):
+        raise DatasetError(
+            f"{where}: scaled_actions=True needs a Box action_space to unscale the actions to, got {action_space}; "
+            "pass action_space=... or scaled_actions=False"
+        )
+    low = np.asarray(action_space.low, dtype=np.float64)
+    high = np.asarray(action_space.high, dtype=np.float64)
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise DatasetError(
+            f"{where}: scaled_actions=True needs finite action bounds to unscale to, got {action_space}; "
+            "pass scaled_actions=False if the buffer holds the env's own actions"
+        )
+    finite = actions[np.isfinite(actions).all(axis=1)]
+    if len(finite) and (finite.min() < -1.0 - 1e-5 or finite.max() > 1.0 + 1e-5):
+        raise DatasetError(
+            f"{where}: scaled_actions=True but the actions range over [{float(finite.min())}, {float(finite.max())}], "
+            "outside [-1, 1], the range SB3's off-policy algorithms store; pass scaled_actions=False if the buffer "
+            "holds the env's own actions"
+        )
+    unscaled = low + 0.5 * (np.clip(actions, -1.0, 1.0) + 1.0) * (high - low)
+    return np.clip(unscaled, low, high).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------- env checks
