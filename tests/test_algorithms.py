@@ -249,3 +249,33 @@ def test_predicted_next_return_equals_the_return_head_on_the_full_sequence(cls, 
             )  # fmt: skip
             expected = policy.return_head.mode(hidden[np.arange(2), state.length - 1, policy.action_token]).squeeze(-1)
         np.testing.assert_allclose(state.next_return, expected.numpy(), rtol=1e-4, atol=1e-5, err_msg=f"step {step}")
+
+
+@pytest.mark.parametrize("cls", [MODT, BC], ids=lambda c: c.__name__)
+def test_set_random_seed_after_construction_reseeds_the_sampler_and_dropout(cls, toy_dataset) -> None:
+    dropout = {} if cls is BC else {"policy_kwargs": {**TINY, "dropout": 0.1}}
+    trained = {}
+    for seed in (1, 7, 1):
+        model = make(cls, toy_dataset, seed=0, **dropout)
+        model.set_random_seed(seed)
+        assert model.seed == seed
+        model.train(4)
+        trained.setdefault(seed, []).append(parameters(model))
+    (first, again), (other,) = trained[1], trained[7]
+    for p, q in zip(first, again):
+        th.testing.assert_close(p, q, rtol=0, atol=0)
+    assert not all(th.equal(p, q) for p, q in zip(first, other))
+    # The sampler draws what a sampler seeded with the new seed draws.
+    model = make(cls, toy_dataset, seed=0)
+    expected = type(model.sampler)(toy_dataset, context_len=model.sampler.context_len, seed=5).sample(8)
+    model.set_random_seed(5)
+    np.testing.assert_array_equal(model.sampler.sample(8).observations, expected.observations)
+    if cls is not BC:  # dropout: the same stream whatever the constructor's seed was
+        a, b = make(cls, toy_dataset, seed=0, **dropout), make(cls, toy_dataset, seed=3, **dropout)
+        b.policy.load_state_dict(a.policy.state_dict())
+        for m in (a, b):
+            m.set_random_seed(11)
+        a.train(3)
+        b.train(3)
+        for p, q in zip(parameters(a), parameters(b)):
+            th.testing.assert_close(p, q, rtol=0, atol=0)

@@ -236,6 +236,24 @@ class OfflineAlgorithm(BaseAlgorithm):
         if self.dataset is not None:
             self.sampler = self._make_sampler(self.dataset)
 
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed Python, NumPy, torch and the env as SB3 does, and this model's own random streams.
+
+        The window sampler's generator and the torch state that dropout draws from belong to the model
+        (so that two models in one process do not disturb each other); they are reseeded too, so that a
+        call after construction changes what training does from then on. The parameters already built
+        are left as they are.
+        """
+        super().set_random_seed(seed)
+        if seed is None:
+            return
+        self.seed = seed
+        if getattr(self, "sampler", None) is not None:
+            self.sampler.rng = np.random.default_rng(seed)
+        self._pending_sampler_rng = None  # a loaded sampler position gives way to the new seed
+        if hasattr(self, "_torch_rng_state"):
+            self._torch_rng_state = th.get_rng_state()  # just seeded with `seed`
+
     def _make_policy(self) -> Any:
         raise NotImplementedError
 
