@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 import torch as th
 from conftest import TINY, TINY_KWARGS, toy_arrays
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import (
+    CallbackList,
+    CheckpointCallback,
+    EvalCallback,
+    ProgressBarCallback,
+    StopTrainingOnMaxEpisodes,
+)
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -183,6 +189,22 @@ def test_sb3_callbacks_work_without_an_env(toy_dataset, tmp_path) -> None:
     saved = sorted(p.name for p in tmp_path.glob("modt_*.zip"))
     assert saved == ["modt_4_steps.zip", "modt_8_steps.zip"]
     assert MODT.load(tmp_path / saved[-1]).num_timesteps == 8
+
+
+@pytest.mark.parametrize("nesting", ["alone", "in_a_list", "after_eval"])
+def test_stop_training_on_max_episodes_is_refused_before_training(nesting, toy_dataset) -> None:
+    model = make(MODT, toy_dataset)
+    stop = StopTrainingOnMaxEpisodes(max_episodes=2)
+    callback = {
+        "alone": stop,
+        "in_a_list": CallbackList([ProgressBarCallback(), stop]),
+        "after_eval": EvalCallback(
+            DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=5)]), callback_after_eval=stop, eval_freq=2
+        ),
+    }[nesting]
+    with pytest.raises(ValueError, match="callback: StopTrainingOnMaxEpisodes counts env episodes, and offline"):
+        model.learn(4, callback=callback)
+    assert model._n_updates == 0 and not model._learning
 
 
 def test_eval_callbacks_on_a_real_mujoco_env(toy_dataset, tmp_path) -> None:

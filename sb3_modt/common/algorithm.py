@@ -33,7 +33,7 @@ import stable_baselines3
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 
@@ -100,6 +100,33 @@ class _UpdateCounterEnv:
     """Stands in for ``training_env`` when there is none: one callback step is one update (``num_envs = 1``)."""
 
     num_envs = 1
+
+
+def _callback_tree(callback: Any) -> list[Any]:
+    """``callback`` and every callback nested in it (lists, and the children of event callbacks)."""
+    if callback is None:
+        return []
+    if isinstance(callback, (list, tuple)):
+        return [c for item in callback for c in _callback_tree(item)]
+    found = [callback]
+    if isinstance(callback, CallbackList):
+        found += _callback_tree(callback.callbacks)
+    for child in ("callback", "callback_on_new_best", "callback_after_eval"):
+        nested = getattr(callback, child, None)
+        if isinstance(nested, BaseCallback):
+            found += _callback_tree(nested)
+    return found
+
+
+def _refuse_episode_callbacks(callback: MaybeCallback) -> None:
+    """Offline training steps no env, so a callback that counts episodes would never see one."""
+    for item in _callback_tree(callback):
+        if isinstance(item, StopTrainingOnMaxEpisodes):
+            raise ValueError(
+                "callback: StopTrainingOnMaxEpisodes counts env episodes, and offline training has none (a step "
+                "is one gradient update); set the number of updates with learn(total_timesteps=...), or stop "
+                "on evaluations with EvalCallback(callback_after_eval=StopTrainingOnNoModelImprovement(...))"
+            )
 
 
 # ---------------------------------------------------------------------- the algorithm
@@ -350,6 +377,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._num_timesteps_at_start = self.num_timesteps
         if not self._custom_logger:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        _refuse_episode_callbacks(callback)
         self._learning = True
         callback = self._init_callback(callback, progress_bar)
         return total_timesteps, callback
