@@ -10,6 +10,7 @@ import pytest
 import torch as th
 from conftest import TINY, TINY_KWARGS, toy_arrays
 from stable_baselines3.common.callbacks import (
+    BaseCallback,
     CallbackList,
     CheckpointCallback,
     EvalCallback,
@@ -205,6 +206,29 @@ def test_stop_training_on_max_episodes_is_refused_before_training(nesting, toy_d
     with pytest.raises(ValueError, match="callback: StopTrainingOnMaxEpisodes counts env episodes, and offline"):
         model.learn(4, callback=callback)
     assert model._n_updates == 0 and not model._learning
+
+
+def test_callbacks_count_one_step_per_update_with_a_multi_env_eval_env(toy_dataset, tmp_path) -> None:
+    env = DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=5)] * 4)
+    model = MODT("TransformerPolicy", env=env, dataset=toy_dataset, **TINY_KWARGS)
+    progress = ProgressBarCallback()
+    checkpoints = CheckpointCallback(save_freq=10, save_path=str(tmp_path), name_prefix="modt")
+    seen = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append((self.training_env.num_envs, self.training_env.observation_space))
+            return True
+
+    model.learn(30, callback=[progress, checkpoints, Record()])
+    assert progress.pbar.n == 30 and progress.pbar.total == 30  # not 120/30
+    assert seen == [(1, env.observation_space)] * 30  # one step per update; the env's other attributes
+    assert sorted(p.name for p in tmp_path.glob("modt_*.zip")) == [
+        "modt_10_steps.zip",
+        "modt_20_steps.zip",
+        "modt_30_steps.zip",
+    ]
+    assert model.get_env() is env  # outside learn, the env itself
 
 
 def test_eval_callbacks_on_a_real_mujoco_env(toy_dataset, tmp_path) -> None:

@@ -347,3 +347,21 @@ def test_rl_zoo_train_runs_an_offline_algorithm(
     assert rl_zoo.main(argv) == 0
     model = MOTRDT.load(tmp_path / "motrdt" / "Hopper-v5_1" / "Hopper-v5.zip")
     assert (model.num_timesteps, model.batch_size, model.learning_rate) == (3, 8, "lin_0.001")
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed")
+def test_rl_zoo_eval_and_save_freq_count_updates_whatever_n_envs(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_modt.zoo import rl_zoo
+
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    monkeypatch.setattr(rl_zoo, "_default_dataset", None)
+    argv = ["train", "--algo", "motrdt", "--env", "Hopper-v5", "--dataset", "hopper-toy", "-n", "4"]
+    argv += ["-f", str(tmp_path), "--eval-freq", "2", "--eval-episodes", "1", "--save-freq", "2", "--seed", "0"]
+    argv += ["--verbose", "0", "--env-kwargs", "max_episode_steps:5", *TINY_PARAMS[:-1], "n_envs:4"]
+    assert rl_zoo.main(argv) == 0
+    run = tmp_path / "motrdt" / "Hopper-v5_1"
+    # rl-zoo divides the frequencies by n_envs for env steps; a step here is one update.
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [2, 4]
+    assert sorted(p.name for p in run.glob("rl_model_*_steps.zip")) == ["rl_model_2_steps.zip", "rl_model_4_steps.zip"]

@@ -97,9 +97,21 @@ def _contains_pickle(value: Any) -> bool:
 
 
 class _UpdateCounterEnv:
-    """Stands in for ``training_env`` when there is none: one callback step is one update (``num_envs = 1``)."""
+    """Stands in for ``training_env`` while ``learn`` runs: one callback step is one update (``num_envs = 1``),
+    however many envs the model's evaluation env has; other attributes are the evaluation env's."""
 
     num_envs = 1
+
+    def __init__(self, env: Any = None) -> None:
+        self._env = env
+
+    def __getattr__(self, name: str) -> Any:
+        env = self.__dict__.get("_env")
+        if env is None or name.startswith("__"):
+            raise AttributeError(
+                f"training_env: offline training steps no env, and this model has none attached (no {name!r})"
+            )
+        return getattr(env, name)
 
 
 def _callback_tree(callback: Any) -> list[Any]:
@@ -432,10 +444,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         return self
 
     def get_env(self) -> Any:
-        """The env; while ``learn`` runs without one, a stand-in with ``num_envs = 1`` so that SB3 callbacks
-        (progress bar, checkpoints) count one step per gradient update."""
-        if self.env is None and getattr(self, "_learning", False):
-            return _UpdateCounterEnv()
+        """The env; while ``learn`` runs, a stand-in with ``num_envs = 1`` (its other attributes are the env's)
+        so that SB3 callbacks (progress bar, checkpoints, evaluations) count one step per gradient update,
+        not one per evaluation env."""
+        if getattr(self, "_learning", False):
+            return _UpdateCounterEnv(self.env)
         return self.env
 
     def _dump_logs(self, window: dict[str, float], updates: int, elapsed: float) -> None:

@@ -91,7 +91,32 @@ def register() -> dict[str, type]:
         module = importlib.import_module(module_name)
         if isinstance(getattr(module, "ALGOS", None), dict):
             module.ALGOS.update(added)
+    _patch_experiment_manager(importlib.import_module("rl_zoo3.exp_manager").ExperimentManager)
     return added
+
+
+def _patch_experiment_manager(manager: type) -> None:
+    """Fit rl-zoo's ``ExperimentManager`` to offline algorithms, for them only (other algorithms are untouched).
+
+    rl-zoo divides ``--eval-freq`` and ``--save-freq`` by ``n_envs``, as each env step counts ``n_envs``
+    timesteps; here a timestep is one gradient update whatever ``n_envs`` is (it sizes the evaluation env
+    only), so the frequencies stay in updates.
+    """
+    if getattr(manager.create_callbacks, "_sb3_modt", False):
+        return
+    create_callbacks = manager.create_callbacks
+
+    def offline_create_callbacks(self: Any) -> None:
+        if self.algo not in ALGOS:
+            return create_callbacks(self)
+        n_envs, self.n_envs = self.n_envs, 1
+        try:
+            return create_callbacks(self)
+        finally:
+            self.n_envs = n_envs
+
+    offline_create_callbacks._sb3_modt = True  # type: ignore[attr-defined]
+    manager.create_callbacks = offline_create_callbacks
 
 
 def _pop_option(argv: list[str], flag: str) -> str | None:
