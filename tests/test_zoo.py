@@ -14,7 +14,7 @@ import pytest
 import torch as th
 import yaml
 
-from sb3_modt import BC, MOTRDT
+from sb3_modt import BC, MODT, MOTRDT
 from sb3_modt.cli import main as cli
 from sb3_modt.data import TrajectoryDataset
 from sb3_modt.data.storage import save_dataset
@@ -365,3 +365,31 @@ def test_rl_zoo_eval_and_save_freq_count_updates_whatever_n_envs(
     # rl-zoo divides the frequencies by n_envs for env steps; a step here is one update.
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == [2, 4]
     assert sorted(p.name for p in run.glob("rl_model_*_steps.zip")) == ["rl_model_2_steps.zip", "rl_model_4_steps.zip"]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed")
+def test_rl_zoo_train_uses_the_dataset_entry_not_default(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_modt.zoo import rl_zoo
+
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    monkeypatch.setattr(rl_zoo, "_default_dataset", None)
+    tiny = TINY_PARAMS[:2]  # the model's size only: batch_size and the rest come from the entry
+    # The shipped file: hopper-medium-mini's entry (batch 64, warmup 500), not default's (256, 1e4).
+    argv = ["train", "--algo", "modt", "--env", "Hopper-v5", "--dataset", "hopper-medium-mini", "-n", "1"]
+    assert rl_zoo.main([*argv, "-f", str(tmp_path / "a"), "--eval-freq", "-1", "--verbose", "0", *tiny]) == 0
+    model = MODT.load(tmp_path / "a" / "modt" / "Hopper-v5_1" / "Hopper-v5.zip")
+    assert (model.batch_size, model.warmup_steps, model.target_return) == (64, 500, 7200)
+    # A -conf file of the user's, and no --env: the entry names it (rl-zoo's own default is CartPole-v1).
+    conf = tmp_path / "mine.yml"
+    conf.write_text(
+        "default:\n  policy: TransformerPolicy\n  n_timesteps: 100\n  batch_size: 32\n"
+        "hopper-toy:\n  env: Hopper-v5\n  n_timesteps: 2\n  batch_size: 6\n  context_len: 3\n"
+    )
+    argv = ["train", "--algo", "motrdt", "--dataset", "hopper-toy", "-conf", str(conf), "-f", str(tmp_path / "b")]
+    assert rl_zoo.main([*argv, "--eval-freq", "-1", "--verbose", "0", *tiny]) == 0
+    model = MOTRDT.load(tmp_path / "b" / "motrdt" / "Hopper-v5_1" / "Hopper-v5.zip")
+    assert (model.num_timesteps, model.batch_size, model.context_len) == (2, 6, 3)
+    with pytest.raises(SystemExit, match=r"the entry 'hopper-toy' of .*mine\.yml evaluates on Hopper-v5"):
+        rl_zoo.main([*argv, "--env", "Walker2d-v5"])

@@ -10,8 +10,9 @@ script::
 
 What carries over: rl-zoo's flags, log layout (``logs/<algo>/<env>_<id>/``), callbacks, ``EvalCallback``
 and ``enjoy``. ``--dataset`` is this script's one extra flag (or set ``dataset`` in the entry); without
-``-conf`` the file is ``zoo_configs/<algo>.yml``, whose ``default`` entry rl-zoo uses (its entries
-are keyed by env id, ours by dataset). What does not: the env rl-zoo builds only evaluates (nothing is
+``-conf`` the file is ``zoo_configs/<algo>.yml``; rl-zoo looks its entries up by env id, ours are keyed
+by dataset, so this script hands rl-zoo the ``--dataset`` entry merged over ``default`` (``default``
+alone for a dataset without an entry). What does not: the env rl-zoo builds only evaluates (nothing is
 collected, so ``n_envs`` and ``normalize`` change nothing but the evaluation env), ``-optimize`` has no
 search space for these algorithms, and rl-zoo's ``evaluate_policy`` never passes rewards to
 ``predict``, so DT and ODT-O (which subtract rewards from the return-to-go) fail to act there; MO-DT,
@@ -21,12 +22,15 @@ MO-TRDT and BC act without rewards. ``sb3-modt train`` has none of these limits.
 from __future__ import annotations
 
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.data import load_dataset
-from sb3_modt.zoo.config import ALGOS, config_path
+from sb3_modt.zoo.config import ALGOS, DEFAULT_ENTRY, config_path, entry_name, read_entries
 
 # The dataset rl-zoo's ExperimentManager cannot pass: set by this script's --dataset.
 _default_dataset: str | None = None
@@ -140,19 +144,55 @@ def main(argv: list[str] | None = None) -> int:
     register()
     script, rest = argv[0], argv[1:]
     _default_dataset = _pop_option(rest, "--dataset")
-    algo = rest[rest.index("--algo") + 1] if "--algo" in rest and rest.index("--algo") + 1 < len(rest) else None
-    if script == "train" and algo in ALGOS and "-conf" not in rest and "--conf-file" not in rest:
-        rest += ["-conf", str(config_path(algo))]
-    sys.argv = [f"rl_zoo3 {script}", *rest]
-    if script == "train":
-        from rl_zoo3.train import train
+    algo = _option_value(rest, "--algo")
+    with tempfile.TemporaryDirectory(prefix="sb3-modt-zoo-") as folder:
+        if script == "train" and algo in ALGOS:
+            conf = _pop_option(rest, "-conf") or _pop_option(rest, "--conf-file") or str(config_path(algo))
+            if _default_dataset is not None:
+                env_id = _option_value(rest, "--env")
+                path, entry_env = _dataset_config(conf, _default_dataset, env_id, Path(folder))
+                conf = str(path)
+                if env_id is None and entry_env is not None:
+                    rest += ["--env", entry_env]  # rl-zoo's default env is CartPole-v1
+            rest += ["-conf", conf]
+        sys.argv = [f"rl_zoo3 {script}", *rest]
+        if script == "train":
+            from rl_zoo3.train import train
 
-        train()
-    else:
-        from rl_zoo3.enjoy import enjoy
+            train()
+        else:
+            from rl_zoo3.enjoy import enjoy
 
-        enjoy()
+            enjoy()
     return 0
+
+
+def _option_value(argv: list[str], flag: str) -> str | None:
+    return argv[argv.index(flag) + 1] if flag in argv and argv.index(flag) + 1 < len(argv) else None
+
+
+def _dataset_config(conf: str, dataset: str, env_id: str | None, folder: Path) -> tuple[Path, str | None]:
+    """The hyperparameter file rl-zoo should read for ``dataset``: ``conf`` itself when it has no entry for it,
+    else a file whose ``default`` is ``conf``'s ``default`` merged with the dataset's entry.
+
+    rl-zoo looks an entry up by env id (then ``default``), but these files key their entries by dataset, so
+    rl-zoo alone would train ``default`` (the paper's size) on every dataset. Also returns the entry's env.
+    """
+    entries = read_entries(conf)
+    name = entry_name(entries, dataset)
+    if name is None:
+        return Path(conf), None
+    values = {**entries.get(DEFAULT_ENTRY, {}), **entries[name]}
+    entry_env = values.pop("env", None)  # the runner's key; rl-zoo takes the env from --env
+    if entry_env is not None and env_id is not None and entry_env != env_id:
+        raise SystemExit(
+            f"--env {env_id}: the entry {name!r} of {conf} evaluates on {entry_env}; pass --env {entry_env}"
+        )
+    path = folder / f"{Path(conf).stem}.yml"
+    path.write_text(
+        f"# {conf}: {DEFAULT_ENTRY!r} merged with the entry {name!r}\n" + yaml.safe_dump({DEFAULT_ENTRY: values})
+    )
+    return path, entry_env
 
 
 if __name__ == "__main__":
