@@ -393,3 +393,27 @@ def test_rl_zoo_train_uses_the_dataset_entry_not_default(
     assert (model.num_timesteps, model.batch_size, model.context_len) == (2, 6, 3)
     with pytest.raises(SystemExit, match=r"the entry 'hopper-toy' of .*mine\.yml evaluates on Hopper-v5"):
         rl_zoo.main([*argv, "--env", "Walker2d-v5"])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed")
+@pytest.mark.parametrize("algo", ["dt", "odto"])
+def test_rl_zoo_refuses_models_that_need_rewards_before_training(
+    algo: str, data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_modt.zoo import rl_zoo
+
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    monkeypatch.setattr(rl_zoo, "_default_dataset", None)
+    argv = ["train", "--algo", algo, "--env", "Hopper-v5", "--dataset", "hopper-toy", "-n", "2", "-f", str(tmp_path)]
+    argv += ["--seed", "0", "--verbose", "0", *TINY_PARAMS[:-1]]
+    assert rl_zoo.main([*argv, "--eval-freq", "1", "--eval-episodes", "1"]) == 2
+    error = capsys.readouterr().err
+    assert f"error: --algo {algo}:" in error and "predict() needs each step's reward" in error
+    assert "--eval-freq -1" in error and "Traceback" not in error
+    assert not list(tmp_path.rglob("*.zip"))  # refused before training
+    # Without rl-zoo's evaluation it trains; rl-zoo's enjoy then refuses it the same way.
+    assert rl_zoo.main([*argv, "--eval-freq", "-1"]) == 0
+    assert list(tmp_path.rglob("Hopper-v5.zip"))
+    enjoy = ["enjoy", "--algo", algo, "--env", "Hopper-v5", "-f", str(tmp_path), "--exp-id", "0", "-n", "5"]
+    assert rl_zoo.main([*enjoy, "--no-render"]) == 2
+    assert "cannot act through rl-zoo" in capsys.readouterr().err

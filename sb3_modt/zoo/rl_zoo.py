@@ -15,8 +15,9 @@ by dataset, so this script hands rl-zoo the ``--dataset`` entry merged over ``de
 alone for a dataset without an entry). What does not: the env rl-zoo builds only evaluates (nothing is
 collected, so ``n_envs`` and ``normalize`` change nothing but the evaluation env), ``-optimize`` has no
 search space for these algorithms, and rl-zoo's ``evaluate_policy`` never passes rewards to
-``predict``, so DT and ODT-O (which subtract rewards from the return-to-go) fail to act there; MO-DT,
-MO-TRDT and BC act without rewards. ``sb3-modt train`` has none of these limits.
+``predict``, so DT and ODT-O (which subtract rewards from the return-to-go) cannot act there: they are
+refused before training unless ``--eval-freq -1`` turns rl-zoo's evaluation off, and ``enjoy`` refuses
+them; MO-DT, MO-TRDT and BC act without rewards. ``sb3-modt train`` has none of these limits.
 """
 
 from __future__ import annotations
@@ -34,6 +35,28 @@ from sb3_modt.zoo.config import ALGOS, DEFAULT_ENTRY, config_path, entry_name, r
 
 # The dataset rl-zoo's ExperimentManager cannot pass: set by this script's --dataset.
 _default_dataset: str | None = None
+# Whether rl-zoo will make the model act (EvalCallback while training, enjoy); off for train --eval-freq <= 0.
+_rl_zoo_acts = True
+
+
+class RlZooRefusal(Exception):
+    """A model that cannot act through rl-zoo, refused before any training."""
+
+
+def check_acts_without_rewards(model: Any) -> None:
+    """Refuse a model whose ``predict`` needs the rewards, which rl-zoo's ``evaluate_policy`` never passes.
+
+    :raises RlZooRefusal: for ``return_mode='subtract'`` (DT, ODT-O, MO-DT set so)
+    """
+    if getattr(model, "return_mode", None) != "subtract":
+        return
+    name = type(model).__name__
+    raise RlZooRefusal(
+        f"{name} (return_mode='subtract') cannot act through rl-zoo: it computes the next return-to-go as "
+        "g - r, so predict() needs each step's reward, and rl-zoo's evaluation (EvalCallback while training, "
+        f"enjoy) passes none. Use `sb3-modt train --algo {name.lower()} ...` / `sb3-modt enjoy` (they pass "
+        "the rewards), or train here with --eval-freq -1 (no evaluation)"
+    )
 
 
 def _learning_rate(value: Any) -> Any:
@@ -56,13 +79,18 @@ def zoo_class(cls: type[OfflineAlgorithm]) -> type[OfflineAlgorithm]:
         if "learning_rate" in kwargs:
             kwargs["learning_rate"] = _learning_rate(kwargs["learning_rate"])
         cls.__init__(self, policy, env, dataset, **kwargs)
+        if _rl_zoo_acts:
+            check_acts_without_rewards(self)
 
     def load(
         klass: Any, path: Any, env: Any = None, device: Any = "auto", custom_objects: Any = None, **kwargs: Any
     ) -> Any:
         for key in ("print_system_info", "force_reset"):
             kwargs.pop(key, None)
-        return cls.load.__func__(klass, path, env=env, device=device, **kwargs)  # type: ignore[attr-defined]
+        model = cls.load.__func__(klass, path, env=env, device=device, **kwargs)  # type: ignore[attr-defined]
+        if _rl_zoo_acts:
+            check_acts_without_rewards(model)
+        return model
 
     def learn(
         self: Any, total_timesteps: int, callback: Any = None, log_interval: int | None = 100, **kwargs: Any
@@ -136,7 +164,7 @@ def _pop_option(argv: list[str], flag: str) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sb3_modt.zoo.rl_zoo train|enjoy ...``: rl-zoo's scripts with the algorithms registered."""
-    global _default_dataset
+    global _default_dataset, _rl_zoo_acts
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("train", "enjoy"):
         print("usage: python -m sb3_modt.zoo.rl_zoo {train,enjoy} [rl-zoo arguments] [--dataset NAME]", file=sys.stderr)
@@ -145,6 +173,14 @@ def main(argv: list[str] | None = None) -> int:
     script, rest = argv[0], argv[1:]
     _default_dataset = _pop_option(rest, "--dataset")
     algo = _option_value(rest, "--algo")
+    eval_freq = _option_value(rest, "--eval-freq")
+    _rl_zoo_acts = not (
+        script == "train"
+        and eval_freq is not None
+        and eval_freq.lstrip("-").isdigit()
+        and int(eval_freq) <= 0
+        and not {"-optimize", "--optimize-hyperparameters"} & set(rest)
+    )
     with tempfile.TemporaryDirectory(prefix="sb3-modt-zoo-") as folder:
         if script == "train" and algo in ALGOS:
             conf = _pop_option(rest, "-conf") or _pop_option(rest, "--conf-file") or str(config_path(algo))
@@ -156,14 +192,18 @@ def main(argv: list[str] | None = None) -> int:
                     rest += ["--env", entry_env]  # rl-zoo's default env is CartPole-v1
             rest += ["-conf", conf]
         sys.argv = [f"rl_zoo3 {script}", *rest]
-        if script == "train":
-            from rl_zoo3.train import train
+        try:
+            if script == "train":
+                from rl_zoo3.train import train
 
-            train()
-        else:
-            from rl_zoo3.enjoy import enjoy
+                train()
+            else:
+                from rl_zoo3.enjoy import enjoy
 
-            enjoy()
+                enjoy()
+        except RlZooRefusal as error:
+            print(f"error: --algo {algo}: {error}", file=sys.stderr)
+            return 2
     return 0
 
 
