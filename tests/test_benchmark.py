@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -348,3 +351,43 @@ def test_rliable_and_the_numpy_bootstrap_agree(hand_written: pd.DataFrame) -> No
     assert (theirs["backend"] == "rliable").all()
     np.testing.assert_allclose(ours["iqm"], theirs["iqm"])
     np.testing.assert_allclose(ours[["iqm_low", "iqm_high"]], theirs[["iqm_low", "iqm_high"]], atol=5.0)
+
+
+def _source_copy(destination: Path) -> Path:
+    """The repository's source tree without virtualenvs, results, caches or build outputs."""
+    root = Path(__file__).resolve().parents[1]
+    skip = shutil.ignore_patterns(
+        ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", "results", "logs", ".*_cache", "collect_work"
+    )
+    shutil.copytree(root, destination, ignore=skip)
+    return destination
+
+
+def test_a_wheel_ships_the_benchmark_suites_and_finds_them_installed(tmp_path: Path, monkeypatch) -> None:
+    """Installed from a wheel (no checkout), `sb3-modt benchmark quick` finds its suite (issue 15, item 6)."""
+    import zipfile
+
+    from sb3_modt.benchmark import suite as suite_module
+
+    source = _source_copy(tmp_path / "src")
+    command = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w"]
+    done = subprocess.run([*command, str(tmp_path / "dist"), str(source)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    (wheel,) = (tmp_path / "dist").glob("sb3_modt-*.whl")
+    shipped = Path(__file__).resolve().parents[1] / "benchmarks" / "suites"
+    prefix = tmp_path / "prefix"
+    with zipfile.ZipFile(wheel) as archive:
+        names = {Path(name).name: name for name in archive.namelist() if "/data/share/sb3-modt/suites/" in name}
+        assert set(names) == {p.name for p in shipped.glob("*.yml")} and "quick.yml" in names
+        for name, member in names.items():  # what pip puts under <prefix>/share
+            (prefix / "share" / "sb3-modt" / "suites").mkdir(parents=True, exist_ok=True)
+            (prefix / "share" / "sb3-modt" / "suites" / name).write_bytes(archive.read(member))
+    # An installed package: no checkout beside it, run from a folder without benchmarks/.
+    monkeypatch.setattr(suite_module, "SUITES_DIR", tmp_path / "no-checkout")
+    monkeypatch.setattr(sys, "prefix", str(prefix))
+    monkeypatch.chdir(tmp_path)
+    found = suite_module.find_suite("quick")
+    assert found == prefix / "share" / "sb3-modt" / "suites" / "quick.yml"
+    assert suite_module.load_suite("quick").name == "quick"
+    with pytest.raises(suite_module.SuiteError, match=r"known suites: \['d4rl', 'mini'"):
+        suite_module.find_suite("no-such-suite")

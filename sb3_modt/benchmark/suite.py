@@ -36,6 +36,8 @@ import hashlib
 import inspect
 import json
 import os
+import site
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -329,18 +331,24 @@ class Suite:
 
 
 # ---------------------------------------------------------------------------------------------- loading
+def suite_dirs() -> list[Path]:
+    """Where a bare suite name is looked up: ``./benchmarks/suites``, the checkout's ``benchmarks/suites``, then
+    the copy an installed wheel holds (``<prefix>/share/sb3-modt/suites``, also under the user base)."""
+    installed = [Path(base) / "share" / "sb3-modt" / "suites" for base in (sys.prefix, site.getuserbase())]
+    return list(dict.fromkeys([Path("benchmarks/suites"), SUITES_DIR, *installed]))
+
+
 def find_suite(name_or_path: str | os.PathLike[str]) -> Path:
-    """A suite file by path, or by name in ``./benchmarks/suites`` or the checkout's ``benchmarks/suites``."""
+    """A suite file by path, or by name in :func:`suite_dirs`."""
     path = Path(name_or_path)
     if path.is_file():
         return path
-    candidates = [Path("benchmarks/suites") / f"{path.name}.yml", SUITES_DIR / f"{path.name}.yml"]
+    folders = suite_dirs()
+    candidates = [folder / f"{path.name}.yml" for folder in folders]
     for candidate in candidates:
         if candidate.is_file():
             return candidate
-    known = sorted(
-        {p.stem for folder in (Path("benchmarks/suites"), SUITES_DIR) if folder.is_dir() for p in folder.glob("*.yml")}
-    )
+    known = sorted({p.stem for folder in folders if folder.is_dir() for p in folder.glob("*.yml")})
     raise SuiteError(
         f"{name_or_path!r}: no such suite file; looked in {[str(c) for c in candidates]}; known suites: {known}"
     )
