@@ -132,7 +132,35 @@ def test_reward_subtraction_needs_the_reward_and_uses_it(toy_dataset) -> None:
     with pytest.raises(ValueError, match="reward: return_mode='subtract'"):
         model.predict(obs, state=state, episode_start=np.zeros(1, dtype=bool))
     _, state = model.predict(obs, state=state, episode_start=np.zeros(1, dtype=bool), reward=np.array([500.0]))
-    assert state.returns[0, 1] == pytest.approx(7.2 - 0.5)
+    assert state.returns[0, 1] == pytest.approx(3.6 - 0.5)  # DT's Hopper prompt 3600, scaled by 1e-3
+
+
+def test_dt_defaults_are_chen_et_als_and_odto_defaults_zheng_et_als(toy_dataset) -> None:
+    dt = DT("TransformerPolicy", dataset=toy_dataset, policy_kwargs={"embed_dim": 16}, seed=0)
+    assert isinstance(dt.policy.optimizer, th.optim.AdamW)
+    assert dt.policy.optimizer.param_groups[0]["weight_decay"] == 1e-4
+    assert dt.policy.embed_timestep is not None and dt.policy.config.n_layer == 3 and dt.policy.config.n_head == 1
+    assert (dt.target_return, dt.batch_size, dt.learning_rate) == (3600.0, 64, 1e-4)
+    odto = ODTO("TransformerPolicy", dataset=toy_dataset, policy_kwargs={"embed_dim": 16}, seed=0)
+    assert type(odto.policy.optimizer).__name__ == "Lamb" and odto.policy.embed_timestep is None
+    assert odto.policy.action_head.likelihood == "tanh" and odto.target_return == 3600.0
+    modt = MODT("TransformerPolicy", dataset=toy_dataset, policy_kwargs={"embed_dim": 16}, seed=0)
+    assert modt.target_return == 7200.0 and type(modt.policy.optimizer).__name__ == "Lamb"
+    # "MO-DT with only its action objective", the ablation beside DT, stays one setting away.
+    only_action = MODT("TransformerPolicy", dataset=toy_dataset, loss_weights=(1, 0, 0), return_mode="subtract")
+    assert set(only_action._read_tokens()) == {"action_nll"}
+
+
+@pytest.mark.parametrize("cls", [MODT, DT], ids=lambda c: c.__name__)
+def test_eval_context_len_bounds_the_context_predict_keeps(cls, toy_dataset) -> None:
+    model = make(cls, toy_dataset, eval_context_len=2)
+    obs = np.zeros((3, 11), dtype=np.float32)
+    state = None
+    for _ in range(5):
+        _, state = model.predict(obs, state=state, reward=np.ones(3))
+    assert state.context_len == 2 and state.length.tolist() == [2, 2, 2]
+    with pytest.raises(ValueError, match="eval_context_len"):
+        make(cls, toy_dataset, eval_context_len=5)  # more than context_len = 4
 
 
 def test_single_observation_gives_a_single_action(toy_dataset) -> None:

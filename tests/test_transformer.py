@@ -78,10 +78,6 @@ def test_action_is_not_conditioned_on_its_region(toy_dataset) -> None:
 def test_no_head_reads_a_token_that_holds_its_own_target(policy) -> None:
     data = inputs(policy)
     before = hidden(policy, data)
-    # The state head reads g_t: it must not see s_t.
-    changed = {k: v.clone() for k, v in data.items()}
-    changed["observations"][:, 1] += 3.0
-    th.testing.assert_close(hidden(policy, changed)[:, 1, policy.return_token], before[:, 1, policy.return_token])
     # The return head reads a_t to predict g_{t+1}: it must not see g_{t+1}.
     changed = {k: v.clone() for k, v in data.items()}
     changed["returns"][:, 2] += 3.0
@@ -90,6 +86,26 @@ def test_no_head_reads_a_token_that_holds_its_own_target(policy) -> None:
     changed = {k: v.clone() for k, v in data.items()}
     changed["actions"][:, 1] *= -1
     th.testing.assert_close(hidden(policy, changed)[:, 1, policy.state_token], before[:, 1, policy.state_token])
+
+
+@pytest.mark.parametrize("cls", [MODT, MOTRDT], ids=lambda c: c.__name__)
+@pytest.mark.parametrize("state_from", ["action", "return"])
+def test_state_head_never_sees_the_state_it_predicts_but_sees_the_step_before(cls, state_from, toy_dataset) -> None:
+    model = cls("TransformerPolicy", dataset=toy_dataset, state_from=state_from, **TINY_KWARGS)
+    policy = model.policy
+    token = model._term_tokens()["state_nll"]
+    # "action" (the paper's J_1): s_{t+1} is read at a_t; "return": s_t is read at g_t.
+    assert token == (policy.action_token if state_from == "action" else policy.return_token)
+    step, target_step = 1, (2 if state_from == "action" else 1)
+    data = inputs(policy)
+    before = hidden(policy, data)
+    changed = {k: v.clone() for k, v in data.items()}
+    changed["observations"][:, target_step] += 3.0
+    th.testing.assert_close(hidden(policy, changed)[:, step, token], before[:, step, token])
+    # It does see the previous state (the paper's rho conditions on s_<=t for s_{t+1}).
+    changed = {k: v.clone() for k, v in data.items()}
+    changed["observations"][:, target_step - 1] += 3.0
+    assert not th.allclose(hidden(policy, changed)[:, step, token], before[:, step, token])
 
 
 def test_hidden_states_have_no_nan_on_padded_windows(toy_dataset) -> None:

@@ -6,7 +6,8 @@ name: mini
 description: >
   BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the embedded Hopper datasets (Gymnasium Hopper-v5),
   5 seeds, a small transformer (embedding 64, 2 blocks, 4 heads, K=20, batch 64) trained for
-  1000 updates, final policy evaluated over 20 episodes. Ablations on hopper-medium-replay-mini
+  1000 updates, final policy evaluated over 20 episodes. The loss-balance settings of MO-DT and
+  MO-TRDT on all three datasets, 5 seeds. Ablations on hopper-medium-replay-mini
   (the paper ablates on the medium-replay datasets), 2 seeds: Gaussian vs
   deterministic state/return heads (Fig. 4a), 1 vs 4 attention heads (Fig. 4b), predicted next
   return vs reward subtraction, and MO-TRDT's number of bins.
@@ -37,6 +38,28 @@ algorithms:
   MO-DT: {class: MODT}
   MO-TRDT: {class: MOTRDT}
 ablations:
+  balance:        # the choices the paper leaves open that set how the objectives share the gradient
+    algorithms: [MO-DT]
+    settings:
+      as landed (tanh, sum, floor -5): {action_likelihood: tanh, nll_reduction: sum, aux_log_std_min: -5.0}
+      paper literal (gaussian, sum, floor -5): {action_likelihood: gaussian, nll_reduction: sum, aux_log_std_min: -5.0}
+      gaussian, mean, floor 0: {action_likelihood: gaussian, nll_reduction: mean, aux_log_std_min: 0.0}
+      censored, mean, floor 0: {action_likelihood: censored, nll_reduction: mean, aux_log_std_min: 0.0}
+  balance_motrdt:
+    algorithms: [MO-TRDT]
+    settings:
+      as landed (tanh, sum, floor -5): {action_likelihood: tanh, nll_reduction: sum, aux_log_std_min: -5.0}
+      gaussian, mean, floor 0: {action_likelihood: gaussian, nll_reduction: mean, aux_log_std_min: 0.0}
+  state_from:     # J_1's reading: s_{t+1} from a_t (the paper's rho) vs s_t from g_t (a deviation)
+    algorithms: [MO-DT]
+    settings: {a_t -> s_t+1: {state_from: action}, g_t -> s_t: {state_from: return}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
+  action_only:    # DT's objective inside MO-DT's code: J_DT alone, reward subtraction
+    algorithms: [MO-DT]
+    settings: {MO-DT: {}, J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
   heads:          # Fig. 4a: Gaussian vs deterministic (MSE) state and return heads
     algorithms: [MO-DT, MO-TRDT]
     settings: {gaussian: {head: gaussian}, deterministic: {head: deterministic}}

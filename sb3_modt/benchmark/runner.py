@@ -170,6 +170,8 @@ def run_one(
         model.learn(run.updates)
         row["train_time_s"] = time.perf_counter() - train_start
         row["updates_per_s"] = run.updates / max(row["train_time_s"], 1e-9)
+        if hasattr(model, "measure_grad_norms"):  # the balance of the objectives the run ended with
+            row["grad_norms"] = model.measure_grad_norms()
         if run.save_model and out_dir is not None:
             path = model_path(out_dir, run)
             model.save(path)

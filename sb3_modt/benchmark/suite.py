@@ -171,12 +171,16 @@ class Run:
 
     @property
     def key(self) -> str:
-        """Hash of everything that determines the result (not the labels, not ``eval_envs``); keywords
-        equal to the class's defaults are left out, so ``n_bins: 3`` and no ``n_bins`` are the same run."""
+        """Hash of everything that determines the result (not the labels, not ``eval_envs``).
+
+        The keywords are resolved against the class's current defaults: ``n_bins: 3`` and no ``n_bins``
+        are the same run, an ablation setting equal to the main configuration shares its row, and a
+        release that changes a default gives new keys, so a resumed suite never reuses stale rows.
+        """
         identity = {
             "dataset": self.dataset.identity(),
             "class": self.class_name,
-            "kwargs": canonical_kwargs(self.class_name, self.kwargs),
+            "kwargs": resolved_kwargs(self.class_name, self.kwargs),
             "seed": self.seed,
             "updates": self.updates,
             "eval_episodes": self.eval_episodes,
@@ -449,31 +453,37 @@ def _defaults(callable_: Any, skip: int = 0) -> dict[str, Any]:
 
 def constructor_defaults(class_name: str) -> dict[str, Any]:
     """Each keyword's default as the class itself sees it (DT's own ``loss_weights`` over MODT's)."""
+    from sb3_modt.common.algorithm import OfflineAlgorithm
+
     defaults: dict[str, Any] = {}
     for klass in algorithm_classes()[class_name].__mro__:
-        if "__init__" in vars(klass):
+        if issubclass(klass, OfflineAlgorithm) and "__init__" in vars(klass):
             for name, value in _defaults(klass.__init__).items():
                 defaults.setdefault(name, value)
     return defaults
 
 
-def canonical_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """``kwargs`` without the entries (and ``policy_kwargs`` entries) that equal their defaults."""
+# Constructor keywords that do not change what a run computes.
+NOT_RUN_SETTINGS = frozenset(
+    {"env", "dataset", "device", "tensorboard_log", "verbose", "seed", "_init_setup_model", "policy_kwargs",
+     "grad_norm_interval"}
+)  # fmt: skip
+
+
+def resolved_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """Every setting of a run: ``kwargs`` over the class's defaults, ``policy_kwargs`` over the policy's
+    (and over the class's own ``default_policy_kwargs``, as DT's), ``target_return`` over the class's
+    table of return prompts."""
     cls = algorithm_classes()[class_name]
-    defaults = constructor_defaults(class_name)
-    policy_defaults = _defaults(cls.policy_aliases[default_policy(class_name)].__init__)
-    same = lambda a, b: _stable_json(a) == _stable_json(b)  # noqa: E731  (tuples and lists alike)
-    canonical = {
-        k: v for k, v in kwargs.items() if k != "policy_kwargs" and not (k in defaults and same(v, defaults[k]))
-    }
-    policy_kwargs = {
-        k: v
-        for k, v in (kwargs.get("policy_kwargs") or {}).items()
-        if not (k in policy_defaults and same(v, policy_defaults[k]))
-    }
-    if policy_kwargs:
-        canonical["policy_kwargs"] = policy_kwargs
-    return canonical
+    settings: dict[str, Any] = {k: v for k, v in constructor_defaults(class_name).items() if k not in NOT_RUN_SETTINGS}
+    settings.update({k: v for k, v in kwargs.items() if k != "policy_kwargs"})
+    if settings.get("target_return") is None and hasattr(cls, "default_target_returns"):
+        settings["default_target_returns"] = cls.default_target_returns
+    policy_kwargs = _defaults(cls.policy_aliases[default_policy(class_name)].__init__)
+    policy_kwargs.update(getattr(cls, "default_policy_kwargs", {}))
+    policy_kwargs.update(kwargs.get("policy_kwargs") or {})
+    settings["policy_kwargs"] = policy_kwargs
+    return json.loads(_stable_json(settings))  # tuples and lists alike
 
 
 def check_kwargs(where: str, class_name: str, kwargs: Mapping[str, Any]) -> None:

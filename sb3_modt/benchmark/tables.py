@@ -383,15 +383,20 @@ def aggregate_scores(
             continue
         grid = _grid(frame, algorithm, datasets, value, column)
         rng = np.random.default_rng(seed + index)
+        estimates = None
         if rliable is not None and grid is not None:
-            library, metrics = rliable
-            points, intervals = library.get_interval_estimates(
-                {algorithm: grid},
-                lambda x, m=metrics: np.array([m.aggregate_iqm(x), m.aggregate_mean(x)]),
-                reps=reps,
-                random_state=rng,
-            )
-            point, interval, used = points[algorithm], intervals[algorithm], "rliable"
+            try:
+                estimates = _rliable_estimates(rliable, algorithm, grid, reps, seed + index)
+            except Exception as error:  # rliable imports, then fails inside arch (arch >= 8 has no random_state)
+                if backend == "rliable":
+                    raise RuntimeError(
+                        f"backend='rliable': rliable failed ({type(error).__name__}: {error}); rliable 1.2 works with "
+                        "pandas < 3 and arch < 8, or use backend='numpy' (the same bootstrap)"
+                    ) from error
+                _note_rliable_unavailable(f"rliable failed ({type(error).__name__}: {error})")
+                rliable = None
+        if estimates is not None:
+            point, interval, used = estimates[0], estimates[1], "rliable"
         else:
             if backend == "rliable":
                 raise ValueError(f"{algorithm}: rliable needs the same seeds on every dataset; use backend='numpy'")
@@ -467,10 +472,36 @@ def _grid(frame: pd.DataFrame, algorithm: str, datasets: Sequence[str], value: s
 def _rliable() -> tuple[Any, Any] | None:
     try:
         from rliable import library, metrics
-    except Exception as error:  # not installed, or its dependency arch fails to import (arch 7.2 with pandas 3)
-        logger.info("rliable unavailable (%s: %s); using this module's bootstrap", type(error).__name__, error)
+    except ImportError as error:  # not installed: nothing to say, the extra is optional
+        logger.info("rliable is not installed (%s); using this module's bootstrap", error)
+        return None
+    except Exception as error:  # installed, but its dependency arch fails to import (arch 7.2 with pandas 3)
+        _note_rliable_unavailable(f"rliable does not import ({type(error).__name__}: {error})")
         return None
     return library, metrics
+
+
+_rliable_noted: set[str] = set()
+
+
+def _note_rliable_unavailable(reason: str) -> None:
+    """One line, once per process and reason, saying why the aggregates use this module's bootstrap."""
+    line = reason.splitlines()[0] if reason else reason
+    if line not in _rliable_noted:
+        _rliable_noted.add(line)
+        logger.warning("%s; using this module's bootstrap (the same stratified percentile bootstrap)", line)
+
+
+def _rliable_estimates(rliable: tuple[Any, Any], algorithm: str, grid: np.ndarray, reps: int, seed: int) -> Any:
+    """rliable's IQM and mean of a ``(n_seeds, n_datasets)`` grid with their 95% CIs: ``(point, interval)``."""
+    library, metrics = rliable
+    points, intervals = library.get_interval_estimates(
+        {algorithm: grid},
+        lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)]),
+        reps=reps,
+        random_state=np.random.RandomState(seed),  # rliable takes a RandomState, not a Generator
+    )
+    return np.asarray(points[algorithm]), np.asarray(intervals[algorithm])
 
 
 def render_aggregates_markdown(

@@ -165,6 +165,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: Any
+    # Updates between two measures of each objective's gradient norm (0: never; multi-objective algorithms).
+    grad_norm_interval: int = 0
     # Names of the constructor arguments that are not settings (not written to the model file).
     _not_settings: ClassVar[tuple[str, ...]] = (
         "self", "policy", "env", "dataset", "device", "_init_setup_model", "tensorboard_log", "verbose",
@@ -359,6 +361,8 @@ class OfflineAlgorithm(BaseAlgorithm):
                     f"non-finite loss at update {self._n_updates + 1}: term(s) {bad or ['loss']} "
                     f"({ {k: float(v) for k, v in terms.items()} }); no weight was changed"
                 )
+            if self.grad_norm_interval and (self._n_updates + 1) % self.grad_norm_interval == 0 and len(terms) > 1:
+                self._grad_norms = self.objective_grad_norms(terms)
             self.policy.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
@@ -451,9 +455,19 @@ class OfflineAlgorithm(BaseAlgorithm):
             return _UpdateCounterEnv(self.env)
         return self.env
 
+    def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
+        """Each weighted objective's gradient norm on the shared layers (multi-objective algorithms)."""
+        raise NotImplementedError(f"{type(self).__name__} has a single objective")
+
     def _dump_logs(self, window: dict[str, float], updates: int, elapsed: float) -> None:
         for name, value in window.items():
             self.logger.record(f"train/{name}", value / max(updates, 1))
+        norms = self.__dict__.pop("_grad_norms", None)  # the last measure in this window, logged once
+        if norms:
+            total = sum(norms.values()) or 1.0
+            for name, value in norms.items():
+                self.logger.record(f"train/grad_norm/{name}", value)
+                self.logger.record(f"train/grad_share/{name}", value / total)
         self.logger.record("train/n_updates", self._n_updates)
         self.logger.record("time/updates_per_s", updates / max(elapsed, 1e-9))
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")

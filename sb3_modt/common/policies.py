@@ -14,8 +14,8 @@ prediction                 read from token             sees
 action ``a_t``             ``s_t``                     ``g_<=t, s_<=t, (ā_<t), a_<t``
 region ``ā_t``             ``s_t``                     same as the action: ``a_t`` never sees ``ā_t``
 next return ``g_{t+1}``    ``a_t``                     everything up to ``a_t`` (§4.3)
-state ``s_t``              ``g_t`` (paper's ρ)         ``g_<=t, s_<t, a_<t``
-or next state ``s_{t+1}``  ``a_t`` (``state_from="action"``, online-dt's choice)
+next state ``s_{t+1}``     ``a_t`` (paper's ρ, J_1)    everything up to ``a_t``
+or state ``s_t``           ``g_t`` (``state_from="return"``, a deviation: ``g_t`` carries ``r_{t-1}``)
 =========================  ==========================  ======================================
 """
 
@@ -130,10 +130,17 @@ class TransformerPolicy(BasePolicy):
     :param dropout: dropout rate
     :param activation: MLP nonlinearity (``"relu"`` in the paper)
     :param n_bins: action-region bins per dimension; enables MO-TRDT's region tokens and head
-    :param action_head: ``"gaussian"`` (tanh-squashed, MO-DT / ODT-O) or ``"deterministic"`` (DT)
+    :param action_head: ``"gaussian"`` (MO-DT / ODT-O) or ``"deterministic"`` (DT)
     :param head: kind of the state and return heads, ``"gaussian"`` or ``"deterministic"`` (Fig. 4a)
-    :param state_from: ``"return"`` (predict ``s_t`` from the ``g_t`` token, the paper's ρ) or
-        ``"action"`` (predict ``s_{t+1}`` from the ``a_t`` token)
+    :param action_likelihood: how a Gaussian action head scores the dataset's actions: ``"gaussian"``
+        (the paper's ``N(mu, Sigma)``, clipped when acting), ``"tanh"`` (online-dt's tanh-squashed
+        Gaussian) or ``"censored"`` (``N(mu, Sigma)`` with the mass beyond a bound on actions at +-1)
+    :param nll_reduction: ``"sum"`` or ``"mean"`` of each NLL (Gaussian, and the region code's BCE) over
+        its dimensions
+    :param aux_log_std_min: lower bound of the state and return heads' ``log sigma``
+    :param state_from: ``"action"`` (predict ``s_{t+1}`` from the ``a_t`` token: the paper's J_1,
+        whose ρ conditions on ``a_<=t``) or ``"return"`` (predict ``s_t`` from the ``g_t`` token, a
+        deviation: that token also sees ``g_{t-1} - g_t = r_{t-1}``)
     :param timestep_embedding: add a learned embedding of the episode step to every token (off in the paper)
     :param max_timestep: largest episode step the timestep embedding distinguishes
     :param state_mean: dataset mean of the observations, for normalization
@@ -157,7 +164,10 @@ class TransformerPolicy(BasePolicy):
         n_bins: int | None = None,
         action_head: str = "gaussian",
         head: str = "gaussian",
-        state_from: str = "return",
+        action_likelihood: str = "gaussian",
+        nll_reduction: str = "mean",
+        aux_log_std_min: float = 0.0,
+        state_from: str = "action",
         timestep_embedding: bool = False,
         max_timestep: int = 1000,
         state_mean: np.ndarray | list[float] | None = None,
@@ -188,7 +198,9 @@ class TransformerPolicy(BasePolicy):
         self.config = TransformerConfig(embed_dim, n_layer, n_head, dropout, activation)
         self._kwargs = dict(
             context_len=context_len, embed_dim=embed_dim, n_layer=n_layer, n_head=n_head, dropout=dropout,
-            activation=activation, n_bins=n_bins, action_head=action_head, head=head, state_from=state_from,
+            activation=activation, n_bins=n_bins, action_head=action_head, head=head,
+            action_likelihood=action_likelihood, nll_reduction=nll_reduction, aux_log_std_min=aux_log_std_min,
+            state_from=state_from,
             timestep_embedding=timestep_embedding, max_timestep=max_timestep, reward_scale=reward_scale,
         )  # fmt: skip
 
@@ -206,10 +218,13 @@ class TransformerPolicy(BasePolicy):
         self.embed_ln = nn.LayerNorm(embed_dim)
         self.transformer = CausalTransformer(self.config)
 
-        self.action_head = make_head(action_head, embed_dim, act_dim, squash=True)
-        self.state_head = make_head(head, embed_dim, obs_dim)
-        self.return_head = make_head(head, embed_dim, 1)
-        self.region_head = BernoulliHead(embed_dim, self.region_dim) if self.region_dim else None
+        self.action_head = make_head(
+            action_head, embed_dim, act_dim, squash=True, likelihood=action_likelihood, reduction=nll_reduction
+        )
+        aux = dict(reduction=nll_reduction, log_std_min=aux_log_std_min)
+        self.state_head = make_head(head, embed_dim, obs_dim, **aux)
+        self.return_head = make_head(head, embed_dim, 1, **aux)
+        self.region_head = BernoulliHead(embed_dim, self.region_dim, nll_reduction) if self.region_dim else None
 
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
@@ -225,6 +240,12 @@ class TransformerPolicy(BasePolicy):
     @property
     def action_token(self) -> int:
         return self.tokens_per_step - 1
+
+    def shared_parameters(self) -> list[nn.Parameter]:
+        """Every parameter but the prediction heads': the layers all objectives train together."""
+        heads = {id(p) for head in (self.action_head, self.state_head, self.return_head, self.region_head)
+                 if head is not None for p in head.parameters()}  # fmt: skip
+        return [p for p in self.parameters() if id(p) not in heads]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -286,9 +307,15 @@ class TransformerPolicy(BasePolicy):
         return {kind: hidden[:, :, index] for index, kind in enumerate(wanted)}
 
     # ------------------------------------------------------------------ inference
-    def new_context(self, n_envs: int, target_return: float) -> DecisionContext:
+    def new_context(self, n_envs: int, target_return: float, context_len: int | None = None) -> DecisionContext:
+        """An empty context of ``context_len`` steps (default: the training ``K``) for ``n_envs`` envs."""
         return DecisionContext.empty(
-            n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target_return * self.reward_scale
+            n_envs,
+            context_len or self.context_len,
+            self.obs_dim,
+            self.act_dim,
+            self.region_dim,
+            target_return * self.reward_scale,
         )
 
     def _weights_key(self) -> tuple[Any, ...]:

@@ -19,6 +19,8 @@ D4RL_REFERENCE_SCORES: dict[str, tuple[float, float]] = {
 
 # Initial return prompts of the paper's appendix (Table 3), by environment family.
 PAPER_TARGET_RETURNS: dict[str, float] = {"hopper": 7200.0, "walker2d": 10000.0, "halfcheetah": 12000.0}
+# Those of the Decision Transformer (Chen et al., 2021, appendix) and Online DT (Zheng et al., 2022).
+DT_TARGET_RETURNS: dict[str, float] = {"hopper": 3600.0, "walker2d": 5000.0, "halfcheetah": 6000.0}
 
 
 def env_family(env_or_name: Any) -> str | None:
@@ -80,7 +82,8 @@ def normalized_score(
     return float(values) if values.ndim == 0 else values
 
 
-def default_target_return(env_or_name: Any) -> float | None:
-    """The paper's initial return prompt for the environment, or None when the paper gives none."""
+def default_target_return(env_or_name: Any, table: dict[str, float] = PAPER_TARGET_RETURNS) -> float | None:
+    """The initial return prompt of ``table`` (the MO-DT paper's by default) for the environment, or
+    None when it gives none."""
     family = env_family(env_or_name)
-    return PAPER_TARGET_RETURNS.get(family) if family else None
+    return table.get(family) if family else None

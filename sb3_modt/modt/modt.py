@@ -18,9 +18,15 @@ from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
-from sb3_modt.data.scores import default_target_return
+from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
 RETURN_MODES = ("predicted", "subtract")
+
+
+def _optimizers() -> dict[str, type[th.optim.Optimizer]]:
+    from pytorch_optimizer import Lamb
+
+    return {"lamb": Lamb, "adamw": th.optim.AdamW}
 
 
 class MODT(OfflineAlgorithm):
@@ -39,12 +45,25 @@ class MODT(OfflineAlgorithm):
     :param context_len: ``K = 20`` (paper)
     :param warmup_steps: linear warmup over 1e4 updates (paper)
     :param weight_decay: 1e-3 (paper)
+    :param optimizer: ``"lamb"`` (the paper's) or ``"adamw"`` (DT's)
     :param max_grad_norm: 0.25 (paper)
     :param loss_weights: ``(λ0, λ1, λ2)`` of ``J_DT`` (action), ``J_1`` (state), ``J_2`` (return); 1/3 each
-    :param action_head: ``"gaussian"`` (tanh-squashed, the paper) or ``"deterministic"`` (DT's MSE)
+    :param action_head: ``"gaussian"`` (the paper) or ``"deterministic"`` (DT's MSE)
     :param head: ``"gaussian"`` or ``"deterministic"`` state and return heads (the paper's Fig. 4a)
-    :param state_from: ``"return"`` predicts ``s_t`` from the ``g_t`` token (the paper's ρ);
-        ``"action"`` predicts ``s_{t+1}`` from the ``a_t`` token (online-dt's code)
+    :param action_likelihood: how the Gaussian action head scores the dataset's actions (scaled to
+        ``[-1, 1]``): ``"gaussian"``, the paper's ``N(mu, Sigma)``, clipped to the bounds when acting;
+        ``"censored"``, the same Gaussian with the mass beyond a bound on actions lying on it (data of
+        clipped Gaussian policies); ``"tanh"``, online-dt's tanh-squashed Gaussian
+    :param nll_reduction: ``"sum"`` (the log-density of the vector, the paper's) or ``"mean"`` of each
+        NLL over its dimensions (the Gaussians' and the region code's BCE)
+    :param aux_log_std_min: lower bound of ``log sigma`` of the state and return heads (the paper gives none)
+    :param state_from: ``"action"`` predicts ``s_{t+1}`` from the ``a_t`` token (the paper's J_1: ρ
+        conditions on ``a_<=t``); ``"return"`` predicts ``s_t`` from the ``g_t`` token (a deviation)
+    :param grad_norm_interval: every this many updates, log the norm of the gradient each weighted
+        objective sends into the shared layers (``train/grad_norm/<objective>``, and its share of their
+        sum, ``train/grad_share/<objective>``); 0 never
+    :param eval_context_len: steps of context ``predict`` conditions on (at most ``context_len``; None:
+        ``context_len``)
     :param target_return: the initial return prompt; by default the paper's (Hopper 7200, Walker2d
         10000, HalfCheetah 12000); required for other environments
     :param reward_scale: returns are multiplied by this before embedding (1e-3, as DT does for MuJoCo)
@@ -63,6 +82,8 @@ class MODT(OfflineAlgorithm):
     policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
     n_loss_terms: ClassVar[int] = 3
+    # The initial return prompt by environment family when target_return is not given.
+    default_target_returns: ClassVar[dict[str, float]] = PAPER_TARGET_RETURNS
 
     def __init__(
         self,
@@ -74,11 +95,17 @@ class MODT(OfflineAlgorithm):
         context_len: int = 20,
         warmup_steps: int = 10_000,
         weight_decay: float = 1e-3,
+        optimizer: str = "lamb",
         max_grad_norm: float = 0.25,
         loss_weights: Sequence[float] = (1 / 3, 1 / 3, 1 / 3),
         action_head: str = "gaussian",
         head: str = "gaussian",
-        state_from: str = "return",
+        action_likelihood: str = "gaussian",
+        nll_reduction: str = "mean",
+        aux_log_std_min: float = 0.0,
+        state_from: str = "action",
+        grad_norm_interval: int = 100,
+        eval_context_len: int | None = None,
         target_return: float | None = None,
         reward_scale: float = 1e-3,
         return_mode: str = "predicted",
@@ -108,6 +135,9 @@ class MODT(OfflineAlgorithm):
             _init_setup_model=_init_setup_model,
         )
         self.context_len = context_len
+        if optimizer not in _optimizers():
+            raise ValueError(f"optimizer: {optimizer!r} is not one of {sorted(_optimizers())}")
+        self.optimizer = optimizer
         self.loss_weights = tuple(float(w) for w in loss_weights)
         if len(self.loss_weights) != self.n_loss_terms or min(self.loss_weights) < 0 or max(self.loss_weights) == 0:
             raise ValueError(
@@ -118,6 +148,14 @@ class MODT(OfflineAlgorithm):
         if return_mode == "predicted" and self.loss_weights[2] == 0:
             raise ValueError("return_mode: 'predicted' needs a trained return head, but loss_weights[2] (J_2) is 0")
         self.action_head, self.head, self.state_from = action_head, head, state_from
+        self.action_likelihood, self.nll_reduction = action_likelihood, nll_reduction
+        self.aux_log_std_min = aux_log_std_min
+        if grad_norm_interval < 0:
+            raise ValueError(f"grad_norm_interval: expected a number of updates >= 0, got {grad_norm_interval}")
+        self.grad_norm_interval = grad_norm_interval
+        if eval_context_len is not None and not 1 <= eval_context_len <= context_len:
+            raise ValueError(f"eval_context_len: expected 1..context_len ({context_len}), got {eval_context_len}")
+        self.eval_context_len = eval_context_len
         self.reward_scale = reward_scale
         self.return_mode = return_mode
         self.target_return = target_return
@@ -126,7 +164,9 @@ class MODT(OfflineAlgorithm):
 
     def _setup_model(self) -> None:
         if self.target_return is None:
-            self.target_return = default_target_return(self.env_id or self.dataset_info.get("name"))
+            self.target_return = default_target_return(
+                self.env_id or self.dataset_info.get("name"), self.default_target_returns
+            )
             if self.target_return is None:
                 raise ValueError(
                     "target_return: the paper gives no return prompt for "
@@ -146,7 +186,11 @@ class MODT(OfflineAlgorithm):
             "action_head": self.action_head,
             "head": self.head,
             "state_from": self.state_from,
+            "action_likelihood": self.action_likelihood,
+            "nll_reduction": self.nll_reduction,
+            "aux_log_std_min": self.aux_log_std_min,
             "reward_scale": self.reward_scale,
+            "optimizer_class": _optimizers()[self.optimizer],
             **self.policy_kwargs,
         }
         if self.dataset is not None:
@@ -189,12 +233,51 @@ class MODT(OfflineAlgorithm):
         )
         return {name: by_type[token] for name, token in reads.items()}
 
+    def _weights(self) -> dict[str, float]:
+        """Each objective's weight λ, by name."""
+        return dict(zip(self._term_tokens(), self.loss_weights))
+
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights."""
         terms = self._objectives(self._hidden(batch), batch)
-        weights = dict(zip(self._term_tokens(), self.loss_weights))
+        weights = self._weights()
         total = sum(weights[name] * term for name, term in terms.items())
         return total, terms  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ diagnostics
+    def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
+        """The norm of the gradient each weighted objective sends into the shared layers.
+
+        The shared layers are every parameter but the heads' (embeddings, transformer): where the
+        objectives compete. A Gaussian NLL's gradient grows as ``1 / sigma`` as its head grows sure, so
+        an objective with a near-deterministic target can take over the shared layers whatever its λ.
+        ``terms`` are the unweighted objectives of one forward pass, still attached to the graph.
+        """
+        weights, shared = self._weights(), self.policy.shared_parameters()
+        norms = {}
+        for name, term in terms.items():
+            grads = th.autograd.grad(weights[name] * term, shared, retain_graph=True, allow_unused=True)
+            norms[name] = float(th.sqrt(sum(g.float().pow(2).sum() for g in grads if g is not None)))
+        return norms
+
+    def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
+        """:meth:`objective_grad_norms` on ``batch_size`` windows drawn with ``seed``, without dropout.
+
+        Draws from a sampler of its own: the training sampler's and dropout's random streams are
+        untouched, so measuring never changes a run.
+        """
+        if self.dataset is None:
+            raise ValueError("dataset: measuring gradient norms needs the training data; call set_dataset()")
+        sampler = WindowSampler(self.dataset, context_len=self.context_len, n_bins=self.n_bins, seed=seed)
+        batch = self._batch_to_tensors(sampler.sample(batch_size))
+        was_training = self.policy.training
+        self.policy.set_training_mode(False)
+        try:
+            with th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16"):
+                _, terms = self._loss_terms(batch)
+            return self.objective_grad_norms(terms)
+        finally:
+            self.policy.set_training_mode(was_training)
 
     def _objectives(self, hidden: dict[str, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
         """Each objective with a positive weight (those ``hidden`` holds), in the order of ``loss_weights``."""
@@ -242,7 +325,11 @@ class MODT(OfflineAlgorithm):
         obs, single = self._check_observation(observation)
         n_envs = len(obs)
         if state is None:
-            state = self.policy.new_context(n_envs, float(self.target_return))  # type: ignore[arg-type]
+            state = self.policy.new_context(
+                n_envs,
+                float(self.target_return),
+                self.eval_context_len,  # type: ignore[arg-type]
+            )
             starts = np.ones(n_envs, dtype=bool)
         else:
             if not isinstance(state, DecisionContext) or state.n_envs != n_envs:
@@ -283,11 +370,19 @@ class MODT(OfflineAlgorithm):
 
 
 class DT(MODT):
-    """Decision Transformer (Chen et al., 2021) as a configuration of MO-DT.
+    """Decision Transformer (Chen et al., 2021) as a configuration of MO-DT: the paper's DT column.
 
     Deterministic (tanh) action head trained by MSE, action loss only, next return by reward
-    subtraction at inference. Same arguments as :class:`MODT`.
+    subtraction at inference. Defaults follow Chen et al.'s MuJoCo settings: AdamW with learning
+    rate 1e-4 and weight decay 1e-4, batch 64, embedding 128, 3 blocks, 1 attention head, a learned
+    timestep embedding, and their return prompts (Hopper 3600, Walker2d 5000, HalfCheetah 6000).
+    Other arguments as :class:`MODT`; ``policy_kwargs`` entries override DT's one by one.
     """
+
+    default_target_returns: ClassVar[dict[str, float]] = DT_TARGET_RETURNS
+    default_policy_kwargs: ClassVar[dict[str, Any]] = dict(
+        embed_dim=128, n_layer=3, n_head=1, dropout=0.1, activation="relu", timestep_embedding=True
+    )
 
     def __init__(
         self,
@@ -295,22 +390,43 @@ class DT(MODT):
         env: GymEnv | str | None = None,
         dataset: TrajectoryDataset | None = None,
         *,
+        batch_size: int = 64,
+        weight_decay: float = 1e-4,
+        optimizer: str = "adamw",
         loss_weights: Sequence[float] = (1.0, 0.0, 0.0),
         action_head: str = "deterministic",
         return_mode: str = "subtract",
+        policy_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(
-            policy, env, dataset, loss_weights=loss_weights, action_head=action_head, return_mode=return_mode, **kwargs
+            policy,
+            env,
+            dataset,
+            batch_size=batch_size,
+            weight_decay=weight_decay,
+            optimizer=optimizer,
+            loss_weights=loss_weights,
+            action_head=action_head,
+            return_mode=return_mode,
+            policy_kwargs={**self.default_policy_kwargs, **(policy_kwargs or {})},
+            **kwargs,
         )
 
 
 class ODTO(DT):
     """ODT-O: the offline stage of Online Decision Transformer (Zheng et al., 2022), i.e. DT with a Gaussian policy.
 
-    Tanh-squashed Gaussian action head trained by negative log-likelihood, action loss only, next return
-    by reward subtraction at inference. Same arguments as :class:`MODT`.
+    online-dt's tanh-squashed Gaussian action head trained by negative log-likelihood, action loss only,
+    next return by reward subtraction at inference. Defaults follow Zheng et al.'s offline MuJoCo
+    settings: LAMB with learning rate 1e-4 and weight decay 5e-4, batch 256, embedding 512, 4 blocks,
+    4 heads, no positional embedding, DT's return prompts. Their entropy bonus (a learned temperature)
+    is not part of it. Other arguments as :class:`MODT`.
     """
+
+    default_policy_kwargs: ClassVar[dict[str, Any]] = dict(
+        embed_dim=512, n_layer=4, n_head=4, dropout=0.1, activation="relu", timestep_embedding=False
+    )
 
     def __init__(
         self,
@@ -318,7 +434,21 @@ class ODTO(DT):
         env: GymEnv | str | None = None,
         dataset: TrajectoryDataset | None = None,
         *,
+        batch_size: int = 256,
+        weight_decay: float = 5e-4,
+        optimizer: str = "lamb",
         action_head: str = "gaussian",
+        action_likelihood: str = "tanh",
         **kwargs: Any,
     ) -> None:
-        super().__init__(policy, env, dataset, action_head=action_head, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            dataset,
+            batch_size=batch_size,
+            weight_decay=weight_decay,
+            optimizer=optimizer,
+            action_head=action_head,
+            action_likelihood=action_likelihood,
+            **kwargs,
+        )
