@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -341,14 +342,19 @@ def test_bootstrap_intervals_contain_the_estimate_and_shrink_with_more_runs(hand
 
 
 def test_rliable_and_the_numpy_bootstrap_agree(hand_written: pd.DataFrame) -> None:
-    from sb3_modt.benchmark.tables import _rliable
+    """Runs where rliable works (pandas < 3 with arch < 8): `.ci/rliable_check` makes such an environment."""
+    from sb3_modt.benchmark import tables
 
-    if _rliable() is None:
-        pytest.skip("rliable is not installed or does not import here")
+    if tables._rliable() is None:
+        if os.environ.get("SB3_MODT_REQUIRE_RLIABLE"):
+            pytest.fail(f"SB3_MODT_REQUIRE_RLIABLE is set, but rliable does not work here: {tables._rliable_reason}")
+        pytest.skip(f"rliable does not work here (bash .ci/rliable_check runs this test): {tables._rliable_reason}")
     ok = hand_written[hand_written["status"] == "ok"]
     ours = aggregate_scores(ok, reps=5000, backend="numpy")
     theirs = aggregate_scores(ok, reps=5000, backend="rliable")
     assert (theirs["backend"] == "rliable").all()
+    again = aggregate_scores(ok, reps=5000, backend="auto")  # seeded: the same intervals twice
+    pd.testing.assert_frame_equal(again, theirs)
     np.testing.assert_allclose(ours["iqm"], theirs["iqm"])
     np.testing.assert_allclose(ours[["iqm_low", "iqm_high"]], theirs[["iqm_low", "iqm_high"]], atol=5.0)
 
@@ -391,3 +397,29 @@ def test_a_wheel_ships_the_benchmark_suites_and_finds_them_installed(tmp_path: P
     assert suite_module.load_suite("quick").name == "quick"
     with pytest.raises(suite_module.SuiteError, match=r"known suites: \['d4rl', 'mini'"):
         suite_module.find_suite("no-such-suite")
+
+
+def test_aggregates_fall_back_in_one_line_when_rliable_fails_after_import(
+    hand_written: pd.DataFrame, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """rliable 1.2 imports with arch >= 8 and then fails inside it; `--tables-only` crashed on that."""
+    from sb3_modt.benchmark import tables
+
+    class Library:
+        @staticmethod
+        def get_interval_estimates(*args, **kwargs):
+            raise TypeError("Only NumPy arrays and pandas DataFrames and Series are supported in keyword\narguments.")
+
+    monkeypatch.setattr(tables, "_rliable", lambda: (Library, None))
+    monkeypatch.setattr(tables, "_rliable_noted", set())
+    ok = hand_written[hand_written["status"] == "ok"]
+    with caplog.at_level("WARNING", logger=tables.__name__):
+        first = aggregate_scores(ok, reps=500)
+        second = aggregate_scores(ok, reps=500)
+    assert (first["backend"] == "numpy").all()
+    pd.testing.assert_frame_equal(first, second)
+    pd.testing.assert_frame_equal(first, aggregate_scores(ok, reps=500, backend="numpy"))
+    (record,) = caplog.records  # one line, once, saying why
+    assert "\n" not in record.getMessage() and "rliable failed (TypeError: Only NumPy arrays" in record.getMessage()
+    with pytest.raises(RuntimeError, match=r"backend='rliable': rliable failed \(TypeError"):
+        aggregate_scores(ok, reps=500, backend="rliable")

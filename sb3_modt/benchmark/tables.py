@@ -374,7 +374,7 @@ def aggregate_scores(
     datasets = list(datasets) if datasets is not None else list(dict.fromkeys(frame["dataset"]))
     rliable = _rliable() if backend in ("auto", "rliable") else None
     if backend == "rliable" and rliable is None:
-        raise ImportError("backend='rliable' needs rliable: pip install rliable")
+        raise ImportError(f"backend='rliable': {_rliable_reason}")
     rows = []
     for index, algorithm in enumerate(algorithms):
         groups = _per_dataset(frame, algorithm, datasets, value, column)
@@ -482,11 +482,13 @@ def _rliable() -> tuple[Any, Any] | None:
 
 
 _rliable_noted: set[str] = set()
+_rliable_reason = "rliable is not installed: pip install rliable"
 
 
 def _note_rliable_unavailable(reason: str) -> None:
     """One line, once per process and reason, saying why the aggregates use this module's bootstrap."""
-    line = reason.splitlines()[0] if reason else reason
+    global _rliable_reason
+    line = _rliable_reason = " ".join(reason.split())  # one line, whatever the error's message holds
     if line not in _rliable_noted:
         _rliable_noted.add(line)
         logger.warning("%s; using this module's bootstrap (the same stratified percentile bootstrap)", line)
