@@ -423,3 +423,32 @@ def test_aggregates_fall_back_in_one_line_when_rliable_fails_after_import(
     assert "\n" not in record.getMessage() and "rliable failed (TypeError: Only NumPy arrays" in record.getMessage()
     with pytest.raises(RuntimeError, match=r"backend='rliable': rliable failed \(TypeError"):
         aggregate_scores(ok, reps=500, backend="rliable")
+
+
+def test_the_ray_backend_refuses_a_gpu_request_on_a_cluster_without_gpus(
+    tiny_data: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A run asking for a GPU waited forever on a CPU-only Ray instance; it is refused before submitting."""
+    ray = pytest.importorskip("ray")
+    from sb3_modt.benchmark.runner import RayResourceError
+    from sb3_modt.cli import main as cli
+
+    suite = parse_suite(dict(tiny_data, ablations={}, attention=None, resources={"gpus_per_run": 0.25}))
+    ray.init(num_cpus=1, num_gpus=0, include_dashboard=False, log_to_driver=False)
+    try:
+        with pytest.raises(RayResourceError, match=r"no node with 0\.25 GPU\(s\) .* pass --gpus-per-run 0"):
+            run_suite(suite, tmp_path, backend="ray", progress=False)
+        greedy = parse_suite(dict(tiny_data, ablations={}, attention=None, resources={"cpus_per_run": 4}))
+        with pytest.raises(RayResourceError, match=r"no node with 4 CPU\(s\) \(at most 1 .* pass --cpus-per-run 1"):
+            run_suite(greedy, tmp_path, backend="ray", progress=False)
+        assert not (tmp_path / "results.jsonl").exists() or not ResultsFile(tmp_path / "results.jsonl").rows()
+    finally:
+        ray.shutdown()
+    # The command line sets the request per run.
+    suite_file = tmp_path / "gpu.yml"
+    suite_file.write_text(yaml.safe_dump(dict(tiny_data, resources={"cpus_per_run": 1, "gpus_per_run": 0.25})))
+    out = ["--out", str(tmp_path / "out"), "--dry-run"]
+    assert cli(["benchmark", str(suite_file), *out, "--gpus-per-run", "0", "--cpus-per-run", "2"]) == 0
+    assert "ray backend: 2 CPU(s) and 0 GPU(s) per run" in capsys.readouterr().out
+    assert cli(["benchmark", str(suite_file), *out, "--gpus-per-run", "-1"]) == 2
+    assert "--gpus-per-run: must be >= 0, got -1" in capsys.readouterr().err

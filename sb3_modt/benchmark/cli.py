@@ -20,7 +20,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, machine_info, plan_local, run_suite
+from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, RayResourceError, machine_info, plan_local, run_suite
 from sb3_modt.benchmark.suite import Suite, SuiteError, load_suite
 
 SESSIONS_FILE = "sessions.jsonl"
@@ -39,6 +39,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--ray-address", default=None, help="address of a running Ray cluster (default: start a local one)"
+    )
+    parser.add_argument(
+        "--cpus-per-run", type=float, default=None, help="CPUs one Ray task asks for (default: the suite's resources)"
+    )
+    parser.add_argument(
+        "--gpus-per-run", type=float, default=None, help="GPUs one Ray task asks for (default: the suite's resources)"
     )
     parser.add_argument(
         "--workers", type=int, default=None, help="parallel runs of the local backend (default: cores / threads)"
@@ -62,6 +68,12 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes)
+        for key in ("cpus_per_run", "gpus_per_run"):
+            value = getattr(args, key, None)
+            if value is not None:
+                if not value >= 0:
+                    raise SuiteError(f"--{key.replace('_', '-')}: must be >= 0, got {value:g}")
+                suite.resources = {**suite.resources, key: float(value)}
     except SuiteError as error:
         print(f"sb3-modt benchmark: {error}", file=sys.stderr)
         return 2
@@ -79,6 +91,9 @@ def main(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print("\nInterrupted: finished runs are kept; run the same command again to resume.", file=sys.stderr)
             return 130
+        except RayResourceError as error:
+            print(f"sb3-modt benchmark: {error}", file=sys.stderr)
+            return 2
         finally:
             _log_session(out, suite, args, started, counts)
         print(
@@ -107,6 +122,10 @@ def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace)
         print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}")
     workers, threads = plan_local(len(todo), args.workers, args.threads)
     print(f"{len(todo)} of {len(runs)} run(s) pending; local backend: {workers} worker(s) x {threads} thread(s)")
+    print(
+        f"ray backend: {suite.resources['cpus_per_run']:g} CPU(s) and {suite.resources['gpus_per_run']:g} GPU(s) "
+        "per run"
+    )
     return 0
 
 

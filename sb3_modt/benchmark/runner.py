@@ -21,7 +21,7 @@ import platform
 import socket
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
 from multiprocessing import get_context
@@ -268,6 +268,38 @@ def _run_local(
             raise
 
 
+class RayResourceError(RuntimeError):
+    """The Ray cluster cannot give one run what it asks for: its tasks would wait forever."""
+
+
+def check_ray_resources(
+    nodes: Sequence[Mapping[str, float]], cpus: float, gpus: float, address: str | None = None
+) -> None:
+    """Refuse a per-run request that no node of the cluster can meet, before anything is submitted.
+
+    :param nodes: each live node's resources (``ray.nodes()[i]["Resources"]``); a task runs on one node
+    :param cpus: CPUs one run asks for
+    :param gpus: GPUs one run asks for
+    :raises RayResourceError: naming what is missing and the flag that changes the request
+    """
+    where = f"the Ray cluster at {address}" if address else "the local Ray instance"
+    if any(float(n.get("CPU", 0.0)) >= cpus and float(n.get("GPU", 0.0)) >= gpus for n in nodes):
+        return
+    for name, asked, flag in (("CPU", cpus, "--cpus-per-run"), ("GPU", gpus, "--gpus-per-run")):
+        most = max((float(n.get(name, 0.0)) for n in nodes), default=0.0)
+        if most < asked:
+            fit = f"{flag} 0 (CPUs only)" if name == "GPU" else f"{flag} {most:g}"
+            raise RayResourceError(
+                f"{where} has no node with {asked:g} {name}(s) (at most {most:g} on its {len(nodes)} node(s)), and "
+                f"each run asks for {asked:g} (the suite's resources.{name.lower()}s_per_run, or {flag}): no run "
+                f"could ever start; pass {fit}"
+            )
+    raise RayResourceError(
+        f"{where} has no node with both {cpus:g} CPU(s) and {gpus:g} GPU(s), what each run asks for "
+        "(--cpus-per-run, --gpus-per-run): no run could ever start"
+    )
+
+
 def _run_ray_task(run: Run, out_dir: str, threads: int, device: str) -> dict[str, Any]:
     _init_worker(threads)
     return run_one(run, out_dir, threads, device)
@@ -284,9 +316,16 @@ def _run_ray(
         import ray
     except ImportError as error:
         raise ImportError("the ray backend needs Ray: pip install 'sb3-modt[ray]'") from error
-    if not ray.is_initialized():
+    started = not ray.is_initialized()
+    if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     cpus, gpus = resources.get("cpus_per_run", 1.0), resources.get("gpus_per_run", 0.0)
+    try:
+        check_ray_resources([n["Resources"] for n in ray.nodes() if n.get("Alive")], cpus, gpus, address)
+    except RayResourceError:
+        if started:
+            ray.shutdown()
+        raise
     device = "cuda" if gpus > 0 else "cpu"
     remote = ray.remote(_run_ray_task).options(num_cpus=cpus, num_gpus=gpus)
     threads = max(1, int(cpus))
