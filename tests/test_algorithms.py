@@ -259,12 +259,15 @@ def test_callbacks_count_one_step_per_update_with_a_multi_env_eval_env(toy_datas
     assert model.get_env() is env  # outside learn, the env itself
 
 
-def test_eval_callbacks_on_a_real_mujoco_env(toy_dataset, tmp_path) -> None:
+@pytest.mark.parametrize("attached", [True, False], ids=["env_attached", "no_env"])
+def test_eval_callbacks_on_a_real_mujoco_env(attached, toy_dataset, tmp_path, recwarn) -> None:
     eval_env = DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=20)])
-    model = MODT("TransformerPolicy", env=eval_env, dataset=toy_dataset, **TINY_KWARGS)
+    model = MODT("TransformerPolicy", env=eval_env if attached else None, dataset=toy_dataset, **TINY_KWARGS)
     sb3_eval = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=3, log_path=str(tmp_path / "sb3"), verbose=0)
     ours = OfflineEvalCallback(eval_env, n_eval_episodes=1, eval_freq=3, log_path=str(tmp_path))
     model.learn(3, callback=[sb3_eval, ours])
+    # Offline training has no training env to differ from the eval env: SB3's type warning is not raised.
+    assert not [w for w in recwarn if "not of the same type" in str(w.message)]
     assert len(sb3_eval.evaluations_results) == 1 and len(ours.evaluations_normalized) == 1
     assert np.load(tmp_path / "evaluations.npz")["normalized_scores"].shape == (1,)
 

@@ -22,6 +22,7 @@ import pathlib
 import pickle
 import tempfile
 import time
+import warnings
 import zipfile
 import zlib
 from collections import defaultdict
@@ -395,7 +396,11 @@ class OfflineAlgorithm(BaseAlgorithm):
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         _refuse_episode_callbacks(callback)
         self._learning = True
-        callback = self._init_callback(callback, progress_bar)
+        with warnings.catch_warnings():
+            # EvalCallback compares the training env's type with its eval env's; offline training has no
+            # training env (a stand-in counts the updates), so the warning would fire on every offline run.
+            warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            callback = self._init_callback(callback, progress_bar)
         return total_timesteps, callback
 
     def learn(
