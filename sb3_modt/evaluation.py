@@ -96,8 +96,11 @@ def evaluate(
         if env is None:
             raise ValueError("env: the model's dataset names no env; pass env= (an env id or a VecEnv)")
     if isinstance(env, str):
-        env_id = env
-        env = make_vec_env(env, min(n_envs, n_episodes), seed=seed)
+        vec_env = make_vec_env(env, min(n_envs, n_episodes), seed=seed)
+        try:  # the VecEnv made here is closed here, also when an episode fails
+            return evaluate(model, vec_env, n_episodes=n_episodes, deterministic=deterministic)
+        finally:
+            vec_env.close()
     else:
         specs = env.get_attr("spec")
         env_id = specs[0].id if specs and specs[0] is not None else None

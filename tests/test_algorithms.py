@@ -356,3 +356,41 @@ def test_set_random_seed_after_construction_reseeds_the_sampler_and_dropout(cls,
         b.train(3)
         for p, q in zip(parameters(a), parameters(b)):
             th.testing.assert_close(p, q, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("fails", [False, True], ids=["returns", "raises"])
+def test_evaluate_closes_the_vec_env_it_makes(fails, toy_dataset, monkeypatch) -> None:
+    import sb3_modt.evaluation as evaluation
+
+    made = []
+
+    def make_and_watch(*args, **kwargs):
+        env = evaluation.make_vec_env.__wrapped__(*args, **kwargs)
+        env.closed_by_evaluate = False
+        close = env.close
+
+        def watched_close():
+            env.closed_by_evaluate = True
+            close()
+
+        env.close = watched_close
+        made.append(env)
+        return env
+
+    make_and_watch.__wrapped__ = evaluation.make_vec_env
+    monkeypatch.setattr(evaluation, "make_vec_env", make_and_watch)
+    model = make(DT, toy_dataset)
+    if fails:
+        monkeypatch.setattr(model, "predict", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("boom")))
+        with pytest.raises(RuntimeError, match="boom"):
+            evaluate(model, "Hopper-v5", n_episodes=2, n_envs=2, seed=0)
+    else:
+        result = evaluate(model, "Hopper-v5", n_episodes=2, n_envs=2, seed=0)
+        assert len(result.returns) == 2 and result.normalized is not None
+    (env,) = made
+    assert env.closed_by_evaluate
+    # A VecEnv the caller passes stays open: it is the caller's.
+    mine = DummyVecEnv([lambda: gym.make("Hopper-v5", max_episode_steps=5)])
+    mine.close = lambda: pytest.fail("evaluate closed the caller's env")
+    if not fails:
+        evaluate(model, mine, n_episodes=1)
