@@ -417,3 +417,17 @@ def test_rl_zoo_refuses_models_that_need_rewards_before_training(
     enjoy = ["enjoy", "--algo", algo, "--env", "Hopper-v5", "-f", str(tmp_path), "--exp-id", "0", "-n", "5"]
     assert rl_zoo.main([*enjoy, "--no-render"]) == 2
     assert "cannot act through rl-zoo" in capsys.readouterr().err
+
+
+def test_a_train_that_fails_building_its_model_leaves_no_run_folder(
+    trained_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    logs = trained_run.parents[1]
+    before = sorted(p.name for p in (logs / "motrdt").iterdir())
+    argv = ["train", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "1", "--verbose", "0"]
+    assert cli([*argv, "--eval-freq", "-1", *TINY_PARAMS, "loss_weights:[1.0,2.0]"]) == 2  # refused by the constructor
+    assert "loss_weights" in capsys.readouterr().err
+    assert sorted(p.name for p in (logs / "motrdt").iterdir()) == before
+    # enjoy still takes the last run that has a model.
+    assert cli(["enjoy", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "5"]) == 0
+    assert f"Loading {trained_run}" in capsys.readouterr().out

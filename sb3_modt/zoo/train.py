@@ -24,6 +24,7 @@ import dataclasses
 import difflib
 import os
 import re
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -188,7 +189,12 @@ def train(args: argparse.Namespace) -> Path:
     params_path.mkdir(parents=True, exist_ok=False)
     tensorboard_log = os.path.join(args.tensorboard_log, name) if args.tensorboard_log else None
 
-    model = (_load_to_continue if continue_training else _new_model)(hyperparams, dataset, args, tensorboard_log)
+    try:
+        model = (_load_to_continue if continue_training else _new_model)(hyperparams, dataset, args, tensorboard_log)
+    except BaseException:
+        # No model, no run: a folder left here would be taken by `enjoy` (and rl-zoo) as the latest run.
+        shutil.rmtree(save_path, ignore_errors=True)
+        raise
     _save_config(params_path, hyperparams, args)
     if args.verbose:
         print(f"Log path: {save_path}")
