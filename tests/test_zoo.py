@@ -102,31 +102,55 @@ def test_every_shipped_config_entry_loads_and_builds_its_model(algo: str) -> Non
         assert model.env_id == hyperparams.env, name
 
 
-@pytest.mark.parametrize("algo", ["modt", "motrdt", "dt", "odto"])
-def test_transformer_configs_hold_the_paper_values_and_prompts(algo: str) -> None:
+PUBLISHED = {  # size (embedding, layers, heads, timestep embedding), batch, weight decay, optimizer, prompts
+    "modt": ((256, 4, 4, False), 256, 1e-3, None, (7200, 10000, 12000)),  # the MO-DT paper's appendix
+    "motrdt": ((256, 4, 4, False), 256, 1e-3, None, (7200, 10000, 12000)),
+    "dt": ((128, 3, 1, True), 64, 1e-4, "adamw", (3600, 5000, 6000)),  # Chen et al.
+    "odto": ((512, 4, 4, False), 256, 5e-4, "lamb", (3600, 5000, 6000)),  # Zheng et al.
+}
+
+
+@pytest.mark.parametrize("algo", sorted(PUBLISHED))
+def test_transformer_configs_hold_the_published_values_and_prompts(algo: str) -> None:
+    (embed_dim, n_layer, n_head, timestep), batch_size, weight_decay, optimizer, prompts = PUBLISHED[algo]
     entries = load_file(algo)
     default = entries["default"]
     assert default.n_timesteps == 100_000
     assert default.kwargs["policy_kwargs"] == {
-        "embed_dim": 256, "n_layer": 4, "n_head": 4, "dropout": 0.1, "activation": "relu", "timestep_embedding": False,
+        "embed_dim": embed_dim, "n_layer": n_layer, "n_head": n_head, "dropout": 0.1, "activation": "relu",
+        "timestep_embedding": timestep,
     }  # fmt: skip
     expected = {
-        "batch_size": 256,
+        "batch_size": batch_size,
         "context_len": 20,
         "learning_rate": 1e-4,
-        "weight_decay": 1e-3,
+        "weight_decay": weight_decay,
         "max_grad_norm": 0.25,
     }
     assert {key: default.kwargs[key] for key in expected} == expected
+    assert default.kwargs.get("optimizer") == optimizer
     assert default.kwargs["warmup_steps"] == 10_000
-    prompts = {"Hopper-v5": 7200, "Walker2d-v5": 10000, "HalfCheetah-v5": 12000}
+    by_env = dict(zip(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), prompts))
     for name, hyperparams in entries.items():
         if name != "default":
-            assert hyperparams.kwargs["target_return"] == prompts[hyperparams.env], name
-    # The D4RL entries keep the paper's size; only the documented mini entries shrink it.
-    assert entries["d4rl:hopper-medium-v2"].kwargs["policy_kwargs"]["embed_dim"] == 256
+            assert hyperparams.kwargs["target_return"] == by_env[hyperparams.env], name
+    # The D4RL entries keep the published size; only the documented mini entries shrink it.
+    assert entries["d4rl:hopper-medium-v2"].kwargs["policy_kwargs"]["embed_dim"] == embed_dim
     assert entries["hopper-medium-mini"].kwargs["policy_kwargs"]["embed_dim"] == 64
     assert "DEVIATION" in config_path(algo).read_text()
+
+
+@pytest.mark.parametrize("algo", sorted(PUBLISHED))
+def test_config_defaults_agree_with_the_classes_defaults(algo: str) -> None:
+    from sb3_modt.benchmark.suite import constructor_defaults
+
+    default = load_file(algo)["default"]
+    class_name = {"modt": "MODT", "motrdt": "MOTRDT", "dt": "DT", "odto": "ODTO"}[algo]
+    defaults = constructor_defaults(class_name)
+    for key, value in default.kwargs.items():
+        if key in defaults and key not in ("policy_kwargs",):
+            expected = list(defaults[key]) if isinstance(defaults[key], tuple) else defaults[key]
+            assert value == pytest.approx(expected) if isinstance(value, (float, list)) else value == expected, key
 
 
 def test_motrdt_config_has_three_bins_and_four_weights() -> None:

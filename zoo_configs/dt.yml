@@ -9,107 +9,108 @@
 #   policy       the policy alias
 #   env          the Gymnasium id of the evaluation env (required in every dataset entry)
 # policy_kwargs is a string evaluated as rl-zoo does (`nn` in scope); learning_rate may be `lin_<x>`.
-# `default` is the paper's appendix table (REFERENCE.md section 2): 4 layers, 4 heads, embedding 256,
-# context K = 20, dropout 0.1, ReLU, batch 256, LAMB (the policy's default optimizer) with lr 1e-4 and
-# weight decay 1e-3, gradient clip 0.25, linear warmup over 1e4 updates, 1e5 updates, no positional
-# embedding. Each entry adds its env and the paper's initial return prompt (Hopper 7200, Walker2d
-# 10000, HalfCheetah 12000).
+# `default` is Chen et al.'s MuJoCo setting (the DT column of the paper's table): 3 layers, 1 head,
+# embedding 128, context K = 20, dropout 0.1, ReLU, batch 64, AdamW with lr 1e-4 and weight decay
+# 1e-4, gradient clip 0.25, linear warmup over 1e4 updates, 1e5 updates, a learned timestep
+# embedding. Each entry adds its env and Chen et al.'s return prompt (Hopper 3600, Walker2d 5000,
+# HalfCheetah 6000).
 default:
   policy: TransformerPolicy
   n_timesteps: !!float 1e5
   learning_rate: !!float 1e-4
-  batch_size: 256
+  batch_size: 64
   context_len: 20
   warmup_steps: !!float 1e4
-  weight_decay: !!float 1e-3
+  weight_decay: !!float 1e-4
+  optimizer: adamw
   max_grad_norm: 0.25
   loss_weights: [1.0, 0.0, 0.0]  # J_DT only
   action_head: deterministic
   return_mode: subtract
   reward_scale: 0.001  # returns are scaled before embedding, as DT does for MuJoCo
   precision: fp32
-  policy_kwargs: "dict(embed_dim=256, n_layer=4, n_head=4, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=128, n_layer=3, n_head=1, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 # The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
-# size. DEVIATION from `default` (the paper's values), on purpose:
+# size. DEVIATION from `default` (the published values), on purpose:
 #   embedding 64, 2 layers, 2 heads, batch 64, 5e3 updates, warmup 500 updates
-#   instead of 256/4/4, 256, 1e5 and 1e4
-# (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the paper's values;
+#   instead of 128/3/1, 1e5 and 1e4
+# (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the published values;
 # `-params` or a copy of an entry restores them.
 hopper-medium-mini:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 hopper-medium-replay-mini:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 hopper-medium-expert-mini:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 hopper-expert-mini:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 hopper-random-mini:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
-# envs (same spaces as v2; D4RL's reference scores are an approximation there). Paper values.
+# envs (same spaces as v2; D4RL's reference scores are an approximation there). Published values.
 d4rl:halfcheetah-medium-v2:
   env: HalfCheetah-v5
-  target_return: 12000
+  target_return: 6000
 
 d4rl:halfcheetah-medium-replay-v2:
   env: HalfCheetah-v5
-  target_return: 12000
+  target_return: 6000
 
 d4rl:halfcheetah-medium-expert-v2:
   env: HalfCheetah-v5
-  target_return: 12000
+  target_return: 6000
 
 d4rl:hopper-medium-v2:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
 
 d4rl:hopper-medium-replay-v2:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
 
 d4rl:hopper-medium-expert-v2:
   env: Hopper-v5
-  target_return: 7200
+  target_return: 3600
 
 d4rl:walker2d-medium-v2:
   env: Walker2d-v5
-  target_return: 10000
+  target_return: 5000
 
 d4rl:walker2d-medium-replay-v2:
   env: Walker2d-v5
-  target_return: 10000
+  target_return: 5000
 
 d4rl:walker2d-medium-expert-v2:
   env: Walker2d-v5
-  target_return: 10000
+  target_return: 5000

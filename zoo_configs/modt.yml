@@ -25,7 +25,13 @@ default:
   loss_weights: [0.3333333333333333, 0.3333333333333333, 0.3333333333333333]  # lambda0..2 of J_DT, J_1, J_2
   action_head: gaussian
   head: gaussian
-  state_from: return
+  state_from: action  # J_1: s_{t+1} read at the a_t token (the paper's rho); "return" is a deviation
+  # Where the paper is silent (README, "Balancing the objectives"): each NLL averaged over its
+  # dimensions, the paper's plain Gaussian policy (clipped when acting), the state and return heads'
+  # log sigma bounded below by 0.
+  action_likelihood: gaussian
+  nll_reduction: mean
+  aux_log_std_min: 0.0
   return_mode: predicted
   reward_scale: 0.001  # returns are scaled before embedding, as DT does for MuJoCo
   precision: fp32

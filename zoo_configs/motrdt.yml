@@ -26,7 +26,13 @@ default:
   loss_weights: [0.25, 0.25, 0.25, 0.25]  # lambda0..3 of J_DT, J_1, J_2, J_3
   action_head: gaussian
   head: gaussian
-  state_from: return
+  state_from: action  # J_1: s_{t+1} read at the a_t token (the paper's rho); "return" is a deviation
+  # Where the paper is silent (README, "Balancing the objectives"): each NLL averaged over its
+  # dimensions, the paper's plain Gaussian policy (clipped when acting), the state and return heads'
+  # log sigma bounded below by 0.
+  action_likelihood: gaussian
+  nll_reduction: mean
+  aux_log_std_min: 0.0
   return_mode: predicted
   reward_scale: 0.001  # returns are scaled before embedding, as DT does for MuJoCo
   precision: fp32
