@@ -455,3 +455,23 @@ def test_a_train_that_fails_building_its_model_leaves_no_run_folder(
     # enjoy still takes the last run that has a model.
     assert cli(["enjoy", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "5"]) == 0
     assert f"Loading {trained_run}" in capsys.readouterr().out
+
+
+def test_enjoy_and_train_errors_name_the_flag_and_the_mismatch(
+    trained_run: Path, data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    enjoy = ["enjoy", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(trained_run.parents[1]), "-n", "5"]
+    assert cli([*enjoy, "--env", "NoSuchEnv-v0"]) == 2
+    error = capsys.readouterr().err
+    assert "--env: 'NoSuchEnv-v0' is not a registered Gymnasium env" in error and "Hopper-v5" in error
+    assert "Traceback" not in error and len(error.strip().splitlines()) == 1
+    assert cli([*enjoy, "--env", "Pendulum-v1"]) == 2
+    error = capsys.readouterr().err
+    assert "--env Pendulum-v1: the model" in error and "does not fit this env" in error
+    assert "observation shape (3,) vs the model's (11,); action shape (1,) vs the model's (3,)" in error
+    # A constructor error caused by -params is blamed on -params, not on the YAML entry.
+    train = ["train", "--algo", "modt", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "1", "--eval-freq", "-1"]
+    assert cli([*train, "-params", 'policy_kwargs:"dict(embed_dim=10,n_layer=1,n_head=3)"']) == 2
+    error = capsys.readouterr().err
+    assert "-params: key 'policy_kwargs': embed_dim (10) must be divisible by n_head (3)" in error
+    assert "modt.yml" not in error

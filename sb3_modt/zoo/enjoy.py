@@ -10,6 +10,7 @@ prints each episode's return and D4RL-normalized score. ``--render`` opens MuJoC
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import sys
 from pathlib import Path
@@ -100,6 +101,35 @@ def _env_of_run(run_path: Path, dataset: str, model: OfflineAlgorithm) -> str:
     return model.env_id
 
 
+def _check_env(env_id: str, model: OfflineAlgorithm, model_path: Path, where: str) -> None:
+    """A registered Gymnasium id, or an error naming it (and the closest registered ids)."""
+    if env_id in gym.envs.registry:
+        return
+    close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=3)
+    hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+    trained = f" (the model was trained for {model.env_id})" if model.env_id else ""
+    raise ValueError(f"{where}: {env_id!r} is not a registered Gymnasium env{hint}{trained}")
+
+
+def _check_spaces(env: gym.Env, env_id: str, model: OfflineAlgorithm, model_path: Path) -> None:
+    """The model acts in ``env`` only when their observation and action shapes agree: say which differ."""
+    problems = [
+        f"{what} shape {tuple(theirs.shape or ())} vs the model's {tuple(mine.shape or ())}"
+        for what, mine, theirs in (
+            ("observation", model.observation_space, env.observation_space),
+            ("action", model.action_space, env.action_space),
+        )
+        if tuple(mine.shape or ()) != tuple(theirs.shape or ())
+    ]
+    if problems:
+        trained = f", trained for {model.env_id}" if model.env_id else ""
+        dataset = (model.dataset_info or {}).get("name")
+        on = f" on {dataset!r}" if dataset else ""
+        raise ValueError(
+            f"--env {env_id}: the model {model_path}{on}{trained} does not fit this env ({'; '.join(problems)})"
+        )
+
+
 def _normalized(model: OfflineAlgorithm, env_id: str, returns: list[float]) -> np.ndarray | None:
     info = model.dataset_info or {}
     try:
@@ -127,7 +157,13 @@ def enjoy(args: argparse.Namespace) -> int:
     if args.video and "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
         os.environ["MUJOCO_GL"] = "egl"  # headless offscreen rendering; read when MuJoCo is first imported
     render_mode = "rgb_array" if args.video else ("human" if args.render else None)
+    _check_env(env_id, model, model_path, "--env" if args.env else f"{run_path}'s config")
     env = gym.make(env_id, render_mode=render_mode)
+    try:
+        _check_spaces(env, env_id, model, model_path)
+    except ValueError:
+        env.close()
+        raise
     frames: list[Any] = []
     try:
         observation, _ = env.reset(seed=args.seed)

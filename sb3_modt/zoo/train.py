@@ -255,12 +255,29 @@ def _check_env_id(hyperparams: Hyperparams, env_id: str) -> None:
         )
 
 
-def _constructor_error(hyperparams: Hyperparams, error: Exception) -> ConfigError:
-    """A constructor's ``"key: problem"`` message as a ConfigError naming the file and the entry."""
-    key, sep, problem = str(error).partition(": ")
+def _constructor_error(
+    hyperparams: Hyperparams, error: Exception, overrides: dict[str, Any] | None = None
+) -> ConfigError:
+    """A constructor's ``"key: problem"`` message as a ConfigError naming where the value came from: ``-params``
+    when the key (or a ``policy_kwargs`` entry the message names) was given there, else the file and the entry."""
+    overrides = overrides or {}
+    message = str(error)
+    key, sep, problem = message.partition(": ")
     if sep and (key in hyperparams.kwargs or key in ("policy", "policy_kwargs")):
+        if key in overrides:
+            return ConfigError("-params", None, key, problem)
         return ConfigError(hyperparams.file, hyperparams.entry, key, problem)
-    return ConfigError(hyperparams.file, hyperparams.entry, None, str(error))
+    policy_kwargs = overrides.get("policy_kwargs")
+    named = set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", message))
+    if isinstance(policy_kwargs, str):
+        given = set(re.findall(r"([A-Za-z_][A-Za-z0-9_]*)\s*=", policy_kwargs))
+    else:
+        given = set(policy_kwargs or {})
+    if given & named:
+        return ConfigError("-params", None, "policy_kwargs", message)
+    if set(overrides) & named:
+        return ConfigError("-params", None, sorted(set(overrides) & named)[0], message)
+    return ConfigError(hyperparams.file, hyperparams.entry, None, message)
 
 
 def _new_model(
@@ -277,7 +294,7 @@ def _new_model(
             **hyperparams.kwargs,
         )
     except (ValueError, TypeError) as error:
-        raise _constructor_error(hyperparams, error) from error
+        raise _constructor_error(hyperparams, error, args.hyperparams) from error
 
 
 def _load_to_continue(
@@ -291,7 +308,7 @@ def _load_to_continue(
             args.trained_agent, device=args.device, dataset=dataset, seed=args.seed, **settings
         )
     except (ValueError, TypeError) as error:
-        raise _constructor_error(hyperparams, error) from error
+        raise _constructor_error(hyperparams, error, args.hyperparams) from error
     model.tensorboard_log = tensorboard_log
     model.verbose = args.verbose
     if args.verbose:
