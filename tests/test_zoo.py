@@ -475,3 +475,36 @@ def test_enjoy_and_train_errors_name_the_flag_and_the_mismatch(
     error = capsys.readouterr().err
     assert "-params: key 'policy_kwargs': embed_dim (10) must be divisible by n_head (3)" in error
     assert "modt.yml" not in error
+
+
+def test_version_flag_collect_seed_help_and_the_tensorboard_run_name(
+    toy_dataset_for_tb: TrajectoryDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    import sb3_modt
+    import sb3_modt.common.algorithm as algorithm
+
+    with pytest.raises(SystemExit) as exited:
+        cli(["--version"])
+    assert exited.value.code == 0 and capsys.readouterr().out.strip() == f"sb3-modt {sb3_modt.__version__}"
+    with pytest.raises(SystemExit):
+        cli(["collect", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "--seed SEED seed of the behaviour-policy training" in help_text
+    # SB3 names a tensorboard run <ALGO>_<n>; learn's default tb_log_name gave run_1.
+    names = []
+    real = algorithm.configure_logger
+
+    def spy(verbose, tensorboard_log, tb_log_name, reset_num_timesteps):
+        names.append(tb_log_name)
+        return real(verbose, None, tb_log_name, reset_num_timesteps)  # tensorboard itself need not be installed
+
+    monkeypatch.setattr(algorithm, "configure_logger", spy)
+    model = BC("MlpPolicy", dataset=toy_dataset_for_tb, batch_size=4, tensorboard_log=str(tmp_path), seed=0)
+    model.learn(1)
+    model.learn(1, tb_log_name="mine")
+    assert names == ["BC", "mine"]
+
+
+@pytest.fixture
+def toy_dataset_for_tb() -> TrajectoryDataset:
+    return _dataset_for("Hopper-v5")

@@ -384,7 +384,13 @@ class OfflineAlgorithm(BaseAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        """SB3's set-up without the env reset: offline training never steps an env."""
+        """SB3's set-up without the env reset: offline training never steps an env.
+
+        The tensorboard run folder is ``<algorithm>_<n>`` (``MODT_1``) as SB3's algorithms name theirs, unless
+        ``learn`` is given another ``tb_log_name`` than its default ``"run"``.
+        """
+        if tb_log_name in (None, "run"):
+            tb_log_name = type(self).__name__
         self.start_time = time.time_ns()
         if reset_num_timesteps:
             self.num_timesteps = 0

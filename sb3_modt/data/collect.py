@@ -1004,7 +1004,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="Hopper-v5", help="Gymnasium env id with a Box action space")
     parser.add_argument("--level", default="medium", choices=(*LEVELS, "all"), help="D4RL level, or all of them")
     parser.add_argument("--steps", type=int, default=100_000, help="transitions per level")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the behaviour-policy training, its evaluations and the collected episodes; one training "
+        "run (<work dir>/<env>-<algo>-seed<seed>) serves every level of a seed",
+    )
     parser.add_argument("--out", default="datasets", help="folder of the datasets")
     parser.add_argument("--algo", default="sac", choices=ALGOS, help="behaviour algorithm (D4RL used SAC)")
     parser.add_argument("--train-steps", type=int, default=1_000_000, help="behaviour-policy training steps")
