@@ -452,3 +452,34 @@ def test_the_ray_backend_refuses_a_gpu_request_on_a_cluster_without_gpus(
     assert "ray backend: 2 CPU(s) and 0 GPU(s) per run" in capsys.readouterr().out
     assert cli(["benchmark", str(suite_file), *out, "--gpus-per-run", "-1"]) == 2
     assert "--gpus-per-run: must be >= 0, got -1" in capsys.readouterr().err
+
+
+def test_profile_axis_bar_labels_and_session_threads(
+    hand_written: pd.DataFrame, tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import argparse
+
+    import matplotlib.pyplot as plt
+
+    from sb3_modt.benchmark import cli as bench_cli
+    from sb3_modt.benchmark.tables import plot_bars, plot_performance_profile
+
+    figures = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", lambda figure=None: (figures.append(figure), close(figure)))
+    ok = hand_written[hand_written["status"] == "ok"]
+    ok = ok.assign(normalized_mean=ok["normalized_mean"] / 20)  # scores from 0.25 to 4.5
+    plot_performance_profile(ok, tmp_path / "profile.png")
+    low, high = figures[-1].axes[0].get_xlim()
+    assert low == 0.0 and 4.5 < high < 5.0  # the scores' range, not 0..100
+    plot_bars(score_table(ok, ["d1", "d2"], ["A", "B"]), tmp_path / "bars.png")
+    labels = [label.get_text() for label in figures[-1].axes[0].get_xticklabels()]
+    assert labels == ["d1", "d2", "Total / 2"]  # the table's Total is a sum; the bar is that sum over 2 datasets
+    # sessions.jsonl: the threads each run had, not the harness's own torch count.
+    suite = parse_suite(tiny_data)
+    args = argparse.Namespace(backend="local", workers=1, threads=2)
+    bench_cli._log_session(tmp_path, suite, args, 0.0, {"total": 4, "skipped": 0})
+    args = argparse.Namespace(backend="local", workers=None, threads=1)
+    bench_cli._log_session(tmp_path, suite, args, 0.0, {"total": 4, "skipped": 0})
+    sessions = [json.loads(line) for line in (tmp_path / "sessions.jsonl").read_text().splitlines()]
+    assert [entry["machine"]["torch_threads"] for entry in sessions] == [2, 1]

@@ -144,10 +144,19 @@ def _log_session(out: Path, suite: Suite, args: argparse.Namespace, started: flo
         # Other jobs on the machine stretch the wall time: the load at the end says how busy it was.
         "load_average_1_5_15min": [round(load, 2) for load in os.getloadavg()],
         "counts": counts,
-        "machine": machine_info(),
+        # The torch threads of each run (this harness process's own count says nothing about them).
+        "machine": machine_info(threads=_threads_per_run(suite, args, counts)),
     }
     with open(out / SESSIONS_FILE, "a") as handle:
         handle.write(json.dumps(entry) + "\n")
+
+
+def _threads_per_run(suite: Suite, args: argparse.Namespace, counts: dict[str, int]) -> int:
+    """What each run of this invocation was given: the local plan for its pending runs, or the Ray request."""
+    if args.backend == "ray":
+        return max(1, int(suite.resources.get("cpus_per_run", 1.0)))
+    pending = counts.get("total", 0) - counts.get("skipped", 0)
+    return plan_local(max(pending, 1), args.workers, args.threads)[1]
 
 
 def attention_report(suite: Suite, out: Path) -> Any:

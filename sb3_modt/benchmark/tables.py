@@ -553,7 +553,7 @@ def plot_performance_profile(
     algorithms = list(algorithms) if algorithms is not None else list(dict.fromkeys(frame[column]))
     datasets = list(datasets) if datasets is not None else list(dict.fromkeys(frame["dataset"]))
     values = frame.loc[frame[value].notna(), value].to_numpy(dtype=float)
-    low, high = (0.0, 100.0) if values.size == 0 else (min(0.0, values.min()), max(100.0, values.max()))
+    low, high = profile_range(values)
     taus = np.linspace(low, high, 201)
     figure, axis = plt.subplots(figsize=(6.0, 4.0), dpi=100)
     for index, algorithm in enumerate(algorithms):
@@ -569,6 +569,7 @@ def plot_performance_profile(
         axis.fill_between(taus, band_low, band_high, color=line.get_color(), alpha=0.15, linewidth=0)
     axis.set_xlabel("normalized score τ")
     axis.set_ylabel("fraction of runs with score > τ")
+    axis.set_xlim(low, high)
     axis.set_ylim(0.0, 1.02)
     axis.grid(alpha=0.3)
     axis.legend(frameon=False, fontsize=8)
@@ -579,12 +580,25 @@ def plot_performance_profile(
     return path
 
 
+def profile_range(values: np.ndarray) -> tuple[float, float]:
+    """The τ range of a performance profile: from 0 (or the lowest score) to just past the highest score,
+    so that scores far from 100 are not squeezed into a corner; 0 to 100 when there is no score."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return 0.0, 100.0
+    low, high = min(0.0, float(values.min())), float(values.max())
+    margin = 0.05 * (high - low) or 1.0
+    return low, high + margin
+
+
 def plot_bars(table: ScoreTable, path: str | os.PathLike[str], title: str = "") -> Path:
-    """Grouped bars: one group per dataset (and the per-dataset average), one bar per column, ± std over seeds."""
+    """Grouped bars: one group per dataset and one for the table's Total divided by the number of datasets
+    (labelled so: the Total itself is a sum, on another scale), one bar per column, ± std over seeds."""
     plt = _pyplot()
     datasets = [row for row in table.mean.index if row != TOTAL]
     n_datasets = max(len(datasets), 1)
-    groups = [*datasets, "average"]
+    groups = [*datasets, f"{TOTAL} / {n_datasets}"]
     means = table.mean.loc[datasets].to_numpy(dtype=float)
     stds = table.std.loc[datasets].to_numpy(dtype=float)
     average = table.mean.loc[[TOTAL]].to_numpy(dtype=float) / n_datasets
