@@ -452,9 +452,10 @@ def test_a_train_that_fails_building_its_model_leaves_no_run_folder(
     assert cli([*argv, "--eval-freq", "-1", *TINY_PARAMS, "loss_weights:[1.0,2.0]"]) == 2  # refused by the constructor
     assert "loss_weights" in capsys.readouterr().err
     assert sorted(p.name for p in (logs / "motrdt").iterdir()) == before
-    # enjoy still takes the last run that has a model.
+    # enjoy still takes the last run that has a model (other tests of this module may have added runs).
+    latest = max(before, key=lambda name: int(name.rsplit("_", 1)[1]))
     assert cli(["enjoy", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "5"]) == 0
-    assert f"Loading {trained_run}" in capsys.readouterr().out
+    assert f"Loading {logs / 'motrdt' / latest}" in capsys.readouterr().out
 
 
 def test_enjoy_and_train_errors_name_the_flag_and_the_mismatch(
