@@ -394,3 +394,9 @@ def test_evaluate_closes_the_vec_env_it_makes(fails, toy_dataset, monkeypatch) -
     mine.close = lambda: pytest.fail("evaluate closed the caller's env")
     if not fails:
         evaluate(model, mine, n_episodes=1)
+
+
+@pytest.mark.parametrize("key", ["state_from", "reward_scale", "n_bins", "nll_reduction"])
+def test_policy_kwargs_that_the_algorithm_sets_itself_are_refused_by_name(key, toy_dataset) -> None:
+    with pytest.raises(ValueError, match=f"policy_kwargs: \\['{key}'\\].*pass {key}="):
+        MOTRDT("TransformerPolicy", dataset=toy_dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, key: None}})

@@ -21,6 +21,11 @@ from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
 RETURN_MODES = ("predicted", "subtract")
+# The policy's keywords that the algorithm sets from its own arguments of the same name.
+POLICY_SETTINGS = (
+    "context_len", "n_bins", "action_head", "head", "state_from", "action_likelihood", "nll_reduction",
+    "aux_log_std_min", "reward_scale",
+)  # fmt: skip
 
 
 def _optimizers() -> dict[str, type[th.optim.Optimizer]]:
@@ -180,16 +185,15 @@ class MODT(OfflineAlgorithm):
         return None
 
     def _make_policy(self) -> TransformerPolicy:
+        settings: dict[str, Any] = {name: getattr(self, name) for name in POLICY_SETTINGS}
+        clash = sorted(set(settings) & set(self.policy_kwargs))
+        if clash:
+            raise ValueError(
+                f"policy_kwargs: {clash} are set by {type(self).__name__}'s own argument(s) of the same name; "
+                f"pass {clash[0]}=... to {type(self).__name__}(), not in policy_kwargs"
+            )
         kwargs: dict[str, Any] = {
-            "context_len": self.context_len,
-            "n_bins": self.n_bins,
-            "action_head": self.action_head,
-            "head": self.head,
-            "state_from": self.state_from,
-            "action_likelihood": self.action_likelihood,
-            "nll_reduction": self.nll_reduction,
-            "aux_log_std_min": self.aux_log_std_min,
-            "reward_scale": self.reward_scale,
+            **settings,
             "optimizer_class": _optimizers()[self.optimizer],
             **self.policy_kwargs,
         }

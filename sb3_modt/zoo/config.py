@@ -39,6 +39,7 @@ from torch import nn
 from sb3_modt.bc import BC
 from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.modt import DT, MODT, ODTO
+from sb3_modt.modt.modt import POLICY_SETTINGS
 from sb3_modt.motrdt import MOTRDT
 
 # ``--algo`` name -> algorithm. ``bc10`` is the paper's 10%BC: BC with ``top_fraction: 0.1`` in its
@@ -60,9 +61,8 @@ RUNNER_KEYS = ("n_timesteps", "policy", "env")
 RUNNER_SET = ("self", "policy", "env", "dataset", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model")
 # Policy arguments the algorithm passes itself (from its own keywords or from the dataset).
 ALGORITHM_SET_POLICY_KWARGS = (
-    "observation_space", "action_space", "lr_schedule", "context_len", "n_bins", "action_head", "head",
-    "state_from", "reward_scale", "state_mean", "state_std",
-)  # fmt: skip
+    "observation_space", "action_space", "lr_schedule", "state_mean", "state_std", *POLICY_SETTINGS
+)
 _LIN_SCHEDULE = re.compile(r"^lin_(?P<value>.+)$")
 _NUMBER_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
 
