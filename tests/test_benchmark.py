@@ -208,6 +208,46 @@ def test_an_ablation_setting_equal_to_the_default_reuses_the_main_run(tiny_data:
     assert len(suite.runs()) == len(main) + len(other)
 
 
+def test_a_changed_class_default_changes_the_run_keys(tiny_data: dict, monkeypatch) -> None:
+    """Rows made before a release changed a default are not reused: keys hash the resolved settings."""
+    import sb3_modt.benchmark.suite as suite_module
+
+    suite = parse_suite(tiny_data)
+    before = {run.run_id: run.key for run in suite.runs()}
+    original = suite_module.constructor_defaults
+
+    def changed(class_name: str) -> dict:
+        defaults = original(class_name)
+        return {**defaults, "nll_reduction": "sum"} if class_name == "MOTRDT" else defaults
+
+    monkeypatch.setattr(suite_module, "constructor_defaults", changed)
+    after = {run.run_id: run.key for run in suite.runs()}
+    assert {i for i in before if before[i] != after[i]} == {i for i in before if "/MO-TRDT/" in i}
+    # A keyword given explicitly at its default still names the same run as leaving it out.
+    explicit = suite.make_run(suite.datasets[0], "MO-TRDT", 0, overrides={"nll_reduction": "sum"})
+    assert explicit.key == after[explicit.run_id]
+
+
+def test_ablation_aggregates_give_each_setting_its_iqm_and_action_gradient_share(tiny_data: dict) -> None:
+    from sb3_modt.benchmark.tables import action_gradient_share, label_runs, render_ablation_aggregates
+
+    suite = parse_suite(tiny_data)
+    (ablation,) = suite.ablations
+    runs = suite.ablation_runs(ablation)
+    rows = [
+        {"key": run.key, "status": "ok", "normalized_mean": 10.0 + run.seed + (5 if "b=2" in run.setting else 0),
+         "grad_norms": {"action_nll": 1.0, "state_nll": 3.0 if "b=2" in run.setting else 1.0}}
+        for run in runs
+    ]  # fmt: skip
+    frame = pd.json_normalize(rows, max_level=1)
+    labelled = label_runs(frame, runs)
+    assert sorted(action_gradient_share(labelled).unique()) == [0.25, 0.5]
+    text = render_ablation_aggregates(labelled, suite, ablation, reps=200)
+    lines = {line.split(" | ")[0].strip("| "): line for line in text.splitlines()[2:]}
+    assert "25%" in lines["MO-TRDT / b=2"] and "50%" in lines["MO-TRDT / b=3"]
+    assert "| 15.0 [" in lines["MO-TRDT / b=2"] and "| 10.0 [" in lines["MO-TRDT / b=3"]
+
+
 def test_overrides_change_the_run_keys(tiny_data: dict) -> None:
     suite = parse_suite(tiny_data)
     longer = suite.with_overrides(seeds=1, updates=7, eval_episodes=2)

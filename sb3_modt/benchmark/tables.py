@@ -634,13 +634,54 @@ def _short(name: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- a suite
-def ablation_table(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> ScoreTable:
-    """The ablation's table: datasets as rows, ``<algorithm> / <setting>`` as columns."""
+def _ablation_rows(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> tuple[pd.DataFrame, list, list]:
+    """The ablation's runs with a ``column`` label ``<algorithm> / <setting>``, its columns and datasets."""
     rows = labelled[labelled["setting"].str.startswith(f"{ablation.name}/")].copy()
     rows["column"] = rows["algorithm"] + " / " + rows["setting"].str.slice(len(ablation.name) + 1)
     columns = [f"{a} / {s}" for a in ablation.algorithms for s in ablation.settings]
     datasets = [d.name for d in suite.datasets if ablation.datasets is None or d.name in ablation.datasets]
+    return rows, columns, datasets
+
+
+def ablation_table(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> ScoreTable:
+    """The ablation's table: datasets as rows, ``<algorithm> / <setting>`` as columns."""
+    rows, columns, datasets = _ablation_rows(labelled, suite, ablation)
     return score_table(rows, datasets, columns, column="column")
+
+
+def action_gradient_share(rows: pd.DataFrame) -> pd.Series:
+    """Per run, the action objective's share of the shared-layer gradient the run ended with (its
+    ``grad_norms``: each weighted objective's gradient norm); NaN where the run recorded none."""
+
+    # load_results flattens each run's ``grad_norms`` into ``grad_norms.<objective>`` columns.
+    norms = rows[[c for c in rows.columns if c.startswith("grad_norms.")]]
+    total = norms.sum(axis=1, min_count=2)
+    if "grad_norms.action_nll" not in norms:
+        return pd.Series(float("nan"), index=rows.index)
+    return norms["grad_norms.action_nll"] / total.where(total > 0)
+
+
+def render_ablation_aggregates(labelled: pd.DataFrame, suite: Suite, ablation: Ablation, reps: int = 5000) -> str:
+    """IQM and mean over all datasets of each setting (95% stratified bootstrap CIs), with the median
+    share of the shared-layer gradient that the action objective carried at the end of training."""
+    rows, columns, datasets = _ablation_rows(labelled, suite, ablation)
+    if rows.empty:
+        return ""
+    aggregates = aggregate_scores(rows, columns, datasets, reps=reps, column="column", backend="numpy")
+    shares = rows.assign(share=action_gradient_share(rows)).groupby("column")["share"].median()
+    lines = ["| setting | runs | IQM [95% CI] | mean [95% CI] | action share of the gradient (median) |"]
+    lines.append("|---|---:|---:|---:|---:|")
+    for column, row in aggregates.iterrows():
+        share = shares.get(column, float("nan"))
+        share_text = "-" if _isnan(share) else f"{share:.0%}"
+        if not row.get("runs"):
+            lines.append(f"| {column} | 0 | - | - | - |")
+            continue
+        lines.append(
+            f"| {column} | {int(row['runs'])} | {row['iqm']:.1f} [{row['iqm_low']:.1f}, {row['iqm_high']:.1f}] "
+            f"| {row['mean']:.1f} [{row['mean_low']:.1f}, {row['mean_high']:.1f}] | {share_text} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def render_suite(
@@ -715,7 +756,10 @@ def render_suite(
         labelled = label_runs(frame, suite.ablation_runs(ablation))
         ablation_scores = ablation_table(labelled, suite, ablation)
         stem = f"ablation_{ablation.name}"
-        write(f"{stem}.md", render_markdown(ablation_scores))
+        write(
+            f"{stem}.md",
+            render_markdown(ablation_scores) + "\n" + render_ablation_aggregates(labelled, suite, ablation, reps),
+        )
         write(f"{stem}.tex", render_latex(ablation_scores, caption=f"{suite.name}: ablation {ablation.name}"))
         write(f"{stem}.csv", table_csv(ablation_scores))
         written[f"{stem}.png"] = plot_bars(
