@@ -160,3 +160,25 @@ def test_a_near_deterministic_target_takes_the_shared_gradient_unless_sigma_is_f
         norms = model.measure_grad_norms(batch_size=64)
         shares[floor] = norms["return_nll"] / sum(norms.values())
     assert shares[-5.0] > 2 * shares[0.0]
+
+
+def test_a_model_file_from_before_the_balance_settings_loads_with_the_loss_it_was_trained_with(
+    toy_dataset, tmp_path
+) -> None:
+    import json
+    import zipfile
+
+    path = tmp_path / "old.zip"
+    MODT("TransformerPolicy", dataset=toy_dataset, action_likelihood="tanh", **TINY_KWARGS).save(path)
+    with zipfile.ZipFile(path) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    for key in ("action_likelihood", "nll_reduction", "aux_log_std_min", "optimizer"):
+        del data["settings"][key]
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, content in entries.items():
+            archive.writestr(name, content)
+    loaded = MODT.load(path)
+    assert (loaded.action_likelihood, loaded.nll_reduction, loaded.aux_log_std_min) == ("tanh", "sum", -5.0)
+    assert loaded.policy.action_head.likelihood == "tanh" and loaded.policy.state_head.log_std_min == -5.0

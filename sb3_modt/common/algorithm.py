@@ -166,6 +166,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: Any
+    # Settings added after a release with a new default, and the value files written before hold.
+    _settings_of_older_files: ClassVar[dict[str, Any]] = {}
     # Updates between two measures of each objective's gradient norm (0: never; multi-objective algorithms).
     grad_norm_interval: int = 0
     # Names of the constructor arguments that are not settings (not written to the model file).
@@ -692,7 +694,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         if not isinstance(stored["policy.pth"], dict):
             raise ValueError(f"{name}: policy.pth holds a {type(stored['policy.pth']).__name__}, not a state dict")
         try:
-            settings = {**data["settings"], **kwargs}
+            # A file made before a setting existed was made with that setting's behaviour of the time.
+            settings = {**cls._settings_of_older_files, **data["settings"], **kwargs}
             model = cls(
                 policy=data["policy_class"],
                 env=env,

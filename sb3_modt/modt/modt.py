@@ -87,6 +87,10 @@ class MODT(OfflineAlgorithm):
     policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
     n_loss_terms: ClassVar[int] = 3
+    # Files written before these settings existed trained online-dt's tanh-Gaussian, summed NLLs, floor -5.
+    _settings_of_older_files: ClassVar[dict[str, Any]] = {
+        "action_likelihood": "tanh", "nll_reduction": "sum", "aux_log_std_min": -5.0, "optimizer": "lamb",
+    }  # fmt: skip
     # The initial return prompt by environment family when target_return is not given.
     default_target_returns: ClassVar[dict[str, float]] = PAPER_TARGET_RETURNS
 
@@ -105,7 +109,7 @@ class MODT(OfflineAlgorithm):
         loss_weights: Sequence[float] = (1 / 3, 1 / 3, 1 / 3),
         action_head: str = "gaussian",
         head: str = "gaussian",
-        action_likelihood: str = "gaussian",
+        action_likelihood: str = "censored",
         nll_reduction: str = "mean",
         aux_log_std_min: float = 0.0,
         state_from: str = "action",
