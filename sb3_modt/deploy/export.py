@@ -1,0 +1,313 @@
+"""Export a trained model to one ONNX graph that :class:`~sb3_modt.deploy.OnnxPolicy` runs without PyTorch.
+
+The graph of a decision transformer (MODT, MOTRDT, DT, ODTO) takes the context arrays that ``predict``
+carries (raw observations, scaled returns-to-go, actions in ``[-1, 1]``, MO-TRDT's region codes, episode
+steps) and each env's slot (the step just appended), and returns the action in the action space's
+bounds, the same action in ``[-1, 1]`` (for the context), MO-TRDT's region code of it and, for
+``return_mode="predicted"``, the predicted next return. The observation normalization, the input bound
+and the action unscaling are inside the graph; the context bookkeeping stays in numpy.
+
+The forward traced here is written in plain tensor math (:class:`DecisionGraph`): the policy's own
+inference path picks fused kernels and a key/value cache by device and dtype, which tracing would bake
+in. ``tests/test_deploy.py`` checks that the two agree.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import pathlib
+import warnings
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_modt.common.algorithm import space_to_json
+from sb3_modt.common.heads import GaussianHead
+from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
+
+FORMAT = "sb3-modt-onnx"
+FORMAT_VERSION = 1
+OPSET = 17
+TRANSFORMER_ALGORITHMS = ("MODT", "MOTRDT", "DT", "ODTO")
+EXPORTABLE = (*TRANSFORMER_ALGORITHMS, "BC")
+
+
+def _attend(q: th.Tensor, k: th.Tensor, v: th.Tensor, visible: th.Tensor) -> th.Tensor:
+    """Softmax attention, ``visible`` True where a query may see a key (broadcast to the scores)."""
+    scores = th.matmul(q, k.transpose(-2, -1)) * (q.shape[-1] ** -0.5)
+    scores = scores.masked_fill(~visible, float("-inf"))
+    return th.matmul(scores.softmax(dim=-1), v)
+
+
+def _mlp(block: nn.Module, x: th.Tensor) -> th.Tensor:
+    first, activation, second = block.mlp.net  # type: ignore[union-attr]
+    return second(activation(first(x)))
+
+
+def _heads(block: nn.Module, x: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """q, k, v of ``x`` (n, T, C) in ``block``: each (n, nh, T, hs)."""
+    attn = block.attn  # type: ignore[union-attr]
+    n_head = attn.n_head
+    qkv = attn.qkv(x)
+    q, k, v = qkv.chunk(3, dim=-1)
+    split = lambda t: t.reshape(t.shape[0], t.shape[1], n_head, -1).transpose(1, 2)  # noqa: E731
+    return split(q), split(k), split(v)
+
+
+def _merge(attn: nn.Module, y: th.Tensor) -> th.Tensor:
+    """(n, nh, T, hs) -> the attention block's output projection (n, T, C)."""
+    y = y.transpose(1, 2)
+    return attn.proj(y.reshape(y.shape[0], y.shape[1], -1))  # type: ignore[operator]
+
+
+class DecisionGraph(nn.Module):
+    """The inference of a :class:`TransformerPolicy` in plain tensor math, for tracing (eval mode only).
+
+    Inputs (``n`` envs, ``K`` steps of context): ``observations`` (n, K, obs_dim) raw, ``returns``
+    (n, K) scaled, ``actions`` (n, K, act_dim) in ``[-1, 1]``, ``regions`` (n, K, n_bins * act_dim,
+    MO-TRDT only), ``timesteps`` (n, K) int64, ``slot`` (n,) int64 (the step to act on) and ``noise``
+    (n, act_dim), the standard normal draw of a sampled Gaussian action (zeros: the mean).
+    Outputs: the action unscaled to the action space, the action in ``[-1, 1]``, the region code of it
+    (MO-TRDT) and the predicted next return (``predict_return``).
+    """
+
+    def __init__(self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool) -> None:
+        super().__init__()
+        self.policy = policy
+        self.predict_return = predict_return
+        self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
+        self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
+
+    def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
+        policy = self.policy
+        if policy.region_dim is not None:
+            observations, returns, actions, regions, timesteps, slot, noise = inputs
+        else:
+            observations, returns, actions, timesteps, slot, noise = inputs
+            regions = None
+        normalized = ((observations - policy.state_mean) / policy.state_std).clamp(-INPUT_LIMIT, INPUT_LIMIT)
+        returns = returns.clamp(-INPUT_LIMIT, INPUT_LIMIT)
+        tokens = policy.embed(normalized, returns, actions, timesteps, regions)  # (n, T, C)
+        positions = th.arange(tokens.shape[1], device=tokens.device)
+        causal = positions[None, :] <= positions[:, None]  # (T, T): query row, key column
+        state_pos = slot * policy.tokens_per_step + policy.state_token  # (n,)
+        seen = positions[None, :] <= state_pos[:, None]  # (n, T): keys up to each row's s_t
+        blocks = list(policy.transformer.blocks)
+        x, cache = tokens, []
+        for index, block in enumerate(blocks):
+            q, k, v = _heads(block, block.ln_1(x))
+            cache.append((k, v))
+            if index == len(blocks) - 1:  # only each row's s_t token is read: the last block runs on it alone
+                pick = state_pos.reshape(-1, 1, 1)
+                x = th.gather(x, 1, pick.expand(-1, 1, x.shape[-1]))  # (n, 1, C)
+                q = th.gather(q, 2, pick[:, None].expand(-1, q.shape[1], 1, q.shape[-1]))  # (n, nh, 1, hs)
+                y = _attend(q, k, v, seen[:, None, None, :])
+            else:
+                y = _attend(q, k, v, causal)
+            x = x + _merge(block.attn, y)
+            x = x + _mlp(block, block.ln_2(x))
+        hidden = policy.transformer.ln_f(x)[:, 0]  # (n, C)
+
+        head = policy.action_head
+        if isinstance(head, GaussianHead):
+            mean, log_std = head(hidden)
+            drawn = mean + noise * log_std.exp()
+            scaled = th.tanh(drawn) if head.likelihood == "tanh" else drawn
+        else:
+            scaled = head.mode(hidden)
+        scaled = scaled.clamp(-1.0, 1.0)
+        outputs = [self.low + 0.5 * (scaled + 1.0) * (self.high - self.low), scaled]
+
+        codes = None
+        if policy.region_dim is not None:
+            n_bins = int(policy.n_bins)  # type: ignore[arg-type]
+            bins = th.floor((scaled.double() + 1.0) * 0.5 * n_bins).clamp(0, n_bins - 1)  # as regions.py, in float64
+            bits = th.arange(n_bins, device=bins.device, dtype=bins.dtype) <= bins[..., None]
+            codes = bits.float().reshape(bits.shape[0], -1)
+            outputs.append(codes)
+        if self.predict_return:
+            outputs.append(self._next_return(scaled, codes, cache, seen, timesteps, slot))
+        return tuple(outputs)
+
+    def _next_return(
+        self,
+        scaled: th.Tensor,
+        codes: th.Tensor | None,
+        cache: list[tuple[th.Tensor, th.Tensor]],
+        seen: th.Tensor,
+        timesteps: th.Tensor,
+        slot: th.Tensor,
+    ) -> th.Tensor:
+        """Feed the executed action's token(s) through the cached context and read ``g_{t+1}`` (MO-DT, §4.3)."""
+        policy = self.policy
+        new = [policy.embed_action(scaled)]
+        if codes is not None:
+            assert policy.embed_region is not None
+            new.insert(0, policy.embed_region(codes))
+        extra = th.stack(new, dim=1)  # (n, m, C): [ā_t,] a_t
+        if policy.embed_timestep is not None:
+            step = th.gather(timesteps, 1, slot.reshape(-1, 1))  # (n, 1)
+            extra = extra + policy.embed_timestep(step)
+        x = policy.embed_ln(extra)
+        n_new = len(new)
+        causal = th.ones(n_new, n_new, dtype=th.bool, device=x.device).tril()
+        visible = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal[None].expand(seen.shape[0], -1, -1)], dim=2)[
+            :, None
+        ]  # (n, 1, m, T + m)
+        for block, (k_past, v_past) in zip(policy.transformer.blocks, cache):
+            q, k, v = _heads(block, block.ln_1(x))
+            y = _attend(q, th.cat([k_past, k], dim=2), th.cat([v_past, v], dim=2), visible)
+            x = x + _merge(block.attn, y)
+            x = x + _mlp(block, block.ln_2(x))
+        hidden = policy.transformer.ln_f(x)[:, -1]
+        return policy.return_head.mode(hidden).squeeze(-1).float()
+
+
+class BCGraph(nn.Module):
+    """BC's MLP with the action unscaling: raw observations (n, obs_dim) -> actions in the action space."""
+
+    def __init__(self, policy: nn.Module, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.policy = policy
+        self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
+        self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
+
+    def forward(self, observation: th.Tensor) -> th.Tensor:
+        scaled = self.policy(observation)
+        return self.low + 0.5 * (scaled + 1.0) * (self.high - self.low)
+
+
+def _package_version() -> str:
+    return (pathlib.Path(__file__).parents[1] / "version.txt").read_text().strip()
+
+
+def _cpu_eval_copy(policy: nn.Module) -> nn.Module:
+    """An fp32 eval-mode copy of ``policy`` on the CPU, without its optimizer; the model is left untouched."""
+    optimizer = policy.optimizer  # type: ignore[union-attr]
+    policy.optimizer = None  # type: ignore[assignment,union-attr]
+    saved = {key: policy.__dict__.pop(key) for key in ("_inference_copy", "_weight_slots") if key in policy.__dict__}
+    try:
+        net = copy.deepcopy(policy)
+    finally:
+        policy.optimizer = optimizer  # type: ignore[union-attr]
+        policy.__dict__.update(saved)
+    return net.to("cpu", th.float32).eval()
+
+
+def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.Tensor, ...], dict[str, str]]:
+    """The module to trace, its input and output names, example inputs (2 envs) and the file's metadata."""
+    algorithm = type(model).__name__
+    if algorithm not in EXPORTABLE or not hasattr(model, "policy"):
+        raise ValueError(
+            f"model: {algorithm} cannot be exported to ONNX; export_onnx takes one of {list(EXPORTABLE)} "
+            "(an instance, e.g. MODT.load('model.zip'))"
+        )
+    low, high = model.action_space.low, model.action_space.high
+    obs_dim = int(np.prod(model.observation_space.shape))
+    act_dim = int(np.prod(model.action_space.shape))
+    metadata: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "algorithm": algorithm,
+        "sb3_modt_version": _package_version(),
+        "observation_space": space_to_json(model.observation_space),
+        "action_space": space_to_json(model.action_space),
+        "input_limit": INPUT_LIMIT,
+    }
+    n = 2
+    if algorithm == "BC":
+        graph: nn.Module = BCGraph(_cpu_eval_copy(model.policy), low, high)
+        metadata.update(return_mode="none", context_len=0)
+        return graph, ["observation"], ["action"], (th.zeros(n, obs_dim),), _as_strings(metadata)
+
+    policy = _cpu_eval_copy(model.policy)
+    assert isinstance(policy, TransformerPolicy)
+    predict_return = model.return_mode == "predicted"
+    context_len = int(model.eval_context_len or policy.context_len)
+    metadata.update(
+        context_len=context_len,
+        target_return=float(model.target_return),
+        return_mode=model.return_mode,
+        reward_scale=float(policy.reward_scale),
+        max_timestep=int(policy.max_timestep),
+        n_bins=policy.n_bins,
+        region_dim=policy.region_dim,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        embed_dim=policy.config.embed_dim,
+        n_layer=policy.config.n_layer,
+        n_head=policy.config.n_head,
+    )
+    rng = np.random.default_rng(0)
+    example = [
+        th.as_tensor(rng.normal(size=(n, context_len, obs_dim)), dtype=th.float32),
+        th.as_tensor(rng.normal(size=(n, context_len)), dtype=th.float32),
+        th.as_tensor(rng.uniform(-1, 1, size=(n, context_len, act_dim)), dtype=th.float32),
+    ]
+    names = ["observations", "returns", "actions"]
+    if policy.region_dim is not None:
+        example.append(th.zeros(n, context_len, policy.region_dim))
+        names.append("regions")
+    example += [
+        th.zeros(n, context_len, dtype=th.int64),
+        th.full((n,), context_len - 1, dtype=th.int64),
+        th.zeros(n, act_dim),
+    ]
+    names += ["timesteps", "slot", "noise"]
+    outputs = ["action", "scaled_action"]
+    if policy.region_dim is not None:
+        outputs.append("region")
+    if predict_return:
+        outputs.append("next_return")
+    return DecisionGraph(policy, low, high, predict_return), names, outputs, tuple(example), _as_strings(metadata)
+
+
+def _as_strings(metadata: dict[str, Any]) -> dict[str, str]:
+    return {key: value if isinstance(value, str) else json.dumps(value) for key, value in metadata.items()}
+
+
+def export_onnx(model: Any, path: str | pathlib.Path) -> pathlib.Path:
+    """Write ``model`` (MODT, MOTRDT, DT, ODTO or BC) as one fp32 ONNX graph for :class:`~sb3_modt.deploy.OnnxPolicy`.
+
+    The graph holds the observation normalization and the action unscaling; the file's metadata holds
+    the spaces, the context length ``K`` (``eval_context_len`` where set), the target return, the
+    return mode, the reward scale, the algorithm and the package version. A bf16 model is exported
+    from its fp32 weights.
+
+    :param model: a trained sb3-modt model
+    :param path: the ``.onnx`` file to write (folders are created)
+    :return: the path written
+    """
+    import onnx
+
+    graph, input_names, output_names, example, metadata = build_graph(model)
+    buffer = io.BytesIO()
+    with th.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and tracer notices
+        th.onnx.export(
+            graph,
+            example,
+            buffer,
+            input_names=input_names,
+            output_names=output_names,
+            dynamic_axes={name: {0: "n_envs"} for name in (*input_names, *output_names)},
+            opset_version=OPSET,
+            dynamo=False,
+        )
+    proto = onnx.load_from_string(buffer.getvalue())
+    # The exporter drops inputs the graph does not read (a timestep or noise input some models lack).
+    metadata["inputs"] = json.dumps([value.name for value in proto.graph.input])
+    metadata["outputs"] = json.dumps([value.name for value in proto.graph.output])
+    proto.doc_string = f"sb3-modt {metadata['algorithm']} policy; run it with sb3_modt.deploy.OnnxPolicy"
+    for key, value in metadata.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(proto)
+    target = pathlib.Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(proto, str(target))
+    return target

@@ -1,0 +1,259 @@
+"""``OnnxPolicy``: an exported policy run with numpy and onnxruntime only, with ``predict()``'s contract.
+
+This module imports neither PyTorch nor Gymnasium: a deployment needs ``pip install onnxruntime numpy``
+and the ``.onnx`` file that :func:`sb3_modt.deploy.export_onnx` (or ``sb3-modt export``) wrote. The
+context of the last ``K`` steps is kept in numpy by the same rules as the model's ``predict``
+(:class:`~sb3_modt.common.context.DecisionContext`: a full context slides, ``episode_start`` resets a
+row to the target return, DT's ``g_{t+1} = g_t - r_t`` from ``reward=``); the network, the observation
+normalization and the action unscaling run in the graph.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pathlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sb3_modt.common.context import DecisionContext
+
+FORMAT = "sb3-modt-onnx"
+FORMAT_VERSION = 1
+_ZIP_MAGIC = b"PK\x03\x04"
+
+
+@dataclass
+class OnnxContext(DecisionContext):
+    """The ``state`` of :meth:`OnnxPolicy.predict`: a :class:`DecisionContext` whose ``observations`` are raw
+    (the graph normalizes them), tagged with the policy it belongs to."""
+
+    owner: str = ""
+
+
+def _space(data: dict[str, Any], what: str) -> tuple[tuple[int, ...], np.dtype, np.ndarray, np.ndarray]:
+    if not isinstance(data, dict) or data.get("type") != "Box":
+        raise ValueError(f"{what}: unsupported space {data!r:.80}")
+    shape = tuple(int(s) for s in data["shape"])
+    dtype = np.dtype(data["dtype"])
+    low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)
+    high = np.array([float(v) for v in data["high"]], dtype=np.float64).reshape(shape).astype(dtype)
+    return shape, dtype, low, high
+
+
+class OnnxPolicy:
+    """A policy exported by :func:`sb3_modt.deploy.export_onnx`, run by onnxruntime.
+
+    :param path: the ``.onnx`` file
+    :param threads: onnxruntime's intra-op threads (None: onnxruntime's default, one per core)
+    :param providers: onnxruntime execution providers (default: the CPU)
+    :param seed: seed of the normal draws of ``predict(..., deterministic=False)``
+
+    Attributes read from the file: ``algorithm``, ``context_len`` (``K``), ``target_return``,
+    ``return_mode`` (``"predicted"``, ``"subtract"``, or ``"none"`` for BC), ``reward_scale``,
+    ``observation_shape``, ``action_low`` / ``action_high``, ``sb3_modt_version`` and ``metadata`` (all of it).
+    """
+
+    def __init__(
+        self,
+        path: str | pathlib.Path,
+        threads: int | None = None,
+        providers: list[str] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError as error:  # pragma: no cover - depends on the installation
+            raise ImportError("OnnxPolicy needs onnxruntime: pip install onnxruntime numpy") from error
+        path = pathlib.Path(path)
+        try:
+            payload = path.read_bytes()
+        except OSError as error:
+            raise ValueError(f"{path}: cannot read the policy file ({error})") from error
+        if payload[:4] == _ZIP_MAGIC:
+            raise ValueError(
+                f"{path}: this is an sb3-modt model file (a zip), not an exported policy; export it first with "
+                f"`sb3-modt export {path.name} --out policy.onnx` or sb3_modt.deploy.export_onnx(model, 'policy.onnx')"
+            )
+        options = ort.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads = threads
+            options.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(payload, options, providers=providers or ["CPUExecutionProvider"])
+        except Exception as error:  # onnxruntime raises its own exception types
+            raise ValueError(f"{path}: not an ONNX model file ({type(error).__name__}: {error})") from error
+        meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        if meta.get("format") != FORMAT:
+            raise ValueError(
+                f"{path}: an ONNX file not written by sb3_modt.deploy.export_onnx (no '{FORMAT}' metadata); "
+                "OnnxPolicy runs only policies exported by sb3-modt"
+            )
+        version = int(meta.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: exported-policy format version {version} is not supported "
+                f"(this sb3-modt reads version {FORMAT_VERSION})"
+            )
+        self.path = path
+        self.metadata = {key: value if key in ("format", "algorithm", "return_mode", "sb3_modt_version") else
+                         json.loads(value) for key, value in meta.items()}  # fmt: skip
+        self.algorithm: str = self.metadata["algorithm"]
+        self.sb3_modt_version: str = self.metadata["sb3_modt_version"]
+        self.return_mode: str = self.metadata["return_mode"]
+        self.observation_shape, _, _, _ = _space(self.metadata["observation_space"], "observation_space")
+        action_shape, self.action_dtype, self.action_low, self.action_high = _space(
+            self.metadata["action_space"], "action_space"
+        )
+        self.action_shape = action_shape
+        self.obs_dim = int(np.prod(self.observation_shape))
+        self.act_dim = int(np.prod(action_shape))
+        self.context_len = int(self.metadata["context_len"])
+        self.input_names = [value.name for value in self.session.get_inputs()]
+        self.output_names = [value.name for value in self.session.get_outputs()]
+        self._owner = hashlib.sha256(payload).hexdigest()[:16]
+        self._rng = np.random.default_rng(seed)
+        if self.is_transformer:
+            self.target_return = float(self.metadata["target_return"])
+            self.reward_scale = float(self.metadata["reward_scale"])
+            self.max_timestep = int(self.metadata["max_timestep"])
+            self.region_dim = self.metadata.get("region_dim")
+            self.input_limit = float(self.metadata["input_limit"])
+
+    @property
+    def is_transformer(self) -> bool:
+        """False for BC (memoryless: ``predict`` returns ``state=None``)."""
+        return self.return_mode != "none"
+
+    def __repr__(self) -> str:
+        return f"OnnxPolicy({str(self.path)!r}, algorithm={self.algorithm}, K={self.context_len})"
+
+    # ------------------------------------------------------------------ checks
+    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
+        """As float32 (n, obs_dim), and whether a single observation was given (as the model's ``predict``)."""
+        obs = np.asarray(observation, dtype=np.float32)
+        shape = self.observation_shape
+        if obs.shape == shape:
+            obs, single = obs[None], True
+        elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
+            single = False
+        else:
+            raise ValueError(
+                f"observation: shape {obs.shape} matches neither the observation space {shape} "
+                f"nor a batch (n_envs, {', '.join(map(str, shape))})"
+            )
+        obs = obs.reshape(len(obs), -1)
+        if not np.all(np.isfinite(obs)):
+            rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
+            raise ValueError(f"observation: contains non-finite values (rows {rows})")
+        return obs, single
+
+    def new_context(self, n_envs: int) -> OnnxContext:
+        """An empty context for ``n_envs`` envs, at the target return."""
+        target = self.target_return * self.reward_scale
+        base = DecisionContext.empty(n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target)
+        return OnnxContext(**vars(base), owner=self._owner)
+
+    def _check_state(self, state: Any, n_envs: int) -> OnnxContext:
+        if isinstance(state, OnnxContext):
+            if state.owner != self._owner:
+                raise ValueError(
+                    "state: this context was made by another exported policy's predict(); "
+                    "start with state=None for this one"
+                )
+            if state.n_envs == n_envs:
+                return state
+        elif isinstance(state, DecisionContext):
+            raise ValueError(
+                "state: a context made by a PyTorch model's predict(); OnnxPolicy carries its own "
+                "(start with state=None and hand back the state it returns)"
+            )
+        raise ValueError(
+            f"state: expected the context returned by the previous predict() for {n_envs} env(s), got {state!r:.80}"
+        )
+
+    def _subtract_rewards(self, state: OnnxContext, starts: np.ndarray, reward: Any) -> None:
+        continuing = ~starts & (state.length > 0)
+        if not continuing.any():
+            return
+        if reward is None:
+            raise ValueError(
+                "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= "
+                "(the reward of the previous step)"
+            )
+        rewards = np.asarray(reward, dtype=np.float32).reshape(-1)
+        if rewards.size not in (1, state.n_envs):
+            raise ValueError(f"reward: expected a scalar or {state.n_envs} rewards, got shape {np.shape(reward)}")
+        rewards = np.broadcast_to(rewards, (state.n_envs,))
+        last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
+        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(
+            np.float32
+        )
+
+    # ------------------------------------------------------------------ acting
+    def predict(
+        self,
+        observation: Any,
+        state: OnnxContext | None = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+        reward: Any = None,
+    ) -> tuple[np.ndarray, OnnxContext | None]:
+        """Choose actions, carrying each env's last ``K`` steps in ``state``: the model's ``predict`` contract.
+
+        :param observation: one observation, or a batch ``(n_envs, *obs_shape)``
+        :param state: the context returned by the previous call (None starts new episodes)
+        :param episode_start: ``(n_envs,)`` True where an episode starts
+        :param deterministic: the action head's mean; otherwise a Gaussian head's sample (drawn with
+            numpy's generator, so not the same draws as PyTorch's)
+        :param reward: the reward of the previous step, needed when ``return_mode="subtract"`` (DT, ODT-O)
+        :return: the actions, in the action space's bounds, and the updated context (None for BC)
+        """
+        obs, single = self._check_observation(observation)
+        n_envs = len(obs)
+        if not self.is_transformer:
+            (actions,) = self.session.run(["action"], {"observation": obs})
+            actions = actions.astype(self.action_dtype).reshape(n_envs, *self.action_shape)
+            return (actions[0] if single else actions), None
+        if state is None:
+            state = self.new_context(n_envs)
+            starts = np.ones(n_envs, dtype=bool)
+        else:
+            state = self._check_state(state, n_envs)
+            if episode_start is None:
+                starts = np.zeros(n_envs, dtype=bool)
+            else:
+                starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+                if starts.shape != (n_envs,):
+                    raise ValueError(
+                        f"episode_start: expected {n_envs} flags (one per env), got shape {np.shape(episode_start)}"
+                    )
+        if self.return_mode == "subtract":
+            self._subtract_rewards(state, starts, reward)
+        state.reset(starts)
+        np.clip(state.next_return, -self.input_limit, self.input_limit, out=state.next_return)
+        slot = state.push(obs, self.max_timestep)
+        feeds = {
+            "observations": state.observations,
+            "returns": state.returns,
+            "actions": state.actions,
+            "regions": state.regions,
+            "timesteps": state.timesteps,
+            "slot": slot,
+        }
+        if "noise" in self.input_names:
+            shape = (n_envs, self.act_dim)
+            feeds["noise"] = (
+                np.zeros(shape, np.float32) if deterministic else self._rng.standard_normal(shape, dtype=np.float32)
+            )
+        results = dict(zip(self.output_names, self.session.run(None, {name: feeds[name] for name in self.input_names})))
+        rows = np.arange(n_envs)
+        state.actions[rows, slot] = results["scaled_action"]
+        if state.regions is not None:
+            state.regions[rows, slot] = results["region"]
+        if self.return_mode == "predicted":
+            state.next_return = results["next_return"].astype(np.float32)
+        actions = results["action"].astype(self.action_dtype).reshape(n_envs, *self.action_shape)
+        return (actions[0] if single else actions), state
