@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "datasets": ("sb3_modt.data.registry", "list the datasets available on this machine"),
     "benchmark": ("sb3_modt.benchmark.cli", "run a benchmark suite and render its tables"),
     "attention": ("sb3_modt.attention", "draw the attention maps of a trained model"),
+    "export": ("sb3_modt.deploy.cli", "export a trained model to ONNX, to run without PyTorch"),
 }
 
 
