@@ -42,6 +42,8 @@ class WindowBatch:
     ``mask[b, k]`` is True where step ``k`` of window ``b`` is real data; padded steps hold zeros.
     ``next_returns[b, k]`` is ``g_{t+1} = g_t - r_t``, the target of the next-return head.
     ``next_observations`` is ``s_{t+1}`` with ``next_mask`` telling where it is known.
+    ``terminals[b, k]`` (from a sampler made with ``with_terminals=True``) is True where step ``k`` is the
+    last of an episode that ended in a terminal state: no value is bootstrapped from ``s_{t+1}`` there.
     """
 
     observations: np.ndarray  # (B, K, obs_dim)
@@ -54,6 +56,7 @@ class WindowBatch:
     timesteps: np.ndarray  # (B, K) int64, step index inside the episode
     mask: np.ndarray  # (B, K) bool
     regions: np.ndarray | None = None  # (B, K, n_bins * act_dim) float32 ordinal codes (MO-TRDT)
+    terminals: np.ndarray | None = None  # (B, K) bool, with ``with_terminals`` (IQL, CQL)
 
 
 def _as_float_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
@@ -449,12 +452,14 @@ class WindowSampler:
     :param context_len: ``K``, steps per window
     :param n_bins: when set, also return MO-TRDT's ordinal action-region codes
     :param seed: seed of the sampler's own generator (its state is saved with the model)
+    :param with_terminals: also return ``terminals`` (the value-based baselines' ``done`` flags)
     """
 
     dataset: TrajectoryDataset
     context_len: int
     n_bins: int | None = None
     seed: int | None = None
+    with_terminals: bool = False
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -475,6 +480,10 @@ class WindowSampler:
         else:
             self._has_next[last] = False
         self._regions = data.regions(self.n_bins) if self.n_bins else None
+        self._terminal = None
+        if self.with_terminals:
+            self._terminal = np.zeros(n, dtype=bool)
+            self._terminal[last[data.terminated]] = True
 
     def sample(self, batch_size: int) -> WindowBatch:
         data = self.dataset
@@ -498,4 +507,5 @@ class WindowSampler:
             timesteps=np.where(mask, steps, 0),
             mask=mask,
             regions=None if self._regions is None else self._regions[rows] * maskf[..., None],
+            terminals=None if self._terminal is None else mask & self._terminal[rows],
         )

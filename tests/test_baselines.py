@@ -1,0 +1,219 @@
+"""IQL and CQL on torchrl's losses: transitions, round trips, exact resume, and what IQL learns on a toy problem."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from conftest import toy_arrays
+
+from sb3_modt.data import TrajectoryDataset
+from sb3_modt.data.dataset import WindowSampler
+
+torchrl = pytest.importorskip("torchrl")
+
+from sb3_modt.baselines import CQL, IQL  # noqa: E402
+
+SMALL = {"net_arch": [16, 16]}
+CLASSES = [IQL, CQL]
+by_name = {"ids": lambda cls: cls.__name__}
+
+
+def toy(**kwargs) -> TrajectoryDataset:
+    return TrajectoryDataset.from_arrays(
+        **toy_arrays(n_episodes=6, length=10), env_id="Hopper-v5", name="toy", **kwargs
+    )
+
+
+def make(cls, dataset, **kwargs):
+    settings = {"batch_size": 16, "seed": 0, "policy_kwargs": SMALL, **kwargs}
+    return cls("MlpPolicy", dataset=dataset, **settings)
+
+
+def parameters(model) -> list[th.Tensor]:
+    return [t.detach().clone() for t in model.policy.state_dict().values()]
+
+
+# ---------------------------------------------------------------------------------------------- transitions
+def test_the_sampler_gives_terminals_only_when_asked_and_only_at_terminal_ends() -> None:
+    arrays = toy_arrays(n_episodes=4, length=5)
+    timeouts = np.zeros(20, dtype=bool)
+    arrays["terminals"][[4, 14]] = False  # episodes 0 and 2 end on a time limit
+    timeouts[[4, 14]] = True
+    data = TrajectoryDataset.from_arrays(**arrays, timeouts=timeouts)
+    assert WindowSampler(data, context_len=1, seed=0).sample(8).terminals is None
+    batch = WindowSampler(data, context_len=1, seed=0, with_terminals=True).sample(4000)
+    assert batch.terminals.shape == (4000, 1) and batch.terminals.dtype == bool
+    last = batch.timesteps[:, 0] == 4
+    obs = batch.observations[:, 0]
+    episode = np.array([np.flatnonzero((data.observations == o).all(axis=1))[0] // 5 for o in obs])
+    assert np.array_equal(batch.terminals[:, 0], last & np.isin(episode, [1, 3]))
+    # Inside an episode s' is the next row; at a time-limit end it is unknown (and such rows are not trained on).
+    inside = ~last
+    assert batch.next_mask[inside, 0].all() and not batch.next_mask[last, 0].any()
+
+
+def test_a_batch_is_the_transitions_torchrl_expects(toy_dataset) -> None:
+    model = make(IQL, toy_dataset)
+    td = model._tensordict(model._batch_to_tensors(model.sampler.sample(64)))
+    assert td["observation"].shape == (64, 11) and td["action"].shape == (64, 3)
+    assert td["next", "reward"].shape == td["next", "done"].shape == td["next", "terminated"].shape == (64, 1)
+    assert td["action"].abs().max() < 1.0  # strictly inside, for the log-likelihood
+    assert td["next", "done"].sum() > 0
+
+
+# ---------------------------------------------------------------------------------------------- defaults
+def test_the_papers_defaults_where_torchrls_differ() -> None:
+    from torchrl.objectives import CQLLoss, IQLLoss
+
+    def defaults(f):
+        return {k: p.default for k, p in inspect.signature(f).parameters.items() if p.default is not p.empty}
+
+    iql, torch_iql = defaults(IQL.__init__), defaults(IQLLoss.__init__)
+    assert (iql["expectile"], iql["temperature"]) == (0.7, 3.0) != (torch_iql["expectile"], torch_iql["temperature"])
+    assert iql["learning_rate"] == iql["actor_learning_rate"] == 3e-4 and iql["tau"] == 0.005
+    cql, torch_cql = defaults(CQL.__init__), defaults(CQLLoss.__init__)
+    assert cql["min_q_weight"] == 5.0 != torch_cql["min_q_weight"]
+    assert cql["with_lagrange"] is torch_cql["with_lagrange"] is False
+    assert cql["num_random"] == torch_cql["num_random"] == 10
+    assert (cql["learning_rate"], cql["actor_learning_rate"]) == (3e-4, 1e-4)
+    assert CQL._policy_defaults["net_arch"] == [256, 256, 256]
+
+
+def test_the_settings_reach_torchrls_loss(toy_dataset) -> None:
+    iql = make(IQL, toy_dataset, expectile=0.8, temperature=2.0, gamma=0.9)
+    assert iql.policy.loss_module.expectile == 0.8 and iql.policy.loss_module.temperature == 2.0
+    assert float(iql.policy.loss_module._value_estimator.gamma) == pytest.approx(0.9)
+    cql = make(CQL, toy_dataset, min_q_weight=2.0, with_lagrange=True, lagrange_thresh=3.0)
+    assert cql.policy.loss_module.min_q_weight == 2.0 and cql.policy.loss_module.with_lagrange
+    assert "alpha" in cql.policy.optimizer.optimizers
+
+
+# ---------------------------------------------------------------------------------------------- round trip
+@pytest.mark.parametrize("cls", CLASSES, **by_name)
+def test_learn_predict_save_load_round_trip(cls, toy_dataset, tmp_path: Path) -> None:
+    model = make(cls, toy_dataset)
+    model.learn(12)
+    assert model.num_timesteps == model._n_updates == 12
+    obs = toy_dataset.observations[:5]
+    actions, state = model.predict(obs)
+    assert actions.shape == (5, 3) and state is None
+    assert np.all(actions >= -1) and np.all(actions <= 1)
+    single, _ = model.predict(obs[0])
+    np.testing.assert_allclose(single, actions[0], rtol=1e-5, atol=1e-6)
+    stochastic, _ = model.predict(obs, deterministic=False)
+    assert stochastic.shape == (5, 3) and not np.allclose(stochastic, actions)
+    model.save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert data["algorithm"] == cls.__name__ and "loss_module" not in json.dumps(data["policy_kwargs"])
+    loaded = cls.load(tmp_path / "model.zip")
+    np.testing.assert_array_equal(loaded.predict(obs)[0], actions)
+    assert loaded.policy.reward_scale == model.policy.reward_scale
+    for a, b in zip(parameters(model), parameters(loaded)):
+        assert th.equal(a, b)
+
+
+@pytest.mark.parametrize("cls", CLASSES, **by_name)
+def test_resume_gives_the_parameters_of_one_uninterrupted_run(cls, tmp_path: Path) -> None:
+    whole = make(cls, toy())
+    whole.learn(6)
+    whole.learn(8, reset_num_timesteps=False)
+    first = make(cls, toy())
+    first.learn(6)
+    first.save(tmp_path / "a", include_optimizer=True)
+    second = cls.load(tmp_path / "a.zip", dataset=toy())
+    second.learn(8, reset_num_timesteps=False)
+    assert second.num_timesteps == second._n_updates == 14
+    for a, b in zip(parameters(whole), parameters(second)):
+        assert th.equal(a, b)
+    # Without the optimizers' moments and the random streams, the continuation differs.
+    plain = make(cls, toy())
+    plain.learn(6)
+    plain.save(tmp_path / "plain")
+    again = cls.load(tmp_path / "plain.zip", dataset=toy())
+    again.learn(8, reset_num_timesteps=False)
+    assert not all(th.equal(a, b) for a, b in zip(parameters(whole), parameters(again)))
+
+
+def test_a_file_whose_settings_declare_larger_networks_is_refused(toy_dataset, tmp_path: Path) -> None:
+    make(IQL, toy_dataset).save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    data["policy_kwargs"]["net_arch"] = [4096, 4096]
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "altered.zip", "w") as archive:
+        for name, payload in entries.items():
+            archive.writestr(name, payload)
+    with pytest.raises(ValueError, match="declare"):
+        IQL.load(tmp_path / "altered.zip")
+
+
+# ---------------------------------------------------------------------------------------------- what IQL learns
+def bandit(n: int = 512, seed: int = 0) -> TrajectoryDataset:
+    """One-step episodes: s in {-1, +1}; the behaviour plays a = +-0.5 with equal odds; reward 1 when
+    sign(a) == sign(s), else 0. So Q(s, a) = r, V_tau(s) is the tau-expectile of Bernoulli(1/2), which is tau,
+    and the advantage-weighted policy plays sign(s) * 0.5."""
+    rng = np.random.default_rng(seed)
+    s = rng.choice([-1.0, 1.0], size=n)
+    a = rng.choice([-0.5, 0.5], size=n)
+    rewards = (np.sign(a) == np.sign(s)).astype(np.float32)
+    return TrajectoryDataset.from_arrays(
+        observations=s[:, None].astype(np.float32),
+        actions=a[:, None].astype(np.float32),
+        rewards=rewards,
+        terminals=np.ones(n, dtype=bool),
+        name="bandit",
+    )
+
+
+@pytest.mark.parametrize("expectile", [0.5, 0.7, 0.9])
+def test_iql_learns_the_expectile_value_and_the_better_action(expectile) -> None:
+    model = make(
+        IQL, bandit(), expectile=expectile, learning_rate=3e-3, actor_learning_rate=3e-3, actor_lr_schedule="constant",
+        reward_normalization=None, tau=0.05, batch_size=128, policy_kwargs={"net_arch": [32, 32]},
+    )  # fmt: skip
+    model.learn(1500)
+    states = np.array([[-1.0], [1.0]], dtype=np.float32)
+    np.testing.assert_allclose(model.state_value(states), [expectile, expectile], atol=0.08)
+    q_good = model.q_value(states, np.array([[-0.5], [0.5]]))
+    q_bad = model.q_value(states, np.array([[0.5], [-0.5]]))
+    np.testing.assert_allclose(q_good, [1.0, 1.0], atol=0.1)
+    np.testing.assert_allclose(q_bad, [0.0, 0.0], atol=0.1)
+    actions, _ = model.predict(states)
+    # The advantage-weighted mean of +-0.5 with weights exp(3 (1 - tau)) and exp(-3 tau).
+    good, bad = np.exp(3.0 * (1 - expectile)), np.exp(-3.0 * expectile)
+    expected = 0.5 * (good - bad) / (good + bad)
+    np.testing.assert_allclose(actions[:, 0], [-expected, expected], atol=0.1)
+
+
+def test_iql_bootstraps_the_next_states_value_with_the_discount() -> None:
+    # Two-step episodes with one action: r = 0 then 1 (terminal): V(s0) = gamma, V(s1) = 1.
+    n = 256
+    obs = np.tile(np.array([[0.0], [1.0]], dtype=np.float32), (n, 1))
+    data = TrajectoryDataset.from_arrays(
+        observations=obs,
+        actions=np.zeros((2 * n, 1), dtype=np.float32),
+        rewards=np.tile(np.array([0.0, 1.0], dtype=np.float32), n),
+        terminals=np.tile(np.array([False, True]), n),
+        name="chain",
+    )
+    model = make(
+        IQL, data, gamma=0.9, learning_rate=3e-3, actor_learning_rate=3e-3, reward_normalization=None, tau=0.05,
+        batch_size=128, policy_kwargs={"net_arch": [32, 32]},
+    )  # fmt: skip
+    model.learn(1500)
+    np.testing.assert_allclose(model.state_value(np.array([[0.0], [1.0]], dtype=np.float32)), [0.9, 1.0], atol=0.08)
+
+
+def test_iql_reward_normalization_scales_by_the_return_spread(toy_dataset) -> None:
+    model = make(IQL, toy_dataset)
+    returns = toy_dataset.episode_returns
+    assert float(model.policy.reward_scale) == pytest.approx(1000.0 / (returns.max() - returns.min()), rel=1e-5)
+    assert float(make(CQL, toy_dataset).policy.reward_scale) == 1.0
