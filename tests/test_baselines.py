@@ -82,7 +82,7 @@ def test_the_papers_defaults_where_torchrls_differ() -> None:
     assert cql["with_lagrange"] is torch_cql["with_lagrange"] is False
     assert cql["num_random"] == torch_cql["num_random"] == 10
     assert (cql["learning_rate"], cql["actor_learning_rate"]) == (3e-4, 1e-4)
-    assert CQL._policy_defaults["net_arch"] == [256, 256, 256]
+    assert CQL.default_policy_kwargs["net_arch"] == [256, 256, 256]
 
 
 def test_the_settings_reach_torchrls_loss(toy_dataset) -> None:
@@ -217,3 +217,70 @@ def test_iql_reward_normalization_scales_by_the_return_spread(toy_dataset) -> No
     returns = toy_dataset.episode_returns
     assert float(model.policy.reward_scale) == pytest.approx(1000.0 / (returns.max() - returns.min()), rel=1e-5)
     assert float(make(CQL, toy_dataset).policy.reward_scale) == 1.0
+
+
+# ---------------------------------------------------------------------------------------------- the harness
+def test_the_baselines_suite_and_the_d4rl_suite_name_iql_and_cql() -> None:
+    from sb3_modt.benchmark.suite import family_of, load_suite
+
+    suite = load_suite("mini_baselines")
+    assert set(suite.algorithms) == {"IQL", "CQL"} and len(suite.seeds) == 3
+    assert {d.name for d in suite.datasets} == {
+        "hopper-medium-mini",
+        "hopper-medium-replay-mini",
+        "hopper-medium-expert-mini",
+    }
+    assert family_of("IQL") == family_of("CQL") == "offline_rl"
+    d4rl = load_suite("d4rl")
+    assert {"CQL", "IQL"} <= set(d4rl.algorithms) and d4rl.algorithms["IQL"]["kwargs"] == {}
+    assert d4rl.attention is not None and "IQL" not in d4rl.attention.algorithms
+
+
+def test_the_d4rl_table_shows_the_papers_cql_and_iql_numbers_as_reported() -> None:
+    from sb3_modt.benchmark.suite import load_suite
+    from sb3_modt.benchmark.tables import ScoreTable, render_markdown, reported_scores
+
+    suite = load_suite("d4rl")
+    datasets, algorithms = [d.name for d in suite.datasets], list(suite.algorithms)
+    reported = reported_scores(datasets, algorithms)
+    assert reported.loc["hopper-medium", "CQL"] == 58.5 and reported.loc["hopper-medium", "IQL"] == 66.3
+    assert reported.loc["walker2d-medium-expert", "IQL"] == 109.6
+    import pandas as pd
+
+    empty = pd.DataFrame(np.nan, index=[*datasets, "Total"], columns=algorithms)
+    table = render_markdown(ScoreTable(empty, empty.copy(), empty.copy()), reported=reported)
+    assert "CQL (reported)" in table and "IQL (reported)" in table and "58.5" in table and "66.3" in table
+
+
+def test_a_suite_runs_iql_and_cql_through_the_harness(tmp_path: Path) -> None:
+    from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
+
+    rng = np.random.default_rng(0)
+    n = 200
+    np.savez(
+        tmp_path / "syn.npz",
+        observations=rng.normal(size=(n, 11)).astype(np.float32),
+        actions=rng.uniform(-1, 1, size=(n, 3)).astype(np.float32),
+        rewards=rng.uniform(0, 3, size=n).astype(np.float32),
+        terminals=(np.arange(n) % 50) == 49,
+        timeouts=np.zeros(n, dtype=bool),
+    )
+    suite = parse_suite(
+        {
+            "name": "baselines-tiny",
+            "seeds": 1,
+            "updates": 3,
+            "eval_episodes": 1,
+            "eval_envs": 1,
+            "datasets": [{"name": "syn", "source": str(tmp_path / "syn.npz"), "env_id": "Hopper-v5"}],
+            "defaults": {"offline_rl": {"batch_size": 16, "policy_kwargs": SMALL}},
+            "algorithms": {"IQL": {"class": "IQL"}, "CQL": {"class": "CQL", "kwargs": {"num_random": 2}}},
+        }
+    )
+    counts = run_suite(suite, tmp_path / "out", backend="local", workers=1, threads=1, progress=False)
+    rows = ResultsFile(tmp_path / "out" / "results.jsonl").rows()
+    assert counts["ok"] == 2, [row.get("error") for row in rows]
+    assert {row["algorithm"] for row in rows} == {"IQL", "CQL"}
+    render_suite(suite, tmp_path / "out", reps=50)
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "IQL" in table and "CQL" in table

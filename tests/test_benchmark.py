@@ -92,8 +92,8 @@ def test_committed_suites_are_valid(name: str) -> None:
 
 def test_d4rl_suite_is_the_papers_grid() -> None:
     suite = load_suite("d4rl")
-    assert len(suite.datasets) == 9 and len(suite.algorithms) == 6 and len(suite.seeds) == 10
-    assert len(suite.main_runs()) == 540 and suite.reported == "paper"
+    assert len(suite.datasets) == 9 and len(suite.algorithms) == 8 and len(suite.seeds) == 10
+    assert len(suite.main_runs()) == 720 and suite.reported == "paper"
 
 
 def test_tiny_suite_runs_through_the_local_backend_and_renders_every_output(tiny_data: dict, tmp_path: Path) -> None:

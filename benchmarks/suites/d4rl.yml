@@ -1,6 +1,8 @@
-# The paper's Table 1: 9 D4RL v2 datasets x 6 algorithms x 10 seeds at the paper's size and budget
+# The paper's Table 1: 9 D4RL v2 datasets x 8 algorithms x 10 seeds at the paper's size and budget
 # (4 blocks, 4 heads, embedding 256, K=20, batch 256, LAMB 1e-4, 1e5 updates). About 1.5-3 days per
-# run on a CPU: made for a GPU cluster.
+# run on a CPU: made for a GPU cluster. CQL and IQL (torchrl's losses, pip install "sb3-modt[baselines]")
+# run at their papers' settings on the same data, with the suite's 1e5 updates (their papers train 1e6);
+# the table shows the numbers the paper quotes for them beside, as "CQL (reported)" and "IQL (reported)".
 #   sb3-modt benchmark d4rl --backend ray --ray-address auto
 # Needs the D4RL files on every node ($D4RL_DATASET_DIR or ~/.d4rl/datasets); evaluation runs on the
 # Gymnasium v5 envs, so the D4RL v2 reference scores are an approximation.
@@ -39,9 +41,12 @@ defaults:
     batch_size: 256
     learning_rate: 0.0001
     policy_kwargs: {net_arch: [256, 256], dropout: 0.1}
+  offline_rl: {}    # IQL and CQL at their papers' settings (the classes' defaults; pip install "sb3-modt[baselines]")
 algorithms:
   BC: {class: BC}
   10%BC: {class: BC, kwargs: {top_fraction: 0.1}}
+  CQL: {class: CQL}
+  IQL: {class: IQL}
   DT: {class: DT}
   ODT-O: {class: ODTO}
   MO-DT: {class: MODT}

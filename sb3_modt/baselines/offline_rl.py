@@ -293,7 +293,7 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
     policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": OfflineRLPolicy}
     policy: OfflineRLPolicy
     _loss_name: ClassVar[str] = ""
-    _policy_defaults: ClassVar[dict[str, Any]] = {}
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {}
     _terms: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
@@ -320,7 +320,7 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
         super().__init__(
             policy, env=env, dataset=dataset, learning_rate=learning_rate, batch_size=batch_size,
             warmup_steps=warmup_steps, weight_decay=weight_decay, max_grad_norm=max_grad_norm,  # type: ignore[arg-type]
-            precision=precision, policy_kwargs={**self._policy_defaults, **(policy_kwargs or {})},
+            precision=precision, policy_kwargs={**self.default_policy_kwargs, **(policy_kwargs or {})},
             tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device,
             _init_setup_model=_init_setup_model,
         )  # fmt: skip
@@ -524,7 +524,7 @@ class IQL(_ValueBasedAlgorithm):
     """
 
     _loss_name = "iql"
-    _policy_defaults: ClassVar[dict[str, Any]] = {"state_dependent_std": False, "tanh_squash": False}
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {"state_dependent_std": False, "tanh_squash": False}
     _terms = ("loss_actor", "loss_qvalue", "loss_value")
 
     def __init__(
@@ -656,7 +656,7 @@ class CQL(_ValueBasedAlgorithm):
     """
 
     _loss_name = "cql"
-    _policy_defaults: ClassVar[dict[str, Any]] = {
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {
         "state_dependent_std": True,
         "tanh_squash": True,
         "net_arch": [256, 256, 256],

@@ -10,7 +10,8 @@ entries map straight onto constructor keywords::
     eval_envs: 10                 # envs stepped together by one batched predict
     datasets:                     # names for load_dataset, or {name:, source:, <load_dataset options>}
       - hopper-medium-mini
-    defaults:                     # keywords shared by a family: "transformer" (DT, ODTO, MODT, MOTRDT), "mlp" (BC)
+    defaults:                     # keywords shared by a family: "transformer" (DT, ODTO, MODT, MOTRDT), "mlp" (BC),
+                                  # "offline_rl" (IQL, CQL: pip install "sb3-modt[baselines]")
       transformer: {batch_size: 64, policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4}}
     algorithms:                   # column label -> class and its own keywords (merged over the defaults)
       DT: {class: DT}
@@ -64,7 +65,7 @@ _TOP_KEYS = {
     "resources",
     "reported",
 }
-_FAMILIES = ("transformer", "mlp")
+_FAMILIES = ("transformer", "mlp", "offline_rl")
 _REPORTED_TABLES = ("paper",)
 
 
@@ -75,16 +76,20 @@ class SuiteError(ValueError):
 def algorithm_classes() -> dict[str, type]:
     """The classes a suite may name, by their Python names."""
     from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
+    from sb3_modt.baselines import CQL, IQL  # torchrl is imported when one is built, not here
 
-    return {"BC": BC, "DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT}
+    return {"BC": BC, "DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT, "IQL": IQL, "CQL": CQL}
+
+
+_MLP_FAMILIES = {"BC": "mlp", "IQL": "offline_rl", "CQL": "offline_rl"}
 
 
 def family_of(class_name: str) -> str:
-    return "mlp" if class_name == "BC" else "transformer"
+    return _MLP_FAMILIES.get(class_name, "transformer")
 
 
 def default_policy(class_name: str) -> str:
-    return "MlpPolicy" if class_name == "BC" else "TransformerPolicy"
+    return "MlpPolicy" if class_name in _MLP_FAMILIES else "TransformerPolicy"
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
@@ -604,8 +609,9 @@ def _attention(where: str, entry: Any, algorithms: Mapping[str, Any], datasets: 
     dataset = str(entry.get("dataset", datasets[0]))
     if dataset not in datasets:
         raise SuiteError(f"{where}.dataset: {dataset!r} is not a dataset of this suite ({datasets})")
-    chosen = [str(a) for a in entry.get("algorithms") or [a for a, e in algorithms.items() if e["class"] != "BC"]]
-    bad = sorted(a for a in chosen if a not in algorithms or algorithms[a]["class"] == "BC")
+    transformers = [a for a, e in algorithms.items() if family_of(e["class"]) == "transformer"]
+    chosen = [str(a) for a in entry.get("algorithms") or transformers]
+    bad = sorted(a for a in chosen if a not in transformers)
     if bad:
         raise SuiteError(f"{where}.algorithms: {bad} are not transformer algorithms of this suite")
     return AttentionSpec(
