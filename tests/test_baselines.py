@@ -284,3 +284,41 @@ def test_a_suite_runs_iql_and_cql_through_the_harness(tmp_path: Path) -> None:
     render_suite(suite, tmp_path / "out", reps=50)
     table = (tmp_path / "out" / "table.md").read_text()
     assert "IQL" in table and "CQL" in table
+
+
+@pytest.mark.parametrize("algo", ["iql", "cql"])
+def test_the_zoo_configs_default_is_the_class_default(algo: str) -> None:
+    from sb3_modt.zoo.config import ALGOS, load_file
+
+    cls = ALGOS[algo]
+    defaults = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()}
+    entry = load_file(algo)["default"]
+    for key, value in entry.kwargs.items():
+        if key == "policy_kwargs":
+            policy = {
+                k: p.default for k, p in inspect.signature(cls.policy_aliases["MlpPolicy"].__init__).parameters.items()
+            }
+            expected = {**policy, **cls.default_policy_kwargs}
+            assert all(list(expected[k]) == v if isinstance(v, list) else expected[k] == v for k, v in value.items())
+        else:
+            assert defaults[key] == value, key
+    assert entry.n_timesteps == 1_000_000
+
+
+@pytest.mark.parametrize("cls", CLASSES, **by_name)
+def test_sb3_modt_train_runs_them_from_their_zoo_config(cls, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_modt.cli import main as cli
+    from sb3_modt.data.storage import save_dataset
+
+    arrays = toy_arrays(n_episodes=4, length=10)
+    arrays["final_next_observations"] = arrays["observations"][9::10]
+    arrays["timeouts"] = np.zeros(40, dtype=bool)
+    save_dataset(tmp_path / "data" / "hopper-toy", arrays, {"name": "hopper-toy", "env_id": "Hopper-v5"})
+    monkeypatch.setenv("SB3_MODT_DATA", str(tmp_path / "data"))
+    algo = cls.__name__.lower()
+    argv = ["train", "--algo", algo, "--dataset", "hopper-toy", "-f", str(tmp_path / "logs"), "-n", "4"]
+    argv += ["--seed", "0", "--eval-freq", "-1", "--verbose", "0", "-params", "batch_size:8"]
+    argv += ["policy_kwargs:dict(net_arch=[8])"]
+    assert cli(argv) == 0
+    model = cls.load(tmp_path / "logs" / algo / "hopper-toy_1" / "hopper-toy.zip")
+    assert model.num_timesteps == 4 and model.policy_kwargs["net_arch"] == [8]

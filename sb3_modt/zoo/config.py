@@ -5,7 +5,7 @@ Baselines3 Zoo's ``hyperparams/<algo>.yml`` hold one per env id. Each entry maps
 constructor keywords, plus three keys the runner reads itself:
 
 - ``n_timesteps``: gradient updates (``!!float 1e5`` style: YAML 1.1 reads ``1e5`` without a dot as text);
-- ``policy``: the policy alias (``TransformerPolicy``, ``MlpPolicy`` for BC);
+- ``policy``: the policy alias (``TransformerPolicy``, ``MlpPolicy`` for BC, IQL and CQL);
 - ``env``: the Gymnasium id of the evaluation env; every dataset entry must name one.
 
 ``policy_kwargs`` may be a string, evaluated as rl-zoo evaluates it, with ``nn`` (``torch.nn``) in
@@ -36,6 +36,7 @@ from typing import Any
 import yaml
 from torch import nn
 
+from sb3_modt.baselines import CQL, IQL
 from sb3_modt.bc import BC
 from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.modt import DT, MODT, ODTO
@@ -51,6 +52,8 @@ ALGOS: dict[str, type[OfflineAlgorithm]] = {
     "odto": ODTO,
     "bc": BC,
     "bc10": BC,
+    "iql": IQL,  # pip install "sb3-modt[baselines]" (torchrl)
+    "cql": CQL,
 }
 
 CONFIG_DIR_ENV = "SB3_MODT_ZOO_CONFIGS"
