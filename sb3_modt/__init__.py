@@ -14,13 +14,16 @@ __version__ = (pathlib.Path(__file__).parent / "version.txt").read_text().strip(
 # public name -> module that defines it; imported on first attribute access
 _ALGORITHMS = {
     "BC": "sb3_modt.bc",
+    "CQL": "sb3_modt.baselines",  # IQL and CQL build on torchrl: pip install "sb3-modt[baselines]"
     "DT": "sb3_modt.modt",
+    "IQL": "sb3_modt.baselines",
     "MODT": "sb3_modt.modt",
     "MOTRDT": "sb3_modt.motrdt",
     "ODTO": "sb3_modt.modt",
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from sb3_modt.baselines import CQL, IQL
     from sb3_modt.bc import BC
     from sb3_modt.modt import DT, MODT, ODTO
     from sb3_modt.motrdt import MOTRDT
@@ -39,4 +42,4 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_ALGORITHMS))
 
 
-__all__ = ["BC", "DT", "MODT", "MOTRDT", "ODTO", "__version__"]
+__all__ = ["BC", "CQL", "DT", "IQL", "MODT", "MOTRDT", "ODTO", "__version__"]
