@@ -17,7 +17,7 @@ from sb3_modt.data.dataset import WindowSampler
 
 torchrl = pytest.importorskip("torchrl")
 
-from sb3_modt.baselines import CQL, IQL  # noqa: E402
+from sb3_modt import CQL, IQL  # noqa: E402
 
 SMALL = {"net_arch": [16, 16]}
 CLASSES = [IQL, CQL]
@@ -322,3 +322,15 @@ def test_sb3_modt_train_runs_them_from_their_zoo_config(cls, tmp_path: Path, mon
     assert cli(argv) == 0
     model = cls.load(tmp_path / "logs" / algo / "hopper-toy_1" / "hopper-toy.zip")
     assert model.num_timesteps == 4 and model.policy_kwargs["net_arch"] == [8]
+
+
+def test_importing_them_does_not_import_torchrl() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import sb3_modt; from sb3_modt import IQL, CQL; from sb3_modt.benchmark.suite import "
+        "algorithm_classes; algorithm_classes(); import sb3_modt.zoo.config; print('torchrl' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

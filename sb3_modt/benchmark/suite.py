@@ -75,8 +75,7 @@ class SuiteError(ValueError):
 
 def algorithm_classes() -> dict[str, type]:
     """The classes a suite may name, by their Python names."""
-    from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
-    from sb3_modt.baselines import CQL, IQL  # torchrl is imported when one is built, not here
+    from sb3_modt import BC, CQL, DT, IQL, MODT, MOTRDT, ODTO  # IQL/CQL import torchrl when built, not here
 
     return {"BC": BC, "DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT, "IQL": IQL, "CQL": CQL}
 
