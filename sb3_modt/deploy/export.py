@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from torch import nn
 
 from sb3_modt.common.algorithm import space_to_json
@@ -36,32 +37,15 @@ TRANSFORMER_ALGORITHMS = ("MODT", "MOTRDT", "DT", "ODTO")
 EXPORTABLE = (*TRANSFORMER_ALGORITHMS, "BC")
 
 
-def _attend(q: th.Tensor, k: th.Tensor, v: th.Tensor, visible: th.Tensor) -> th.Tensor:
-    """Softmax attention, ``visible`` True where a query may see a key (broadcast to the scores)."""
-    scores = th.matmul(q, k.transpose(-2, -1)) * (q.shape[-1] ** -0.5)
-    scores = scores.masked_fill(~visible, float("-inf"))
-    return th.matmul(scores.softmax(dim=-1), v)
+def _linear(layer: nn.Module, x: th.Tensor, start: int | None = None, stop: int | None = None) -> th.Tensor:
+    """``layer`` (output features ``start:stop``) on 2-D ``x``: one Gemm node, the bias fused."""
+    weight, bias = layer.weight[start:stop], layer.bias[start:stop]  # type: ignore[index]
+    return F.linear(x, weight, bias)
 
 
 def _mlp(block: nn.Module, x: th.Tensor) -> th.Tensor:
     first, activation, second = block.mlp.net  # type: ignore[union-attr]
-    return second(activation(first(x)))
-
-
-def _heads(block: nn.Module, x: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """q, k, v of ``x`` (n, T, C) in ``block``: each (n, nh, T, hs)."""
-    attn = block.attn  # type: ignore[union-attr]
-    n_head = attn.n_head
-    qkv = attn.qkv(x)
-    q, k, v = qkv.chunk(3, dim=-1)
-    split = lambda t: t.reshape(t.shape[0], t.shape[1], n_head, -1).transpose(1, 2)  # noqa: E731
-    return split(q), split(k), split(v)
-
-
-def _merge(attn: nn.Module, y: th.Tensor) -> th.Tensor:
-    """(n, nh, T, hs) -> the attention block's output projection (n, T, C)."""
-    y = y.transpose(1, 2)
-    return attn.proj(y.reshape(y.shape[0], y.shape[1], -1))  # type: ignore[operator]
+    return _linear(second, activation(_linear(first, x)))
 
 
 class DecisionGraph(nn.Module):
@@ -73,14 +57,50 @@ class DecisionGraph(nn.Module):
     (n, act_dim), the standard normal draw of a sampled Gaussian action (zeros: the mean).
     Outputs: the action unscaled to the action space, the action in ``[-1, 1]``, the region code of it
     (MO-TRDT) and the predicted next return (``predict_return``).
+
+    Every shape but ``n`` is a constant of the graph (``K`` included), and the linear layers act on
+    2-D ``(rows, features)`` tensors, so that the exported graph is Gemm nodes with constant reshapes
+    between them rather than shape arithmetic.
     """
 
-    def __init__(self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool) -> None:
+    def __init__(
+        self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool, context_len: int
+    ) -> None:
         super().__init__()
         self.policy = policy
         self.predict_return = predict_return
+        self.context_len = context_len
+        self.n_tokens = context_len * policy.tokens_per_step
         self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
         self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
+
+    def _split_heads(self, x: th.Tensor, length: int) -> th.Tensor:
+        """(n * length, C) -> (n, nh, length, hs)."""
+        n_head = self.policy.config.n_head
+        return x.reshape(-1, length, n_head, self.policy.config.embed_dim // n_head).transpose(1, 2)
+
+    def _attend(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        """Softmax attention with an additive ``bias`` (0 or -inf) -> (n * T_q, C)."""
+        scores = th.matmul(q, k.transpose(-2, -1)) * (q.shape[-1] ** -0.5) + bias
+        y = th.matmul(scores.softmax(dim=-1), v).transpose(1, 2)  # (n, T_q, nh, hs)
+        return y.reshape(-1, self.policy.config.embed_dim)
+
+    def _embed(self, observations: th.Tensor, returns: th.Tensor, actions: th.Tensor, timesteps: th.Tensor,
+               regions: th.Tensor | None) -> th.Tensor:  # fmt: skip
+        """:meth:`TransformerPolicy.embed` with constant shapes: (n * K * tokens_per_step, C)."""
+        policy, steps = self.policy, self.context_len
+        per_type = [
+            _linear(policy.embed_return, returns.reshape(-1, 1)),
+            _linear(policy.embed_state, observations.reshape(-1, policy.obs_dim)),
+        ]
+        if policy.embed_region is not None:
+            assert regions is not None and policy.region_dim is not None
+            per_type.append(_linear(policy.embed_region, regions.reshape(-1, policy.region_dim)))
+        per_type.append(_linear(policy.embed_action, actions.reshape(-1, policy.act_dim)))
+        tokens = th.stack(per_type, dim=1)  # (n * K, tokens_per_step, C)
+        if policy.embed_timestep is not None:
+            tokens = tokens + policy.embed_timestep(timesteps.reshape(-1, steps)).reshape(-1, 1, tokens.shape[-1])
+        return policy.embed_ln(tokens.reshape(-1, tokens.shape[-1]))
 
     def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
         policy = self.policy
@@ -89,28 +109,35 @@ class DecisionGraph(nn.Module):
         else:
             observations, returns, actions, timesteps, slot, noise = inputs
             regions = None
+        channels, length = policy.config.embed_dim, self.n_tokens
         normalized = ((observations - policy.state_mean) / policy.state_std).clamp(-INPUT_LIMIT, INPUT_LIMIT)
         returns = returns.clamp(-INPUT_LIMIT, INPUT_LIMIT)
-        tokens = policy.embed(normalized, returns, actions, timesteps, regions)  # (n, T, C)
-        positions = th.arange(tokens.shape[1], device=tokens.device)
-        causal = positions[None, :] <= positions[:, None]  # (T, T): query row, key column
+        x = self._embed(normalized, returns, actions, timesteps, regions)  # (n * T, C)
+        positions = th.arange(length)
+        causal = th.zeros(length, length).masked_fill(positions[None, :] > positions[:, None], float("-inf"))
         state_pos = slot * policy.tokens_per_step + policy.state_token  # (n,)
         seen = positions[None, :] <= state_pos[:, None]  # (n, T): keys up to each row's s_t
+        at_state = th.zeros(seen.shape).masked_fill(~seen, float("-inf"))[:, None, None, :]  # (n, 1, 1, T)
+        pick = state_pos.reshape(-1, 1, 1).expand(-1, 1, channels)  # gathers each row's s_t token
         blocks = list(policy.transformer.blocks)
-        x, cache = tokens, []
+        cache = []
         for index, block in enumerate(blocks):
-            q, k, v = _heads(block, block.ln_1(x))
+            h = block.ln_1(x)
+            kv = _linear(block.attn.qkv, h, channels, 3 * channels)
+            k = self._split_heads(kv[:, :channels], length)
+            v = self._split_heads(kv[:, channels:], length)
             cache.append((k, v))
             if index == len(blocks) - 1:  # only each row's s_t token is read: the last block runs on it alone
-                pick = state_pos.reshape(-1, 1, 1)
-                x = th.gather(x, 1, pick.expand(-1, 1, x.shape[-1]))  # (n, 1, C)
-                q = th.gather(q, 2, pick[:, None].expand(-1, q.shape[1], 1, q.shape[-1]))  # (n, nh, 1, hs)
-                y = _attend(q, k, v, seen[:, None, None, :])
+                x = th.gather(x.reshape(-1, length, channels), 1, pick).reshape(-1, channels)  # (n, C)
+                h = th.gather(h.reshape(-1, length, channels), 1, pick).reshape(-1, channels)
+                q = self._split_heads(_linear(block.attn.qkv, h, 0, channels), 1)
+                y = self._attend(q, k, v, at_state)
             else:
-                y = _attend(q, k, v, causal)
-            x = x + _merge(block.attn, y)
+                q = self._split_heads(_linear(block.attn.qkv, h, 0, channels), length)
+                y = self._attend(q, k, v, causal)
+            x = x + _linear(block.attn.proj, y)
             x = x + _mlp(block, block.ln_2(x))
-        hidden = policy.transformer.ln_f(x)[:, 0]  # (n, C)
+        hidden = policy.transformer.ln_f(x)  # (n, C)
 
         head = policy.action_head
         if isinstance(head, GaussianHead):
@@ -126,11 +153,11 @@ class DecisionGraph(nn.Module):
         if policy.region_dim is not None:
             n_bins = int(policy.n_bins)  # type: ignore[arg-type]
             bins = th.floor((scaled.double() + 1.0) * 0.5 * n_bins).clamp(0, n_bins - 1)  # as regions.py, in float64
-            bits = th.arange(n_bins, device=bins.device, dtype=bins.dtype) <= bins[..., None]
-            codes = bits.float().reshape(bits.shape[0], -1)
+            bits = th.arange(n_bins, dtype=th.float64) <= bins[..., None]
+            codes = bits.float().reshape(-1, policy.region_dim)
             outputs.append(codes)
         if self.predict_return:
-            outputs.append(self._next_return(scaled, codes, cache, seen, timesteps, slot))
+            outputs.append(self._next_return(scaled, codes, cache, at_state, timesteps, slot))
         return tuple(outputs)
 
     def _next_return(
@@ -138,32 +165,36 @@ class DecisionGraph(nn.Module):
         scaled: th.Tensor,
         codes: th.Tensor | None,
         cache: list[tuple[th.Tensor, th.Tensor]],
-        seen: th.Tensor,
+        at_state: th.Tensor,
         timesteps: th.Tensor,
         slot: th.Tensor,
     ) -> th.Tensor:
         """Feed the executed action's token(s) through the cached context and read ``g_{t+1}`` (MO-DT, §4.3)."""
         policy = self.policy
-        new = [policy.embed_action(scaled)]
+        channels = policy.config.embed_dim
+        new = [_linear(policy.embed_action, scaled)]
         if codes is not None:
             assert policy.embed_region is not None
-            new.insert(0, policy.embed_region(codes))
+            new.insert(0, _linear(policy.embed_region, codes))
+        n_new = len(new)
         extra = th.stack(new, dim=1)  # (n, m, C): [ā_t,] a_t
         if policy.embed_timestep is not None:
             step = th.gather(timesteps, 1, slot.reshape(-1, 1))  # (n, 1)
             extra = extra + policy.embed_timestep(step)
-        x = policy.embed_ln(extra)
-        n_new = len(new)
-        causal = th.ones(n_new, n_new, dtype=th.bool, device=x.device).tril()
-        visible = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal[None].expand(seen.shape[0], -1, -1)], dim=2)[
-            :, None
-        ]  # (n, 1, m, T + m)
+        x = policy.embed_ln(extra.reshape(-1, channels))  # (n * m, C)
+        # Cached keys up to each row's s_t, then the new tokens causally among themselves.
+        positions = th.arange(n_new)
+        causal = th.zeros(n_new, n_new).masked_fill(positions[None, :] > positions[:, None], float("-inf"))
+        rows = th.zeros_like(at_state[..., :1])  # (n, 1, 1, 1): broadcasts each mask to every row
+        bias = th.cat([at_state + rows.expand(-1, -1, n_new, -1), causal + rows], dim=3)  # (n, 1, m, T + m)
         for block, (k_past, v_past) in zip(policy.transformer.blocks, cache):
-            q, k, v = _heads(block, block.ln_1(x))
-            y = _attend(q, th.cat([k_past, k], dim=2), th.cat([v_past, v], dim=2), visible)
-            x = x + _merge(block.attn, y)
+            h = block.ln_1(x)
+            qkv = _linear(block.attn.qkv, h)
+            q, k, v = (self._split_heads(qkv[:, i * channels : (i + 1) * channels], n_new) for i in range(3))
+            y = self._attend(q, th.cat([k_past, k], dim=2), th.cat([v_past, v], dim=2), bias)
+            x = x + _linear(block.attn.proj, y)
             x = x + _mlp(block, block.ln_2(x))
-        hidden = policy.transformer.ln_f(x)[:, -1]
+        hidden = policy.transformer.ln_f(x.reshape(-1, n_new, channels)[:, -1])
         return policy.return_head.mode(hidden).squeeze(-1).float()
 
 
@@ -263,7 +294,13 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
         outputs.append("region")
     if predict_return:
         outputs.append("next_return")
-    return DecisionGraph(policy, low, high, predict_return), names, outputs, tuple(example), _as_strings(metadata)
+    return (
+        DecisionGraph(policy, low, high, predict_return, context_len),
+        names,
+        outputs,
+        tuple(example),
+        _as_strings(metadata),
+    )
 
 
 def _as_strings(metadata: dict[str, Any]) -> dict[str, str]:
