@@ -9,6 +9,9 @@ call is timed on its own; the median and the 90th percentile per call are printe
     python benchmarks/onnx_predict.py --threads 1                 # MODT and DT, a minute or two
     python benchmarks/onnx_predict.py --algorithms MOTRDT --calls 100
 
+``onnx int8`` is the file ``export_onnx(model, path, precision="int8")`` writes (quantized weights: its
+actions are not the model's to 1e-4).
+
 Needs the ``export`` extra (``pip install sb3-modt[export]``): onnx and onnxruntime.
 """
 
@@ -98,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.algorithms.split(","):
             model = _model(name, args, dataset)
             policy = OnnxPolicy(export_onnx(model, Path(folder) / f"{name}.onnx"), threads=args.threads)
+            quantized = OnnxPolicy(
+                export_onnx(model, Path(folder) / f"{name}_int8.onnx", precision="int8"), threads=args.threads
+            )
 
             def torch_predict(precision: str, model: Any = model) -> Any:
                 def call(obs: np.ndarray, state: Any, reward: np.ndarray) -> Any:
@@ -107,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
                 return call
 
             contenders = {
-                "onnx": policy.predict,
+                "onnx fp32": policy.predict,
+                "onnx int8": quantized.predict,
                 "torch fp32": torch_predict("fp32"),
                 "torch bf16": torch_predict("bf16"),
             }

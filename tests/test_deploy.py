@@ -228,3 +228,15 @@ def test_bad_inputs(exported: dict) -> None:
     actions, _ = policy.predict(obs, state, reward=1.0)  # a scalar reward serves every env
     assert actions.shape == (2, 3)
     assert json.loads(json.dumps(policy.metadata))["algorithm"] == "DT"
+
+
+def test_int8_export(exported: dict, tmp_path: pathlib.Path) -> None:
+    model, path = exported["MOTRDT"]
+    quantized = OnnxPolicy(export_onnx(model, tmp_path / "int8.onnx", precision="int8"))
+    assert quantized.precision == "int8" and OnnxPolicy(path).precision == "fp32"
+    obs = np.random.default_rng(0).normal(size=(4, 11))
+    actions, state = quantized.predict(obs)
+    np.testing.assert_allclose(actions, model.predict(obs)[0], atol=0.1)  # close, not exact
+    assert state.regions is not None and state.regions.sum() > 0
+    with pytest.raises(ValueError, match="precision: 'fp16' is not one of"):
+        export_onnx(model, tmp_path / "x.onnx", precision="fp16")

@@ -14,11 +14,11 @@ from typing import Any
 from sb3_modt.deploy.policy import OnnxContext, OnnxPolicy
 
 
-def export_onnx(model: Any, path: str | pathlib.Path) -> pathlib.Path:
+def export_onnx(model: Any, path: str | pathlib.Path, precision: str = "fp32") -> pathlib.Path:
     """Write ``model`` as one ONNX graph; see :func:`sb3_modt.deploy.export.export_onnx`."""
     from sb3_modt.deploy.export import export_onnx as export
 
-    return export(model, path)
+    return export(model, path, precision=precision)
 
 
 __all__ = ["OnnxContext", "OnnxPolicy", "export_onnx"]

@@ -31,6 +31,12 @@ def load_any(path: str | pathlib.Path, device: str = "cpu") -> Any:
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("model", help="the model file (.zip) written by model.save()")
     parser.add_argument("--out", required=True, help="the .onnx file to write")
+    parser.add_argument(
+        "--precision",
+        choices=("fp32", "int8"),
+        default="fp32",
+        help="fp32 (the model's actions) or int8 (quantized weights: faster on a CPU, actions off by ~1e-2)",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -38,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         model = load_any(args.model)
-        target = export_onnx(model, args.out)
+        target = export_onnx(model, args.out, precision=args.precision)
     except ValueError as error:
         print(f"sb3-modt export: {error}")
         return 2

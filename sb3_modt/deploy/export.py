@@ -307,20 +307,28 @@ def _as_strings(metadata: dict[str, Any]) -> dict[str, str]:
     return {key: value if isinstance(value, str) else json.dumps(value) for key, value in metadata.items()}
 
 
-def export_onnx(model: Any, path: str | pathlib.Path) -> pathlib.Path:
-    """Write ``model`` (MODT, MOTRDT, DT, ODTO or BC) as one fp32 ONNX graph for :class:`~sb3_modt.deploy.OnnxPolicy`.
+PRECISIONS = ("fp32", "int8")
+
+
+def export_onnx(model: Any, path: str | pathlib.Path, precision: str = "fp32") -> pathlib.Path:
+    """Write ``model`` (MODT, MOTRDT, DT, ODTO or BC) as one ONNX graph for :class:`~sb3_modt.deploy.OnnxPolicy`.
 
     The graph holds the observation normalization and the action unscaling; the file's metadata holds
     the spaces, the context length ``K`` (``eval_context_len`` where set), the target return, the
-    return mode, the reward scale, the algorithm and the package version. A bf16 model is exported
-    from its fp32 weights.
+    return mode, the reward scale, the algorithm, the precision and the package version. A bf16 model
+    is exported from its fp32 weights.
 
     :param model: a trained sb3-modt model
     :param path: the ``.onnx`` file to write (folders are created)
+    :param precision: ``"fp32"`` (the model's ``predict`` to about 1e-6) or ``"int8"`` (onnxruntime's
+        dynamic quantization of the weight matrices: about twice as fast on a CPU, actions off by up to a
+        few hundredths; check it on your task before deploying it)
     :return: the path written
     """
     import onnx
 
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")
     graph, input_names, output_names, example, metadata = build_graph(model)
     buffer = io.BytesIO()
     with th.no_grad(), warnings.catch_warnings():
@@ -336,10 +344,14 @@ def export_onnx(model: Any, path: str | pathlib.Path) -> pathlib.Path:
             dynamo=False,
         )
     proto = onnx.load_from_string(buffer.getvalue())
+    if precision == "int8":
+        proto = _quantize(proto)
     # The exporter drops inputs the graph does not read (a timestep or noise input some models lack).
     metadata["inputs"] = json.dumps([value.name for value in proto.graph.input])
     metadata["outputs"] = json.dumps([value.name for value in proto.graph.output])
+    metadata["precision"] = precision
     proto.doc_string = f"sb3-modt {metadata['algorithm']} policy; run it with sb3_modt.deploy.OnnxPolicy"
+    del proto.metadata_props[:]
     for key, value in metadata.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
@@ -348,3 +360,17 @@ def export_onnx(model: Any, path: str | pathlib.Path) -> pathlib.Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(proto, str(target))
     return target
+
+
+def _quantize(proto: Any) -> Any:
+    """``proto`` with its weight matrices quantized to int8 (onnxruntime's dynamic quantization)."""
+    import tempfile
+
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    with tempfile.TemporaryDirectory() as folder:
+        source, quantized = pathlib.Path(folder) / "fp32.onnx", pathlib.Path(folder) / "int8.onnx"
+        onnx.save(proto, str(source))
+        quantize_dynamic(str(source), str(quantized), weight_type=QuantType.QInt8)
+        return onnx.load(str(quantized))

@@ -23,6 +23,8 @@ from sb3_modt.common.context import DecisionContext
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
 _ZIP_MAGIC = b"PK\x03\x04"
+# Metadata entries stored as plain text; the others are JSON.
+_TEXT_KEYS = ("format", "algorithm", "return_mode", "sb3_modt_version", "precision")
 
 
 @dataclass
@@ -52,7 +54,7 @@ class OnnxPolicy:
     :param seed: seed of the normal draws of ``predict(..., deterministic=False)``
 
     Attributes read from the file: ``algorithm``, ``context_len`` (``K``), ``target_return``,
-    ``return_mode`` (``"predicted"``, ``"subtract"``, or ``"none"`` for BC), ``reward_scale``,
+    ``return_mode`` (``"predicted"``, ``"subtract"``, or ``"none"`` for BC), ``reward_scale``, ``precision``,
     ``observation_shape``, ``action_low`` / ``action_high``, ``sb3_modt_version`` and ``metadata`` (all of it).
     """
 
@@ -98,11 +100,12 @@ class OnnxPolicy:
                 f"(this sb3-modt reads version {FORMAT_VERSION})"
             )
         self.path = path
-        self.metadata = {key: value if key in ("format", "algorithm", "return_mode", "sb3_modt_version") else
+        self.metadata = {key: value if key in _TEXT_KEYS else
                          json.loads(value) for key, value in meta.items()}  # fmt: skip
         self.algorithm: str = self.metadata["algorithm"]
         self.sb3_modt_version: str = self.metadata["sb3_modt_version"]
         self.return_mode: str = self.metadata["return_mode"]
+        self.precision: str = self.metadata.get("precision", "fp32")
         self.observation_shape, _, _, _ = _space(self.metadata["observation_space"], "observation_space")
         action_shape, self.action_dtype, self.action_low, self.action_high = _space(
             self.metadata["action_space"], "action_space"
