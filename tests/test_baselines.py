@@ -212,6 +212,31 @@ def test_iql_bootstraps_the_next_states_value_with_the_discount() -> None:
     np.testing.assert_allclose(model.state_value(np.array([[0.0], [1.0]], dtype=np.float32)), [0.9, 1.0], atol=0.08)
 
 
+def test_cql_learns_the_shape_of_q_and_moves_its_policy_toward_the_better_actions() -> None:
+    # One-step episodes: s in {-1, +1}, a uniform in [-1, 1], r = 1 - (a - s / 2)^2: the best action is s / 2.
+    rng = np.random.default_rng(0)
+    n = 512
+    s, a = rng.choice([-1.0, 1.0], size=n), rng.uniform(-1, 1, size=n)
+    data = TrajectoryDataset.from_arrays(
+        observations=s[:, None].astype(np.float32),
+        actions=a[:, None].astype(np.float32),
+        rewards=(1 - (a - 0.5 * s) ** 2).astype(np.float32),
+        terminals=np.ones(n, dtype=bool),
+        name="quadratic",
+    )
+    model = make(
+        CQL, data, learning_rate=3e-3, actor_learning_rate=3e-3, alpha_learning_rate=3e-3, tau=0.05, batch_size=128,
+        num_random=4, policy_kwargs={"net_arch": [32, 32]},
+    )  # fmt: skip
+    model.learn(600)
+    grid = np.linspace(-1, 1, 9)
+    for state, best in ((-1.0, 2), (1.0, 6)):  # grid[2] = -0.5, grid[6] = +0.5
+        q = model.q_value(np.full((9, 1), state, dtype=np.float32), grid[:, None])
+        assert int(np.argmax(q)) == best, q
+    actions, _ = model.predict(np.array([[-1.0], [1.0]], dtype=np.float32))
+    assert actions[0, 0] < -0.1 and actions[1, 0] > 0.1
+
+
 def test_iql_reward_normalization_scales_by_the_return_spread(toy_dataset) -> None:
     model = make(IQL, toy_dataset)
     returns = toy_dataset.episode_returns

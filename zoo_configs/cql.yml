@@ -35,7 +35,7 @@ default:
   batch_size: 256
   weight_decay: 0.0
   max_grad_norm: null
-  policy_kwargs: "dict(net_arch=[256, 256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 
 # The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
 # size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6 and
@@ -44,23 +44,23 @@ default:
 hopper-medium-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 hopper-medium-replay-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 hopper-medium-expert-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 hopper-expert-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 hopper-random-mini:
   env: Hopper-v5
   n_timesteps: !!float 5e3
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Paper values.
 d4rl:halfcheetah-medium-v2:

@@ -29,7 +29,7 @@ default:
   batch_size: 256
   weight_decay: 0.0
   max_grad_norm: null
-  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=False, tanh_squash=False)"
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=False, tanh_squash=False, log_std_bounds=[-10.0, 2.0])"
 
 # The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
 # size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6

@@ -65,10 +65,13 @@ class _GaussianHead(nn.Module):
     """``loc`` (tanh of the MLP's output when ``tanh_mean``) and ``scale``, either from the MLP
     (state-dependent, SAC's/CQL's) or a learned vector (state-independent, IQL's)."""
 
-    def __init__(self, net: nn.Module, act_dim: int, state_dependent_std: bool, tanh_mean: bool) -> None:
+    def __init__(
+        self, net: nn.Module, act_dim: int, state_dependent_std: bool, tanh_mean: bool, log_std_bounds: list[float]
+    ) -> None:
         super().__init__()
         self.net, self.act_dim = net, act_dim
         self.state_dependent_std, self.tanh_mean = state_dependent_std, tanh_mean
+        self.log_std_min, self.log_std_max = (float(b) for b in log_std_bounds)
         if not state_dependent_std:
             self.log_std = nn.Parameter(th.zeros(act_dim))
 
@@ -80,7 +83,7 @@ class _GaussianHead(nn.Module):
             loc, log_std = out, self.log_std.expand_as(out)
         if self.tanh_mean:
             loc = th.tanh(loc)
-        return loc, log_std.clamp(-5.0, 2.0).exp()
+        return loc, log_std.clamp(self.log_std_min, self.log_std_max).exp()
 
 
 class _OptimizerSet:
@@ -124,6 +127,7 @@ class OfflineRLPolicy(BasePolicy):
     :param activation: nonlinearity
     :param state_dependent_std: the actor's std from the network (CQL, SAC-style) or a learned vector (IQL)
     :param tanh_squash: a tanh-squashed Gaussian (CQL) or a Gaussian with a tanh mean (IQL)
+    :param log_std_bounds: the clip of the actor's log std (IQL's code: [-10, 2]; SAC's, as in CQL's: [-20, 2])
     :param num_qvalue_nets: Q-functions (the minimum of them is used)
     :param state_mean: dataset mean of the observations
     :param state_std: dataset standard deviation of the observations
@@ -143,6 +147,7 @@ class OfflineRLPolicy(BasePolicy):
         activation: str = "relu",
         state_dependent_std: bool = False,
         tanh_squash: bool = False,
+        log_std_bounds: list[float] | tuple[float, float] = (-5.0, 2.0),
         num_qvalue_nets: int = 2,
         state_mean: Any = None,
         state_std: Any = None,
@@ -169,7 +174,8 @@ class OfflineRLPolicy(BasePolicy):
         net_arch = list(net_arch)
         self._kwargs = {
             "loss": loss, "loss_kwargs": dict(loss_kwargs or {}), "net_arch": net_arch, "activation": activation,
-            "state_dependent_std": state_dependent_std, "tanh_squash": tanh_squash, "num_qvalue_nets": num_qvalue_nets,
+            "state_dependent_std": state_dependent_std, "tanh_squash": tanh_squash,
+            "log_std_bounds": list(log_std_bounds), "num_qvalue_nets": num_qvalue_nets,
         }  # fmt: skip
         self.register_buffer(
             "state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32)
@@ -183,6 +189,7 @@ class OfflineRLPolicy(BasePolicy):
             act_dim,
             state_dependent_std=state_dependent_std,
             tanh_mean=not tanh_squash,
+            log_std_bounds=list(log_std_bounds),
         )
         spec = Bounded(low=-th.ones(act_dim), high=th.ones(act_dim), shape=(act_dim,))
         actor = ProbabilisticActor(
@@ -473,6 +480,21 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
         actions = self._unscale_action(scaled)
         return (actions[0] if single else actions), None
 
+    def q_value(self, observation: np.ndarray, action: np.ndarray) -> np.ndarray:
+        """``min_i Q_i(s, a)`` for env-unit actions, in the training rewards' units."""
+        obs, single = self._check_observation(observation)
+        low, high = self.action_space.low, self.action_space.high
+        scaled = (2.0 * (np.asarray(action, dtype=np.float32).reshape(len(obs), -1) - low) / (high - low) - 1.0).astype(
+            np.float32
+        )
+        with th.no_grad():
+            values = (
+                self.policy.q_values(th.from_numpy(obs).to(self.device), th.from_numpy(scaled).to(self.device))
+                .cpu()
+                .numpy()
+            )
+        return values[0] if single else values
+
 
 class IQL(_ValueBasedAlgorithm):
     """Implicit Q-Learning (Kostrikov, Nair and Levine, 2022) on torchrl's ``IQLLoss``.
@@ -494,7 +516,8 @@ class IQL(_ValueBasedAlgorithm):
     and the paper's training set-up: Adam with learning rate 3e-4 for every network, the actor's decayed
     to 0 on a cosine over ``learn()`` (``actor_lr_schedule="cosine"``), batch 256, target Q-functions by
     Polyak averaging with ``tau=0.005``, MLPs of 2 x 256 ReLU units, a Gaussian actor with a tanh mean
-    and a state-independent std, no gradient clipping, rewards scaled by 1000 / (max - min episode return)
+    and a state-independent std (log std in [-10, 2], the paper's code), no gradient clipping, rewards scaled
+    by 1000 / (max - min episode return)
     (``reward_normalization="iql"``), and 1e6 updates (the zoo config's ``default``). Observations are
     standardized by the dataset's mean and std (as for every sb3-modt algorithm).
 
@@ -524,7 +547,11 @@ class IQL(_ValueBasedAlgorithm):
     """
 
     _loss_name = "iql"
-    default_policy_kwargs: ClassVar[dict[str, Any]] = {"state_dependent_std": False, "tanh_squash": False}
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {
+        "state_dependent_std": False,
+        "tanh_squash": False,
+        "log_std_bounds": [-10.0, 2.0],
+    }
     _terms = ("loss_actor", "loss_qvalue", "loss_value")
 
     def __init__(
@@ -584,17 +611,6 @@ class IQL(_ValueBasedAlgorithm):
             values = self.policy.state_value(th.from_numpy(obs).to(self.device)).cpu().numpy()
         return values[0] if single else values
 
-    def q_value(self, observation: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """``min_i Q_i(s, a)`` for env-unit actions, in the training rewards' units."""
-        obs, single = self._check_observation(observation)
-        low, high = self.action_space.low, self.action_space.high
-        scaled = (2.0 * (np.asarray(action, dtype=np.float32).reshape(len(obs), -1) - low) / (high - low) - 1.0).astype(
-            np.float32
-        )
-        with th.no_grad():
-            values = self.policy.q_values(th.from_numpy(obs), th.from_numpy(scaled)).cpu().numpy()
-        return values[0] if single else values
-
 
 class CQL(_ValueBasedAlgorithm):
     """Conservative Q-Learning (Kumar, Zhou, Tucker and Levine, 2020), the SAC-based CQL(H), on torchrl's
@@ -603,24 +619,25 @@ class CQL(_ValueBasedAlgorithm):
     The defaults are the paper's Gym-MuJoCo settings; where torchrl's ``CQLLoss`` defaults differ, this
     class passes the paper's value:
 
-    ==============================  =====================  ====================
-    setting                         CQL paper (Gym-MuJoCo)  torchrl ``CQLLoss``
-    ==============================  =====================  ====================
-    ``min_q_weight`` (alpha)        5.0                    1.0
-    ``with_lagrange``               False                  False
-    ``lagrange_thresh`` (tau)       10.0 (when Lagrange)   0.0
-    Q regression                    ``"l2"``               ``"smooth_l1"``
-    ``temperature``                 1.0                    1.0
-    ``num_random`` actions          10                     10
-    ``max_q_backup``                False                  False
-    ``deterministic_backup``        True                   True
-    SAC entropy ``alpha_init``      1.0, auto-tuned        1.0, auto-tuned
-    target entropy                  -dim(A)                ``"auto"`` (-dim(A))
-    ==============================  =====================  ====================
+    ==============================  ==========================  ======================
+    setting                         CQL paper (Gym-MuJoCo)      torchrl ``CQLLoss``
+    ==============================  ==========================  ======================
+    ``min_q_weight`` (alpha)        5.0                         1.0
+    ``with_lagrange``               False                       False
+    ``lagrange_thresh`` (tau)       10.0 (only with Lagrange)   0.0
+    Q regression                    ``"l2"``                    ``"smooth_l1"``
+    ``temperature``                 1.0                         1.0
+    ``num_random`` actions          10                          10
+    ``max_q_backup``                False                       False
+    ``deterministic_backup``        True                        True
+    SAC entropy ``alpha_init``      1.0, auto-tuned             1.0, auto-tuned
+    target entropy                  -dim(A)                     ``"auto"`` (-dim(A))
+    ==============================  ==========================  ======================
 
     and the paper's training set-up: Adam, learning rate 3e-4 for the Q-functions, 1e-4 for the actor and
     for SAC's entropy temperature, batch 256, discount 0.99, target Q-functions by Polyak averaging with
-    ``tau=0.005``, MLPs of 3 x 256 ReLU units, a tanh-squashed Gaussian actor, no gradient clipping, no
+    ``tau=0.005``, MLPs of 3 x 256 ReLU units, a tanh-squashed Gaussian actor (log std in [-20, 2], SAC's),
+    no gradient clipping, no
     reward scaling, and 1e6 updates (the zoo config's ``default``). With ``with_lagrange=True`` the
     conservative weight is tuned so that the CQL gap stays at ``lagrange_thresh``.
 
@@ -659,6 +676,7 @@ class CQL(_ValueBasedAlgorithm):
     default_policy_kwargs: ClassVar[dict[str, Any]] = {
         "state_dependent_std": True,
         "tanh_squash": True,
+        "log_std_bounds": [-20.0, 2.0],
         "net_arch": [256, 256, 256],
     }
     _terms = ("loss_actor", "loss_qvalue", "loss_cql", "loss_alpha", "loss_alpha_prime")
