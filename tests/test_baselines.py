@@ -359,3 +359,26 @@ def test_importing_them_does_not_import_torchrl() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("cls", CLASSES, **by_name)
+def test_callbacks_fire_once_per_update_and_the_logger_gets_each_networks_loss(cls, tmp_path: Path) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import configure
+
+    class Count(BaseCallback):
+        calls = 0
+
+        def _on_step(self) -> bool:
+            Count.calls += 1
+            return True
+
+    model = make(cls, toy())
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(6, callback=Count(), log_interval=3)
+    assert Count.calls == 6
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    expected = {"train/loss_actor", "train/loss_qvalue"} | (
+        {"train/loss_value"} if cls is IQL else {"train/loss_cql", "train/alpha"}
+    )
+    assert expected <= set(header), header

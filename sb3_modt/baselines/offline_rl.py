@@ -302,6 +302,11 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
     _loss_name: ClassVar[str] = ""
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
     _terms: ClassVar[tuple[str, ...]] = ()
+    # Set by the subclass before the base constructor runs.
+    actor_learning_rate: float
+    gamma: float
+    tau: float
+    reward_normalization: str | None
 
     def __init__(
         self,
