@@ -71,9 +71,10 @@ def _rollout(model: object, policy: OnnxPolicy, steps: int = 300) -> dict[str, f
         assert exported_actions.shape == actions.shape and exported_actions.dtype == actions.dtype
         worst = max(worst, float(np.abs(actions - exported_actions).max()))
         if state_model is not None:
+            assert state_onnx is not None
             worst_return = max(worst_return, float(np.abs(state_model.next_return - state_onnx.next_return).max()))
             np.testing.assert_array_equal(state_model.length, state_onnx.length)
-            full += int((state_onnx.length == state_onnx.context_len).sum())
+            full += int(np.sum(state_onnx.length == state_onnx.context_len))
         for index, env in enumerate(envs):
             obs[index], rewards[index], terminated, truncated, _ = env.step(actions[index])
             starts[index] = terminated or truncated
@@ -237,6 +238,6 @@ def test_int8_export(exported: dict, tmp_path: pathlib.Path) -> None:
     obs = np.random.default_rng(0).normal(size=(4, 11))
     actions, state = quantized.predict(obs)
     np.testing.assert_allclose(actions, model.predict(obs)[0], atol=0.1)  # close, not exact
-    assert state.regions is not None and state.regions.sum() > 0
+    assert state is not None and state.regions is not None and state.regions.sum() > 0
     with pytest.raises(ValueError, match="precision: 'fp16' is not one of"):
         export_onnx(model, tmp_path / "x.onnx", precision="fp16")

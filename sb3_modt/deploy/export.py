@@ -37,14 +37,14 @@ TRANSFORMER_ALGORITHMS = ("MODT", "MOTRDT", "DT", "ODTO")
 EXPORTABLE = (*TRANSFORMER_ALGORITHMS, "BC")
 
 
-def _linear(layer: nn.Module, x: th.Tensor, start: int | None = None, stop: int | None = None) -> th.Tensor:
+def _linear(layer: Any, x: th.Tensor, start: int | None = None, stop: int | None = None) -> th.Tensor:
     """``layer`` (output features ``start:stop``) on 2-D ``x``: one Gemm node, the bias fused."""
-    weight, bias = layer.weight[start:stop], layer.bias[start:stop]  # type: ignore[index]
+    weight, bias = layer.weight[start:stop], layer.bias[start:stop]
     return F.linear(x, weight, bias)
 
 
-def _mlp(block: nn.Module, x: th.Tensor) -> th.Tensor:
-    first, activation, second = block.mlp.net  # type: ignore[union-attr]
+def _mlp(block: Any, x: th.Tensor) -> th.Tensor:
+    first, activation, second = block.mlp.net
     return _linear(second, activation(_linear(first, x)))
 
 
@@ -63,11 +63,14 @@ class DecisionGraph(nn.Module):
     between them rather than shape arithmetic.
     """
 
+    low: th.Tensor
+    high: th.Tensor
+
     def __init__(
         self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool, context_len: int
     ) -> None:
         super().__init__()
-        self.policy = policy
+        self.policy: Any = policy
         self.predict_return = predict_return
         self.context_len = context_len
         self.n_tokens = context_len * policy.tokens_per_step
@@ -88,7 +91,8 @@ class DecisionGraph(nn.Module):
     def _embed(self, observations: th.Tensor, returns: th.Tensor, actions: th.Tensor, timesteps: th.Tensor,
                regions: th.Tensor | None) -> th.Tensor:  # fmt: skip
         """:meth:`TransformerPolicy.embed` with constant shapes: (n * K * tokens_per_step, C)."""
-        policy, steps = self.policy, self.context_len
+        policy: Any = self.policy
+        steps = self.context_len
         per_type = [
             _linear(policy.embed_return, returns.reshape(-1, 1)),
             _linear(policy.embed_state, observations.reshape(-1, policy.obs_dim)),
@@ -103,7 +107,7 @@ class DecisionGraph(nn.Module):
         return policy.embed_ln(tokens.reshape(-1, tokens.shape[-1]))
 
     def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
-        policy = self.policy
+        policy: Any = self.policy
         if policy.region_dim is not None:
             observations, returns, actions, regions, timesteps, slot, noise = inputs
         else:
@@ -170,7 +174,7 @@ class DecisionGraph(nn.Module):
         slot: th.Tensor,
     ) -> th.Tensor:
         """Feed the executed action's token(s) through the cached context and read ``g_{t+1}`` (MO-DT, §4.3)."""
-        policy = self.policy
+        policy: Any = self.policy
         channels = policy.config.embed_dim
         new = [_linear(policy.embed_action, scaled)]
         if codes is not None:
@@ -201,6 +205,9 @@ class DecisionGraph(nn.Module):
 class BCGraph(nn.Module):
     """BC's MLP with the action unscaling: raw observations (n, obs_dim) -> actions in the action space."""
 
+    low: th.Tensor
+    high: th.Tensor
+
     def __init__(self, policy: nn.Module, low: np.ndarray, high: np.ndarray) -> None:
         super().__init__()
         self.policy = policy
@@ -220,7 +227,9 @@ def _cpu_eval_copy(policy: nn.Module) -> nn.Module:
     """An fp32 eval-mode copy of ``policy`` on the CPU, without its optimizer; the model is left untouched."""
     optimizer = policy.optimizer  # type: ignore[union-attr]
     policy.optimizer = None  # type: ignore[assignment,union-attr]
-    saved = {key: policy.__dict__.pop(key) for key in ("_inference_copy", "_weight_slots") if key in policy.__dict__}
+    saved: dict[str, Any] = {
+        key: policy.__dict__.pop(key) for key in ("_inference_copy", "_weight_slots") if key in policy.__dict__
+    }
     try:
         net = copy.deepcopy(policy)
     finally:
@@ -336,7 +345,7 @@ def export_onnx(model: Any, path: str | pathlib.Path, precision: str = "fp32") -
         th.onnx.export(
             graph,
             example,
-            buffer,
+            buffer,  # type: ignore[arg-type]
             input_names=input_names,
             output_names=output_names,
             dynamic_axes={name: {0: "n_envs"} for name in (*input_names, *output_names)},
