@@ -83,6 +83,9 @@ def test_the_papers_defaults_where_torchrls_differ() -> None:
     assert cql["num_random"] == torch_cql["num_random"] == 10
     assert (cql["learning_rate"], cql["actor_learning_rate"]) == (3e-4, 1e-4)
     assert CQL.default_policy_kwargs["net_arch"] == [256, 256, 256]
+    assert iql["loss_function"] == cql["loss_function"] == "l2"
+    assert torch_iql["loss_function"] == torch_cql["loss_function"] == "smooth_l1"
+    assert iql["gamma"] == cql["gamma"] == 0.99
 
 
 def test_the_settings_reach_torchrls_loss(toy_dataset) -> None:

@@ -512,8 +512,8 @@ class IQL(_ValueBasedAlgorithm):
     ============================  ==================  =========================
     ``expectile`` (tau)           0.7                 0.5
     ``temperature`` (beta)        3.0                 1.0
-    Q/V regression                ``"l2"``            ``"smooth_l1"``
-    discount ``gamma``            0.99                (estimator's default)
+    Q regression                  ``"l2"``            ``"smooth_l1"``
+    discount ``gamma`` (TD(0))    0.99                0.99
     Q-functions                   2 (minimum)         2
     advantage weight clip         100                 100 (fixed in torchrl)
     ============================  ==================  =========================
