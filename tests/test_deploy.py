@@ -241,3 +241,15 @@ def test_int8_export(exported: dict, tmp_path: pathlib.Path) -> None:
     assert state is not None and state.regions is not None and state.regions.sum() > 0
     with pytest.raises(ValueError, match="precision: 'fp16' is not one of"):
         export_onnx(model, tmp_path / "x.onnx", precision="fp16")
+
+
+def test_a_bf16_model_exports_its_fp32_weights(exported: dict, tmp_path: pathlib.Path) -> None:
+    model, path = exported["MODT"]
+    model.precision = "bf16"
+    try:
+        bf16_file = export_onnx(model, tmp_path / "bf16.onnx")
+    finally:
+        model.precision = "fp32"
+    obs = np.random.default_rng(1).normal(size=(1, 11))
+    np.testing.assert_allclose(OnnxPolicy(bf16_file).predict(obs)[0], model.predict(obs)[0], atol=1e-5)
+    np.testing.assert_array_equal(OnnxPolicy(bf16_file).predict(obs)[0], OnnxPolicy(path).predict(obs)[0])
