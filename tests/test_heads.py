@@ -78,7 +78,7 @@ def test_log_std_floor_bounds_sigma_and_so_the_gradient() -> None:
     grads = {}
     for floor in (-5.0, -1.0):
         head = head_with(0.0, -10.0, log_std_min=floor)
-        assert float(head(hidden)[1]) == floor
+        assert float(head(hidden)[1].detach()) == floor
         head.nll(hidden, target).sum().backward()
         grads[floor] = abs(float(head.linear.bias.grad[0]))  # d NLL / d mean = (mean - x) / sigma^2
     assert grads[-5.0] == pytest.approx(0.01 / math.exp(-10.0), rel=1e-4)
