@@ -42,14 +42,32 @@ ablations:
     algorithms: [MO-DT]
     settings:
       as landed (tanh, sum, floor -5): {action_likelihood: tanh, nll_reduction: sum, aux_log_std_min: -5.0}
-      paper literal (gaussian, sum, floor -5): {action_likelihood: gaussian, nll_reduction: sum, aux_log_std_min: -5.0}
       gaussian, mean, floor 0: {action_likelihood: gaussian, nll_reduction: mean, aux_log_std_min: 0.0}
       censored, mean, floor 0: {action_likelihood: censored, nll_reduction: mean, aux_log_std_min: 0.0}
+      tanh, mean, floor 0: {action_likelihood: tanh, nll_reduction: mean, aux_log_std_min: 0.0}
+  balance_paper:  # the paper read literally where it is silent: plain Gaussian, summed NLLs, floor -5; 3 seeds
+    algorithms: [MO-DT]
+    settings:
+      paper literal (gaussian, sum, floor -5): {action_likelihood: gaussian, nll_reduction: sum, aux_log_std_min: -5.0}
+      tanh, mean, floor 0: {action_likelihood: tanh, nll_reduction: mean, aux_log_std_min: 0.0}
+    seeds: [0, 1, 2]
   balance_motrdt:
     algorithms: [MO-TRDT]
     settings:
+      censored, mean, floor 0: {action_likelihood: censored, nll_reduction: mean, aux_log_std_min: 0.0}
+      tanh, mean, floor 0: {action_likelihood: tanh, nll_reduction: mean, aux_log_std_min: 0.0}
+  balance_motrdt_landed:  # MO-TRDT's loss as it landed, 3 seeds
+    algorithms: [MO-TRDT]
+    settings:
       as landed (tanh, sum, floor -5): {action_likelihood: tanh, nll_reduction: sum, aux_log_std_min: -5.0}
+      tanh, mean, floor 0: {action_likelihood: tanh, nll_reduction: mean, aux_log_std_min: 0.0}
+    seeds: [0, 1, 2]
+  balance_motrdt_gaussian:  # the plain Gaussian, 2 seeds
+    algorithms: [MO-TRDT]
+    settings:
       gaussian, mean, floor 0: {action_likelihood: gaussian, nll_reduction: mean, aux_log_std_min: 0.0}
+      tanh, mean, floor 0: {action_likelihood: tanh, nll_reduction: mean, aux_log_std_min: 0.0}
+    seeds: [0, 1]
   state_from:     # J_1's reading: s_{t+1} from a_t (the paper's rho) vs s_t from g_t (a deviation)
     algorithms: [MO-DT]
     settings: {a_t -> s_t+1: {state_from: action}, g_t -> s_t: {state_from: return}}
@@ -58,26 +76,6 @@ ablations:
   action_only:    # DT's objective inside MO-DT's code: J_DT alone, reward subtraction
     algorithms: [MO-DT]
     settings: {MO-DT: {}, J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}}
-    seeds: 2
-    datasets: [hopper-medium-replay-mini]
-  heads:          # Fig. 4a: Gaussian vs deterministic (MSE) state and return heads
-    algorithms: [MO-DT, MO-TRDT]
-    settings: {gaussian: {head: gaussian}, deterministic: {head: deterministic}}
-    seeds: 2
-    datasets: [hopper-medium-replay-mini]
-  attention_heads:  # Fig. 4b: 1 vs 4 attention heads
-    algorithms: [MO-DT, MO-TRDT]
-    settings: {4 heads: {policy_kwargs: {n_head: 4}}, 1 head: {policy_kwargs: {n_head: 1}}}
-    seeds: 2
-    datasets: [hopper-medium-replay-mini]
-  return_mode:    # §4.3: next return from the return head vs DT's g - r
-    algorithms: [MO-DT]
-    settings: {predicted: {return_mode: predicted}, subtract: {return_mode: subtract}}
-    seeds: 2
-    datasets: [hopper-medium-replay-mini]
-  n_bins:         # MO-TRDT's action-region bins per dimension (paper: 3)
-    algorithms: [MO-TRDT]
-    settings: {b=2: {n_bins: 2}, b=3: {n_bins: 3}, b=5: {n_bins: 5}}
     seeds: 2
     datasets: [hopper-medium-replay-mini]
 attention: {dataset: hopper-medium-mini, algorithms: [DT, MO-DT, MO-TRDT], seed: 0, contexts: 64}
