@@ -64,7 +64,12 @@ RUNNER_KEYS = ("n_timesteps", "policy", "env")
 RUNNER_SET = ("self", "policy", "env", "dataset", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model")
 # Policy arguments the algorithm passes itself (from its own keywords or from the dataset).
 ALGORITHM_SET_POLICY_KWARGS = (
-    "observation_space", "action_space", "lr_schedule", "state_mean", "state_std", *POLICY_SETTINGS
+    "observation_space",
+    "action_space",
+    "lr_schedule",
+    "state_mean",
+    "state_std",
+    *POLICY_SETTINGS,
 )
 _LIN_SCHEDULE = re.compile(r"^lin_(?P<value>.+)$")
 _NUMBER_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
