@@ -40,7 +40,9 @@ def table(rows: list[dict], contexts: list[int]) -> str:
         for dataset in dict.fromkeys(row["dataset"] for row in rows):
             cells = []
             for k in contexts:
-                scores = [r["normalized"] for r in rows if (r["algorithm"], r["dataset"], r["k"]) == (algorithm, dataset, k)]
+                scores = [
+                    r["normalized"] for r in rows if (r["algorithm"], r["dataset"], r["k"]) == (algorithm, dataset, k)
+                ]
                 cells.append(f"{np.mean(scores):.1f} ± {np.std(scores):.1f} ({len(scores)})" if scores else "")
             lines.append(f"| {algorithm} | {dataset} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
