@@ -109,7 +109,7 @@ class MODT(OfflineAlgorithm):
         loss_weights: Sequence[float] = (1 / 3, 1 / 3, 1 / 3),
         action_head: str = "gaussian",
         head: str = "gaussian",
-        action_likelihood: str = "tanh",
+        action_likelihood: str = "censored",
         nll_reduction: str = "mean",
         aux_log_std_min: float = 0.0,
         state_from: str = "action",
