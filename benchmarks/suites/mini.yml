@@ -78,4 +78,24 @@ ablations:
     settings: {MO-DT: {}, J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}}
     seeds: 2
     datasets: [hopper-medium-replay-mini]
+  heads:          # Fig. 4a: Gaussian vs deterministic (MSE) state and return heads
+    algorithms: [MO-DT, MO-TRDT]
+    settings: {gaussian: {head: gaussian}, deterministic: {head: deterministic}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
+  attention_heads:  # Fig. 4b: 1 vs 4 attention heads
+    algorithms: [MO-DT, MO-TRDT]
+    settings: {4 heads: {policy_kwargs: {n_head: 4}}, 1 head: {policy_kwargs: {n_head: 1}}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
+  return_mode:    # §4.3: next return from the return head vs DT's g - r
+    algorithms: [MO-DT]
+    settings: {predicted: {return_mode: predicted}, subtract: {return_mode: subtract}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
+  n_bins:         # MO-TRDT's action-region bins per dimension (paper: 3)
+    algorithms: [MO-TRDT]
+    settings: {b=2: {n_bins: 2}, b=3: {n_bins: 3}, b=5: {n_bins: 5}}
+    seeds: 2
+    datasets: [hopper-medium-replay-mini]
 attention: {dataset: hopper-medium-mini, algorithms: [DT, MO-DT, MO-TRDT], seed: 0, contexts: 64}
