@@ -26,10 +26,10 @@ default:
   action_head: gaussian
   head: gaussian
   state_from: action  # J_1: s_{t+1} read at the a_t token (the paper's rho); "return" is a deviation
-  # Where the paper is silent (README, "Balancing the objectives"): the paper's Gaussian policy with
-  # the mass beyond a bound for actions lying on it (clipped behaviour data), each NLL averaged over
-  # its dimensions, the state and return heads' log sigma bounded below by 0.
-  action_likelihood: censored
+  # Where the paper is silent (README, "Balancing the objectives"): the Gaussian policy squashed by
+  # tanh (online-dt's), each NLL averaged over its dimensions, the state and return heads' log sigma
+  # bounded below by 0.
+  action_likelihood: tanh
   nll_reduction: mean
   aux_log_std_min: 0.0
   return_mode: predicted
