@@ -39,6 +39,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 
 from sb3_modt.common.allocator import keep_freed_memory
+from sb3_modt.common.context import check_observation
 from sb3_modt.data.dataset import TrajectoryDataset, WindowBatch, WindowSampler
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -488,24 +489,8 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ inference helpers
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
-        """As float32 (n, *obs_shape), and whether a single observation was given."""
-        obs = np.asarray(observation, dtype=np.float32)
-        shape = tuple(self.observation_space.shape)
-        if obs.shape == shape:
-            obs, single = obs[None], True
-        elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
-            single = False
-        else:
-            raise ValueError(
-                f"observation: shape {obs.shape} matches neither the observation space {shape} "
-                f"nor a batch (n_envs, {', '.join(map(str, shape))})"
-            )
-        if not np.all(np.isfinite(obs)):
-            raise ValueError(
-                "observation: contains non-finite values "
-                f"(rows {np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()})"
-            )
-        return obs.reshape(len(obs), -1), single
+        """As float32 (n, obs_dim), and whether a single observation was given."""
+        return check_observation(observation, tuple(self.observation_space.shape))
 
     def _unscale_action(self, scaled: np.ndarray) -> np.ndarray:
         low, high = self.action_space.low, self.action_space.high

@@ -8,8 +8,33 @@ Stable-Baselines3's recurrent convention: ``predict(obs, state, episode_start)``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+
+def check_observation(observation: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, bool]:
+    """``observation`` as float32 (n, obs_dim), and whether a single observation was given.
+
+    One observation of ``shape`` or a batch ``(n_envs, *shape)``; anything else, or a non-finite value,
+    is refused naming the shapes or the rows. Shared by the models' ``predict`` and the torch-free
+    ``OnnxPolicy``.
+    """
+    obs = np.asarray(observation, dtype=np.float32)
+    if obs.shape == shape:
+        obs, single = obs[None], True
+    elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
+        single = False
+    else:
+        raise ValueError(
+            f"observation: shape {obs.shape} matches neither the observation space {shape} "
+            f"nor a batch (n_envs, {', '.join(map(str, shape))})"
+        )
+    obs = obs.reshape(len(obs), -1)
+    if not np.all(np.isfinite(obs)):
+        rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
+        raise ValueError(f"observation: contains non-finite values (rows {rows})")
+    return obs, single
 
 
 @dataclass

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.context import DecisionContext, check_observation
 
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
@@ -136,22 +136,7 @@ class OnnxPolicy:
     # ------------------------------------------------------------------ checks
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
         """As float32 (n, obs_dim), and whether a single observation was given (as the model's ``predict``)."""
-        obs = np.asarray(observation, dtype=np.float32)
-        shape = self.observation_shape
-        if obs.shape == shape:
-            obs, single = obs[None], True
-        elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
-            single = False
-        else:
-            raise ValueError(
-                f"observation: shape {obs.shape} matches neither the observation space {shape} "
-                f"nor a batch (n_envs, {', '.join(map(str, shape))})"
-            )
-        obs = obs.reshape(len(obs), -1)
-        if not np.all(np.isfinite(obs)):
-            rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
-            raise ValueError(f"observation: contains non-finite values (rows {rows})")
-        return obs, single
+        return check_observation(observation, self.observation_shape)
 
     def new_context(self, n_envs: int) -> OnnxContext:
         """An empty context for ``n_envs`` envs, at the target return."""
