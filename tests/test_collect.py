@@ -79,6 +79,8 @@ def test_card_matches_its_data(tiny: dict[str, Path]) -> None:
         assert card["return_mean"] == pytest.approx(float(dataset.episode_returns.mean()), rel=1e-5)
         assert card["return_min"] == pytest.approx(float(dataset.episode_returns.min()), rel=1e-5)
         assert card["return_max"] == pytest.approx(float(dataset.episode_returns.max()), rel=1e-5)
+        on_bounds = float((np.abs(dataset.actions) >= 1.0).mean())
+        assert card["actions_on_bounds_fraction"] == pytest.approx(on_bounds)
         assert {"gymnasium", "mujoco", "stable_baselines3", "numpy"} <= set(card["versions"])
         assert "v2" in card["ref_scores_note"] and card["command"].startswith("sb3-modt collect --env Hopper-v5")
         assert f"--level {level}" in card["command"]

@@ -92,6 +92,17 @@ def _algo_class(algo: str) -> Any:
     return classes[algo]
 
 
+def actions_on_bounds_fraction(actions: np.ndarray, low: Sequence[float], high: Sequence[float]) -> float:
+    """Fraction of the action entries that lie exactly on a bound of the action space (clipped actions).
+
+    D4RL's tanh-squashed SAC data sits inside the bounds; a clipped Gaussian policy (PPO) puts a third of
+    its Hopper actions on them, which a likelihood over the open interval cannot fit.
+    """
+    actions = np.asarray(actions)
+    on_bounds = (actions <= np.asarray(low, dtype=actions.dtype)) | (actions >= np.asarray(high, dtype=actions.dtype))
+    return float(on_bounds.mean()) if actions.size else 0.0
+
+
 def default_prefix(env_id: str) -> str:
     """``"hopper"`` for ``"Hopper-v5"``: the file-name prefix of an env's datasets."""
     return env_id.split(":")[-1].split("/")[-1].rsplit("-v", 1)[0].lower()
@@ -847,6 +858,9 @@ def collect(
             behaviour_algo=algo,
             behaviour_policy={part["level"]: part["behaviour_policy"] for part in part_cards},
             **dataset_stats(arrays["rewards"], arrays["terminals"], arrays["timeouts"]),
+            actions_on_bounds_fraction=actions_on_bounds_fraction(
+                arrays["actions"], card["action_low"], card["action_high"]
+            ),
         )
         card.update(_score_fields(env_id, card["return_mean"]))
         return save_concatenation_card(card_path, parts, card)
@@ -896,6 +910,9 @@ def collect(
             if c["step"] <= train_steps
         ]
     card.update(dataset_stats(arrays["rewards"], arrays["terminals"], arrays["timeouts"]))
+    card["actions_on_bounds_fraction"] = actions_on_bounds_fraction(
+        arrays["actions"], card["action_low"], card["action_high"]
+    )
     card.update(_score_fields(env_id, card["return_mean"]))
     if level == "random":
         card["behaviour_policy"]["eval_return_mean"] = card["return_mean"]
