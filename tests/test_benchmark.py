@@ -523,3 +523,54 @@ def test_profile_axis_bar_labels_and_session_threads(
     bench_cli._log_session(tmp_path, suite, args, 0.0, {"total": 4, "skipped": 0})
     sessions = [json.loads(line) for line in (tmp_path / "sessions.jsonl").read_text().splitlines()]
     assert [entry["machine"]["torch_threads"] for entry in sessions] == [2, 1]
+
+
+def test_budgets_evaluate_one_training_at_each_budget_without_changing_it(tiny_data: dict, tmp_path: Path) -> None:
+    data = {**tiny_data, "seeds": 1, "updates": 6, "budgets": [2, 6], "ablations": {}, "attention": None}
+    data["datasets"] = tiny_data["datasets"][:1]
+    budgeted = parse_suite(data)
+    plain = parse_suite({**data, "budgets": None})
+    assert budgeted.runs()[0].key != plain.runs()[0].key  # a budgeted row holds more than a plain one
+    run_suite(budgeted, tmp_path / "b", workers=1, threads=1, progress=False)
+    run_suite(plain, tmp_path / "p", workers=1, threads=1, progress=False)
+    budget_rows = {r["algorithm"]: r for r in ResultsFile(tmp_path / "b" / "results.jsonl").rows()}
+    plain_rows = {r["algorithm"]: r for r in ResultsFile(tmp_path / "p" / "results.jsonl").rows()}
+    for algorithm, row in budget_rows.items():
+        assert row["status"] == "ok", row.get("error")
+        assert [entry["updates"] for entry in row["budget_scores"]] == [2, 6]
+        last = row["budget_scores"][-1]
+        assert row["return_mean"] == last["return_mean"] and row["normalized_mean"] == last["normalized_mean"]
+        # The evaluation after 2 updates does not disturb the training: the final score is a plain run's.
+        assert last["return_mean"] == pytest.approx(plain_rows[algorithm]["return_mean"], rel=1e-6)
+        assert row["budget_scores"][0]["train_time_s"] < last["train_time_s"]
+    written = render_suite(budgeted, tmp_path / "b", reps=100)
+    for name in ("table_2.md", "table_6.md", "budgets.md", "budgets.csv", "budget_curve.png"):
+        assert name in written and written[name].is_file(), name
+    report = (tmp_path / "b" / "report.md").read_text()
+    assert "2 updates" in report and "IQM - IQM(DT)" in report
+
+
+def test_at_budget_takes_each_rows_score_at_that_budget() -> None:
+    from sb3_modt.benchmark.budgets import at_budget
+
+    frame = pd.DataFrame(
+        [
+            {"key": "a", "updates": 5, "normalized_mean": 9.0, "budget_scores": [
+                {"updates": 1, "normalized_mean": 1.0}, {"updates": 5, "normalized_mean": 9.0}]},
+            {"key": "b", "updates": 1, "normalized_mean": 3.0, "budget_scores": None},
+            {"key": "c", "updates": 5, "normalized_mean": 4.0, "budget_scores": None},
+        ]
+    )  # fmt: skip
+    assert at_budget(frame, 1).set_index("key")["normalized_mean"].to_dict() == {"a": 1.0, "b": 3.0}
+    assert at_budget(frame, 5).set_index("key")["normalized_mean"].to_dict() == {"a": 9.0, "c": 4.0}
+    assert at_budget(frame, 2).empty
+
+
+def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:
+    with pytest.raises(SuiteError, match="budgets: expected distinct update counts in ascending order"):
+        parse_suite({**tiny_data, "budgets": [5, 2]})
+    with pytest.raises(SuiteError, match=r"the last budget \(4\) must equal updates \(5\)"):
+        parse_suite({**tiny_data, "budgets": [2, 4]})
+    without_updates = {key: value for key, value in tiny_data.items() if key != "updates"}
+    suite = parse_suite({**without_updates, "budgets": [2, 4]})
+    assert suite.updates == 4 and suite.with_overrides(updates=3).budgets == [2, 3]

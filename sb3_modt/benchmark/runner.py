@@ -138,10 +138,54 @@ def model_path(out_dir: str | os.PathLike[str], run: Run) -> Path:
     return Path(out_dir) / MODELS_DIR / f"{safe}__{run.key}.zip"
 
 
+def _evaluation_fields(result: Any) -> dict[str, Any]:
+    """The row fields of one evaluation (:class:`sb3_modt.evaluation.EvaluationResult`)."""
+    normalized = result.normalized
+    return {
+        "return_mean": result.mean_return,
+        "return_std": result.std_return,
+        "normalized_mean": result.mean_normalized,
+        "normalized_std": float("nan") if normalized is None else float(normalized.std()),
+        "episode_length_mean": float(result.lengths.mean()),
+        "eval_time_s": result.wall_time,
+        "eval_steps_per_s": result.steps_per_second,
+    }
+
+
+def _evaluate_at_budgets(run: Run, evaluate_model: Callable[[Any], dict[str, Any]]) -> Any:
+    """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``.
+
+    Training draws its dropout from the model's own random state and the evaluation envs are seeded,
+    so the scores at the last budget are those of a run without the earlier evaluations.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EvaluateAtBudgets(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.scores: list[dict[str, Any]] = []
+            self.train_time_s = 0.0
+            self._since = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            updates = self.model.num_timesteps
+            if updates in run.budgets:
+                self.train_time_s += time.perf_counter() - self._since
+                scores = evaluate_model(self.model)
+                self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
+                self._since = time.perf_counter()
+            return True
+
+    return EvaluateAtBudgets()
+
+
 def run_one(
     run: Run, out_dir: str | os.PathLike[str] | None = None, threads: int | None = None, device: str = "cpu"
 ) -> dict[str, Any]:
     """Train ``run`` for its budget, evaluate the final policy, and return its result row (never raises).
+
+    A run with ``budgets`` is also evaluated after each of them, in the same training: the row's
+    ``budget_scores`` lists one evaluation per budget, and its top-level scores are the last one's.
 
     :param run: the run
     :param out_dir: the suite's output folder (models of ``save_model`` runs go to ``<out_dir>/runs/``)
@@ -162,32 +206,34 @@ def run_one(
         from sb3_modt import __version__
         from sb3_modt.evaluation import evaluate
 
+        def evaluate_model(model: Any) -> dict[str, Any]:
+            fields: dict[str, Any] = {}
+            if hasattr(model, "measure_grad_norms"):  # the balance of the objectives at this point
+                fields["grad_norms"] = model.measure_grad_norms()
+            result = evaluate(model, n_episodes=run.eval_episodes, n_envs=run.eval_envs, seed=10_000 + run.seed)
+            return {**fields, **_evaluation_fields(result)}
+
         row["sb3_modt_version"] = __version__
         dataset = _load_dataset(run)
         cls = algorithm_classes()[run.class_name]
         model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
+        callback = _evaluate_at_budgets(run, evaluate_model) if run.budgets else None
         train_start = time.perf_counter()
-        model.learn(run.updates)
-        row["train_time_s"] = time.perf_counter() - train_start
+        model.learn(run.updates, callback=callback)
+        if callback is not None:
+            row["budget_scores"] = callback.scores
+            final = dict(callback.scores[-1])
+            row["train_time_s"] = final.pop("train_time_s")
+            final.pop("updates")
+        else:
+            row["train_time_s"] = time.perf_counter() - train_start
+            final = evaluate_model(model)
         row["updates_per_s"] = run.updates / max(row["train_time_s"], 1e-9)
-        if hasattr(model, "measure_grad_norms"):  # the balance of the objectives the run ended with
-            row["grad_norms"] = model.measure_grad_norms()
         if run.save_model and out_dir is not None:
             path = model_path(out_dir, run)
             model.save(path)
             row["model_path"] = str(path)
-        result = evaluate(model, n_episodes=run.eval_episodes, n_envs=run.eval_envs, seed=10_000 + run.seed)
-        normalized = result.normalized
-        row.update(
-            status="ok",
-            return_mean=result.mean_return,
-            return_std=result.std_return,
-            normalized_mean=result.mean_normalized,
-            normalized_std=float("nan") if normalized is None else float(normalized.std()),
-            episode_length_mean=float(result.lengths.mean()),
-            eval_time_s=result.wall_time,
-            eval_steps_per_s=result.steps_per_second,
-        )
+        row.update(status="ok", **final)
     except Exception as error:  # a failed run is a result too: record it and let the others go on
         row.update(status="failed", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc(limit=8))
     row["wall_time_s"] = time.time() - started

@@ -6,6 +6,7 @@ entries map straight onto constructor keywords::
     name: quick
     seeds: 1                      # n (seeds 0..n-1) or a list
     updates: 1000                 # gradient updates per run
+    budgets: [250, 500, 1000]     # optional: also evaluate at these updates, in the same run (the last = updates)
     eval_episodes: 20             # episodes of the final policy
     eval_envs: 10                 # envs stepped together by one batched predict
     datasets:                     # names for load_dataset, or {name:, source:, <load_dataset options>}
@@ -55,6 +56,7 @@ _TOP_KEYS = {
     "description",
     "seeds",
     "updates",
+    "budgets",
     "eval_episodes",
     "eval_envs",
     "datasets",
@@ -143,6 +145,8 @@ class Run:
     :param eval_envs: envs evaluated together
     :param setting: ``"default"`` or ``"<ablation>/<setting>"``
     :param save_model: keep the trained model (attention maps need it)
+    :param budgets: updates at which the same training is also evaluated (ascending, the last is ``updates``);
+        empty: only the final policy
     """
 
     suite: str
@@ -156,6 +160,7 @@ class Run:
     eval_envs: int = 10
     setting: str = DEFAULT_SETTING
     save_model: bool = False
+    budgets: tuple[int, ...] = ()
 
     def labels(self) -> dict[str, Any]:
         """The fields that name this run in a result row."""
@@ -171,6 +176,7 @@ class Run:
             "updates": self.updates,
             "eval_episodes": self.eval_episodes,
             "kwargs": self.kwargs,
+            **({"budgets": list(self.budgets)} if self.budgets else {}),
         }
 
     @property
@@ -189,6 +195,8 @@ class Run:
             "updates": self.updates,
             "eval_episodes": self.eval_episodes,
         }
+        if self.budgets:  # absent otherwise: suites without budgets keep their keys
+            identity["budgets"] = list(self.budgets)
         return hashlib.sha1(_stable_json(identity).encode()).hexdigest()[:16]
 
     @property
@@ -226,6 +234,7 @@ class Suite:
     :param algorithms: label -> ``{"class": name, "kwargs": {...}}`` (table columns), defaults merged
     :param seeds: seeds of the main table
     :param updates: gradient updates per run
+    :param budgets: updates at which each run is also evaluated (ascending, ending at ``updates``); empty: none
     :param eval_episodes: evaluation episodes per run
     :param eval_envs: envs per evaluation
     :param ablations: the ablation groups
@@ -249,6 +258,7 @@ class Suite:
     reported: str | None = None
     description: str = ""
     path: Path | None = None
+    budgets: list[int] = field(default_factory=list)
 
     # ------------------------------------------------------------------ overrides
     def with_overrides(
@@ -270,6 +280,8 @@ class Suite:
             ]
         if updates is not None:
             suite.updates = _non_negative_int("--updates", updates)
+            if suite.budgets:  # the budgets below the new total, then the total itself
+                suite.budgets = [b for b in suite.budgets if b < suite.updates] + [suite.updates]
         if eval_episodes is not None:
             suite.eval_episodes = _positive_int("--eval-episodes", eval_episodes)
         return suite
@@ -299,6 +311,7 @@ class Suite:
             self.eval_envs,
             setting,
             save,
+            tuple(self.budgets),
         )
 
     def main_runs(self) -> list[Run]:
@@ -384,7 +397,10 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
             raise SuiteError(f"{where}: '{key}' is missing or empty")
     name = str(data.get("name") or (path.stem if path else "suite"))
     seeds = _seeds(f"{where}: seeds", data.get("seeds", 1))
-    updates = _non_negative_int(f"{where}: updates", data.get("updates", 1000))
+    budgets = _budgets(f"{where}: budgets", data.get("budgets"))
+    updates = _non_negative_int(f"{where}: updates", data.get("updates", budgets[-1] if budgets else 1000))
+    if budgets and budgets[-1] != updates:
+        raise SuiteError(f"{where}: budgets: the last budget ({budgets[-1]}) must equal updates ({updates})")
     eval_episodes = _positive_int(f"{where}: eval_episodes", data.get("eval_episodes", 10))
     eval_envs = _positive_int(f"{where}: eval_envs", data.get("eval_envs", 10))
     datasets = [
@@ -444,6 +460,7 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
         reported=reported,
         description=str(data.get("description") or ""),
         path=path,
+        budgets=budgets,
     )
 
 
@@ -553,6 +570,15 @@ def _seeds(where: str, value: Any) -> list[int]:
             raise SuiteError(f"{where}: expected distinct seeds, got {value!r}")
         return seeds
     return list(range(_positive_int(where, value)))
+
+
+def _budgets(where: str, value: Any) -> list[int]:
+    if value is None:
+        return []
+    budgets = [_positive_int(where, v) for v in _list(where, value)]
+    if not budgets or budgets != sorted(set(budgets)):
+        raise SuiteError(f"{where}: expected distinct update counts in ascending order, got {value!r}")
+    return budgets
 
 
 def _dataset(where: str, entry: Any) -> DatasetSpec:

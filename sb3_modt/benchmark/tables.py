@@ -690,7 +690,8 @@ def render_suite(
     """Write the tables and figures of ``suite`` from ``<out_dir>/results.jsonl``; returns what was written.
 
     ``table.{md,tex,csv}``, ``aggregates.{md,csv}``, ``performance_profile.png``, ``results.csv`` (the
-    rows, flat) and per ablation ``ablation_<name>.{md,tex,csv,png}``; ``report.md`` gathers them.
+    rows, flat), per ablation ``ablation_<name>.{md,tex,csv,png}``, for a suite with budgets
+    ``table_<updates>.md``, ``budgets.{md,csv}`` and ``budget_curve.png``; ``report.md`` gathers them.
     """
     out = Path(out_dir)
     frame = load_results(out / RESULTS_FILE)
@@ -752,6 +753,19 @@ def render_suite(
             "\n## Aggregates over all runs (95% stratified bootstrap CIs)\n\n",
             written["aggregates.md"].read_text(),
         ]
+    if suite.budgets:
+        from sb3_modt.benchmark.budgets import render_budgets
+
+        budget_files = render_budgets(suite, main, out, reps=reps, baseline=baseline)
+        written.update(budget_files)
+        sections += [
+            "\n## Normalized score against training budget (the same runs, evaluated after each budget)\n\n",
+            budget_files["budgets.md"].read_text(),
+        ]
+        if "budget_curve.png" in budget_files:
+            sections.append("\n![budget curve](budget_curve.png)\n")
+        for updates in suite.budgets:
+            sections += [f"\n### After {updates:,} updates\n\n", budget_files[f"table_{updates}.md"].read_text()]
     for ablation in suite.ablations:
         labelled = label_runs(frame, suite.ablation_runs(ablation))
         ablation_scores = ablation_table(labelled, suite, ablation)

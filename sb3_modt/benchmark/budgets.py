@@ -1,0 +1,181 @@
+"""Scores of the same runs at several training budgets: one table per budget, the budget curve, and the
+IQM difference to the baseline per budget.
+
+A suite with ``budgets: [1000, 2500, 5000]`` trains each run once for the largest budget and evaluates
+it after each (:func:`sb3_modt.benchmark.runner.run_one` stores them in the row's ``budget_scores``).
+:func:`at_budget` turns those rows into ordinary one-score rows, so every table of
+:mod:`sb3_modt.benchmark.tables` works on any budget.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_modt.common.files import atomic_write, atomic_write_text
+
+SCORE_FIELDS = ("normalized_mean", "normalized_std", "return_mean", "return_std", "episode_length_mean")
+
+
+def at_budget(frame: pd.DataFrame, updates: int) -> pd.DataFrame:
+    """The rows of ``frame`` with their scores after ``updates`` gradient updates.
+
+    Rows with ``budget_scores`` take the evaluation made at ``updates`` (rows without one there are
+    dropped); rows without budgets count only when they trained for exactly ``updates``.
+    """
+    if frame.empty:
+        return frame
+    rows = []
+    for _, row in frame.iterrows():
+        scores = row.get("budget_scores")
+        if isinstance(scores, list) and scores:
+            match = next((entry for entry in scores if int(entry["updates"]) == updates), None)
+            if match is None:
+                continue
+            row = row.copy()
+            for name in SCORE_FIELDS:
+                row[name] = match.get(name, np.nan)
+            row["updates"] = updates
+            rows.append(row)
+        elif "updates" in row and int(row["updates"]) == updates:
+            rows.append(row)
+    return pd.DataFrame(rows, columns=frame.columns).reset_index(drop=True)
+
+
+def budget_summary(
+    frame: pd.DataFrame,
+    budgets: Sequence[int],
+    algorithms: Sequence[str],
+    datasets: Sequence[str],
+    baseline: str | None = "DT",
+    reps: int = 5000,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per budget, each algorithm's IQM and mean with 95% CIs, and ``IQM - IQM(baseline)`` with its CI.
+
+    Only the datasets on which every algorithm has a run at that budget count (like with like).
+    :return: ``(aggregates, differences)``, both with an ``updates`` column
+    """
+    from sb3_modt.benchmark.tables import aggregate_scores, iqm_difference
+
+    aggregates, differences = [], []
+    for updates in budgets:
+        rows = at_budget(frame, updates)
+        if rows.empty:
+            continue
+        complete = [
+            d for d in datasets if all(((rows["dataset"] == d) & (rows["algorithm"] == a)).any() for a in algorithms)
+        ]
+        if not complete:
+            continue
+        rows = rows[rows["dataset"].isin(complete)]
+        table = aggregate_scores(rows, algorithms, complete, reps=reps, backend="numpy").reset_index()
+        table.insert(1, "updates", updates)
+        table["datasets"] = len(complete)
+        aggregates.append(table)
+        if baseline in algorithms:
+            diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
+            diff.insert(1, "updates", updates)
+            differences.append(diff)
+    empty = pd.DataFrame(columns=["algorithm", "updates"])
+    return (
+        pd.concat(aggregates, ignore_index=True) if aggregates else empty,
+        pd.concat(differences, ignore_index=True) if differences else empty,
+    )
+
+
+def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, baseline: str | None) -> str:
+    """IQM [95% CI] per algorithm (rows) and budget (columns), then ``IQM - IQM(baseline)`` the same way."""
+    if aggregates.empty:
+        return "No budget has a run of every algorithm yet.\n"
+    budgets = sorted(aggregates["updates"].unique())
+    lines = ["| IQM [95% CI] | " + " | ".join(f"{b:,} updates" for b in budgets) + " |"]
+    lines.append("|---|" + "---:|" * len(budgets))
+    for algorithm in dict.fromkeys(aggregates["algorithm"]):
+        cells = []
+        for budget in budgets:
+            cell = aggregates[(aggregates["algorithm"] == algorithm) & (aggregates["updates"] == budget)]
+            if cell.empty or not np.isfinite(cell["iqm"].iloc[0]):
+                cells.append("")
+            else:
+                c = cell.iloc[0]
+                cells.append(f"{c['iqm']:.1f} [{c['iqm_low']:.1f}, {c['iqm_high']:.1f}]")
+        lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
+    runs = aggregates.groupby("updates")["runs"].sum()
+    lines.append("| runs | " + " | ".join(str(int(runs.get(b, 0))) for b in budgets) + " |")
+    text = "\n".join(lines) + "\n"
+    if baseline and not differences.empty:
+        lines = [f"\n| IQM - IQM({baseline}) [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
+        lines.append("|---|" + "---:|" * len(budgets))
+        for algorithm in dict.fromkeys(differences["algorithm"]):
+            cells = []
+            for budget in budgets:
+                cell = differences[(differences["algorithm"] == algorithm) & (differences["updates"] == budget)]
+                if cell.empty:
+                    cells.append("")
+                else:
+                    c = cell.iloc[0]
+                    cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}")
+            lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
+        text += "\n".join(lines) + "\n"
+    return text
+
+
+def plot_budget_curve(aggregates: pd.DataFrame, path: str | os.PathLike[str], title: str = "") -> Path:
+    """Normalized score (IQM over all runs, 95% CI band) against gradient updates, one line per algorithm."""
+    from sb3_modt.benchmark.tables import _pyplot
+
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(6.0, 4.0))
+    for algorithm in dict.fromkeys(aggregates["algorithm"]):
+        curve = aggregates[aggregates["algorithm"] == algorithm].sort_values("updates")
+        curve = curve[np.isfinite(curve["iqm"].astype(float))]
+        if curve.empty:
+            continue
+        (line,) = axis.plot(curve["updates"], curve["iqm"], marker="o", label=algorithm)
+        axis.fill_between(curve["updates"], curve["iqm_low"], curve["iqm_high"], color=line.get_color(), alpha=0.15)
+    axis.set_xlabel("gradient updates")
+    axis.set_ylabel("normalized score (IQM, 95% CI)")
+    axis.set_title(title)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    path = Path(path)
+    atomic_write(path, lambda handle: figure.savefig(handle, format=path.suffix.lstrip(".") or "png"))
+    plt.close(figure)
+    return path
+
+
+def render_budgets(
+    suite: Any, frame: pd.DataFrame, out_dir: str | os.PathLike[str], reps: int = 5000, baseline: str = "DT"
+) -> dict[str, Path]:
+    """Write ``table_<updates>.md`` per budget (the paper's layout), ``budgets.{md,csv}`` and
+    ``budget_curve.png`` for a suite with budgets; ``frame`` holds its main runs, labelled."""
+    from sb3_modt.benchmark.tables import render_markdown, score_table
+
+    out = Path(out_dir)
+    datasets = [d.name for d in suite.datasets]
+    algorithms = list(suite.algorithms)
+    written: dict[str, Path] = {}
+    for updates in suite.budgets:
+        table = score_table(at_budget(frame, updates), datasets, algorithms)
+        name = f"table_{updates}.md"
+        written[name] = atomic_write_text(out / name, render_markdown(table))
+    base = baseline if baseline in algorithms else None
+    aggregates, differences = budget_summary(frame, suite.budgets, algorithms, datasets, base, reps)
+    written["budgets.md"] = atomic_write_text(out / "budgets.md", render_budget_markdown(aggregates, differences, base))
+    both = aggregates.merge(
+        differences.rename(columns={"difference": "iqm_minus_baseline", "low": "diff_low", "high": "diff_high"}),
+        on=["algorithm", "updates"],
+        how="left",
+    )
+    written["budgets.csv"] = atomic_write_text(out / "budgets.csv", both.to_csv(index=False, float_format="%.4f"))
+    if not aggregates.empty:
+        written["budget_curve.png"] = plot_budget_curve(
+            aggregates, out / "budget_curve.png", f"{suite.name}: score against training budget"
+        )
+    return written
