@@ -84,7 +84,7 @@ def test_tiny_suite_file_is_two_datasets_two_algorithms_two_seeds() -> None:
     assert suite.eval_episodes == 1
 
 
-@pytest.mark.parametrize("name", ["tiny", "quick", "mini", "d4rl"])
+@pytest.mark.parametrize("name", ["tiny", "quick", "mini", "mini9", "d4rl"])
 def test_committed_suites_are_valid(name: str) -> None:
     suite = load_suite(name)
     assert suite.runs()
@@ -574,3 +574,12 @@ def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:
     without_updates = {key: value for key, value in tiny_data.items() if key != "updates"}
     suite = parse_suite({**without_updates, "budgets": [2, 4]})
     assert suite.updates == 4 and suite.with_overrides(updates=3).budgets == [2, 3]
+
+
+def test_mini9_suite_is_the_papers_grid_on_embedded_data_at_three_budgets() -> None:
+    suite = load_suite("mini9")
+    envs = {name.split("-")[0] for name in (d.name for d in suite.datasets)}
+    assert envs == {"hopper", "walker2d", "halfcheetah"} and len(suite.datasets) == 9
+    assert set(suite.algorithms) == {"BC", "10%BC", "DT", "ODT-O", "MO-DT", "MO-TRDT"}
+    assert len(suite.seeds) >= 5 and len(suite.budgets) >= 3 and suite.eval_episodes >= 20
+    assert all(run.budgets == tuple(suite.budgets) for run in suite.runs())

@@ -1,0 +1,44 @@
+# The paper's grid on this package's own data: 3 envs (Gymnasium Hopper-v5, Walker2d-v5, HalfCheetah-v5)
+# x 3 levels, all six algorithms of Table 1, 5 seeds, each run evaluated after 1k, 2.5k and 5k updates
+# (one training, three scores). Sized for about ten hours of a 2-core CPU machine
+# (`python benchmarks/suite_cost.py mini9` prints the estimate); resumable: stop it at any time, the same
+# command continues.
+#   nice -n 10 sb3-modt benchmark mini9 --threads 1   -> benchmarks/results/mini9/
+name: mini9
+description: >
+  BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the nine embedded medium, medium-replay and medium-expert
+  datasets of Hopper-v5, Walker2d-v5 and HalfCheetah-v5 (collected with SAC as D4RL's), 5 seeds, a small
+  transformer (embedding 64, 2 blocks, 4 heads, K=20, batch 64), each run evaluated over 20 episodes after
+  1,000, 2,500 and 5,000 updates of the same training.
+seeds: 5
+budgets: [1000, 2500, 5000]
+eval_episodes: 20
+eval_envs: 10
+datasets:
+  - hopper-medium-mini
+  - hopper-medium-replay-mini
+  - hopper-medium-expert-mini
+  - walker2d-medium-mini
+  - walker2d-medium-replay-mini
+  - walker2d-medium-expert-mini
+  - halfcheetah-medium-mini
+  - halfcheetah-medium-replay-mini
+  - halfcheetah-medium-expert-mini
+defaults:
+  transformer:
+    batch_size: 64
+    context_len: 20
+    learning_rate: 0.001
+    warmup_steps: 200
+    policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4, dropout: 0.1}
+  mlp:
+    batch_size: 256
+    learning_rate: 0.001
+    policy_kwargs: {net_arch: [256, 256], dropout: 0.1}
+algorithms:
+  BC: {class: BC}
+  10%BC: {class: BC, kwargs: {top_fraction: 0.1}}
+  DT: {class: DT}
+  ODT-O: {class: ODTO}
+  MO-DT: {class: MODT}
+  MO-TRDT: {class: MOTRDT}
