@@ -9,14 +9,8 @@ import torch.nn.functional as F
 from conftest import TINY, TINY_KWARGS
 
 from sb3_modt import DT, MODT, MOTRDT
-from sb3_modt.common.transformer import (
-    CausalSelfAttention,
-    CausalTransformer,
-    TransformerConfig,
-    dropout,
-    dropout_add,
-    keep_mask,
-)
+from sb3_modt.common.kernels import dropout, dropout_add, keep_mask
+from sb3_modt.common.transformer import CausalSelfAttention, CausalTransformer, TransformerConfig
 
 
 def test_keep_mask_drops_at_the_requested_rate_and_follows_the_seed() -> None:
