@@ -209,7 +209,7 @@ def test_bf16_predict_leaves_the_global_random_stream_alone(toy_dataset) -> None
 
 @pytest.mark.parametrize("shape", [(1, 32), (2, 32), (16, 32), (60, 32), (3, 70, 32)])
 def test_inference_linear_matches_a_bf16_linear_at_any_batch(shape) -> None:
-    from sb3_modt.common.policies import _InferenceLinear
+    from sb3_modt.common.inference import _InferenceLinear
 
     source = th.nn.Linear(32, 48)
     layer = _InferenceLinear(source, th.bfloat16)
@@ -234,7 +234,7 @@ def test_inference_copy_acts_on_weights_packed_once(toy_dataset) -> None:
     import copy
     import pickle
 
-    from sb3_modt.common.policies import _InferenceLinear
+    from sb3_modt.common.inference import _InferenceLinear
 
     model = MODT("TransformerPolicy", dataset=toy_dataset, precision="bf16", **TINY_KWARGS)
     observations = np.random.default_rng(3).normal(size=(3, 8, 11)).astype(np.float32)

@@ -21,13 +21,11 @@ or state ``s_t``           ``g_t`` (``state_from="return"``, a deviation: ``g_t`
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
-import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
@@ -35,80 +33,11 @@ from torch import nn
 
 from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.heads import BernoulliHead, make_head
-from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
+from sb3_modt.common.inference import inference_copy, numpy_stats
+from sb3_modt.common.transformer import CausalTransformer, KVCache, TransformerConfig
 
 # Bound on normalized observations and scaled returns fed to the network at inference.
 INPUT_LIMIT = 1e4
-
-
-def _version_key(tensors: Any) -> tuple[tuple[int, int], ...]:
-    """Storage address and in-place version of each tensor: changes when one is replaced or modified."""
-    return tuple((t.data_ptr(), t._version) for t in tensors if t is not None)
-
-
-def _pack_for_onednn(weight: th.Tensor, rows: int) -> th.Tensor | None:
-    """``weight`` laid out once in oneDNN's blocked format for products of about ``rows`` rows, or None
-    where this torch build or CPU has no such path (no oneDNN, or no bf16 support in it)."""
-    mkldnn = th.backends.mkldnn
-    if weight.device.type != "cpu" or not mkldnn.is_available():
-        return None
-    if weight.dtype == th.bfloat16 and not th.ops.mkldnn._is_mkldnn_bf16_supported():
-        return None
-    try:  # private oneDNN ops: a torch without them, or with other signatures, keeps F.linear
-        packed = th.ops.mkldnn._reorder_linear_weight(weight.contiguous(), rows)
-        ones = weight.new_ones(2, weight.shape[1])
-        probe = th.ops.mkldnn._linear_pointwise(ones, packed, None, "none", [], "")
-    except (RuntimeError, AttributeError, NotImplementedError, TypeError):
-        return None
-    expected = F.linear(ones, weight)
-    agrees = probe.shape == expected.shape and th.allclose(probe.float(), expected.float(), rtol=1e-2, atol=1e-2)
-    return packed if agrees else None
-
-
-class _InferenceLinear(nn.Linear):
-    """A bf16 linear layer of an inference copy, with its weight matrix laid out for oneDNN once.
-
-    oneDNN's bf16 product re-lays out (packs) the weight matrix on every ``F.linear`` call; packed once
-    here, a context of 60 tokens runs its products about a quarter faster, 16 rows twice as fast
-    (``python benchmarks/kernel_timings.py``). Up to ``SMALL_ROWS`` rows (one env's single token) take
-    the fp32 product plus two casts, which is as fast; where oneDNN has no bf16, ``F.linear`` serves.
-    :meth:`project` computes a slice of the output features (the query, or the keys and values, of a
-    fused attention projection) with its own packed slice.
-    """
-
-    SMALL_ROWS = 2
-    PACKED_ROWS = 60  # oneDNN's layout hint: one env's full context at the paper's K = 20
-
-    def __init__(self, source: nn.Linear, dtype: th.dtype) -> None:
-        # Built on the meta device: no initialization draws from the caller's random generator.
-        super().__init__(source.in_features, source.out_features, bias=source.bias is not None, device="meta")
-        self.weight = nn.Parameter(source.weight.detach().to(dtype), requires_grad=False)
-        self.bias = None if source.bias is None else nn.Parameter(source.bias.detach().to(dtype), requires_grad=False)
-        self.weight32 = source.weight.detach().clone()
-        self.bias32 = None if source.bias is None else source.bias.detach().clone()
-        self._packed: dict[tuple[int, int], th.Tensor | None] = {}
-
-    def __getstate__(self) -> dict[str, Any]:
-        # oneDNN tensors have no storage to copy or pickle: a copy packs its own again when it acts.
-        return {**self.__dict__, "_packed": {}}
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        return self.project(x, 0, self.out_features)
-
-    def project(self, x: th.Tensor, start: int, stop: int) -> th.Tensor:
-        """``x`` times output features ``start:stop`` of the layer."""
-        bias = None if self.bias is None else self.bias[start:stop]
-        if x.device.type == "cpu":
-            if x.numel() <= self.SMALL_ROWS * self.in_features:
-                bias32 = None if self.bias32 is None else self.bias32[start:stop]
-                return F.linear(x.float(), self.weight32[start:stop], bias32).to(x.dtype)
-            key = (start, stop)
-            if key not in self._packed:
-                self._packed[key] = _pack_for_onednn(self.weight[start:stop], self.PACKED_ROWS)
-            packed = self._packed[key]
-            if packed is not None and x.dtype == packed.dtype:
-                return th.ops.mkldnn._linear_pointwise(x, packed, bias, "none", [], "")
-        return F.linear(x, self.weight[start:stop], bias)
 
 
 def _default_optimizer() -> type[th.optim.Optimizer]:
@@ -318,55 +247,13 @@ class TransformerPolicy(BasePolicy):
             target_return * self.reward_scale,
         )
 
-    def _weights_key(self) -> tuple[Any, ...]:
-        """Changes whenever a parameter or buffer is replaced or modified in place (optimizer step, load).
-
-        The (module, name) slots are listed once: a walk of ``parameters()`` on every ``predict`` costs
-        more than the key itself.
-        """
-        slots = self.__dict__.get("_weight_slots")
-        if slots is None:
-            slots = [(module._parameters, name) for module in self.modules() for name in module._parameters]
-            slots += [(module._buffers, name) for module in self.modules() for name in module._buffers]
-            self.__dict__["_weight_slots"] = slots
-        return _version_key(table[name] for table, name in slots)
-
     def inference_net(self, dtype: th.dtype = th.float32) -> TransformerPolicy:
         """This policy, or for ``dtype=torch.bfloat16`` a bf16 copy of it for acting (no optimizer, eval mode).
 
         The copy is rebuilt when any weight has changed since it was made, so it never acts on stale
         weights; acting on bf16 weights skips autocast's per-call casts of every weight matrix.
         """
-        if dtype == th.float32:
-            return self
-        key = (dtype, self._weights_key())
-        cached = self.__dict__.get("_inference_copy")
-        if cached is None or cached[0] != key:
-            optimizer, self.optimizer = self.optimizer, None  # type: ignore[assignment]
-            for attribute in ("_inference_copy", "_weight_slots"):
-                self.__dict__.pop(attribute, None)  # not carried into the copy
-            try:
-                net = copy.deepcopy(self)
-            finally:
-                self.optimizer = optimizer
-            net.to(dtype).eval()
-            originals = dict(self.named_modules())
-            for parent_name, parent in list(net.named_modules()):
-                for name, child in list(parent.named_children()):
-                    if type(child) is nn.Linear:
-                        source = originals[f"{parent_name}.{name}" if parent_name else name]
-                        setattr(parent, name, _InferenceLinear(source, dtype))
-            self.__dict__["_inference_copy"] = cached = (key, net)
-        return cached[1]
-
-    def _numpy_stats(self) -> tuple[np.ndarray, np.ndarray]:
-        """``state_mean`` and ``state_std`` as float32 arrays (cached until the buffers change)."""
-        key = _version_key((self.state_mean, self.state_std))
-        cached = self.__dict__.get("_stats_copy")
-        if cached is None or cached[0] != key:
-            stats = (self.state_mean.cpu().numpy().copy(), self.state_std.cpu().numpy().copy())
-            self.__dict__["_stats_copy"] = cached = (key, stats)
-        return cached[1]
+        return self if dtype == th.float32 else inference_copy(self, dtype)
 
     @th.inference_mode()
     def act(
@@ -387,7 +274,7 @@ class TransformerPolicy(BasePolicy):
             return self._act(context, observations, deterministic, predict_return)
         net = self.inference_net(dtype)
         with th.autocast(self.device.type, enabled=False):
-            return net._act(context, observations, deterministic, predict_return, stats=self._numpy_stats())
+            return net._act(context, observations, deterministic, predict_return, stats=numpy_stats(self))
 
     def _act(
         self,
@@ -397,7 +284,7 @@ class TransformerPolicy(BasePolicy):
         predict_return: bool,
         stats: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
-        mean, std = stats or self._numpy_stats()
+        mean, std = stats or numpy_stats(self)
         normalized = (observations - mean) / std
         # Far outside the data (thousands of standard deviations) the network's answer means nothing,
         # but float32 LayerNorm would overflow to NaN: bound the inputs so actions stay defined.
@@ -440,7 +327,7 @@ class TransformerPolicy(BasePolicy):
         self,
         actions: th.Tensor,
         codes: np.ndarray | None,
-        cache: Any,
+        cache: KVCache,
         state_pos: th.Tensor,
         context: DecisionContext,
         slot: np.ndarray,
