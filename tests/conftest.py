@@ -30,6 +30,13 @@ def toy_dataset() -> TrajectoryDataset:
     return TrajectoryDataset.from_arrays(**toy_arrays(), env_id="Hopper-v5", name="toy-hopper")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread_for_module_fixtures() -> None:
+    # Module-scoped fixtures (a tiny collection, a trained model) are made before the per-test fixture
+    # below runs; the thread count changes PyTorch's floating-point sums, so they need one thread too.
+    th.set_num_threads(1)
+
+
 @pytest.fixture(autouse=True)
 def _one_thread() -> None:
     th.set_num_threads(1)

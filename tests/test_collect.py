@@ -247,6 +247,31 @@ def test_off_policy_run_keeps_its_replay_buffer_and_resumes(tmp_path: Path, algo
     assert 0 < len(replay["rewards"]) <= 300 and np.all(np.abs(replay["actions"]) <= 1)
 
 
+def test_collect_leaves_the_process_thread_count_alone(tmp_path: Path) -> None:
+    import torch
+
+    torch.set_num_threads(2)
+    try:
+        collect(ENV, "expert", out=tmp_path / "out", work_dir=tmp_path / "work", **{**TINY, "train_steps": 512})
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+
+
+def test_cli_runs_collection_on_one_thread(tmp_path: Path) -> None:
+    import torch
+
+    from sb3_modt.cli import main
+
+    torch.set_num_threads(2)
+    try:
+        argv = ["collect", "--level", "random", "--steps", "20", "--out", str(tmp_path), "--no-progress"]
+        assert main(argv) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(1)
+
+
 def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sb3_modt.cli import main
 

@@ -1,0 +1,81 @@
+"""D4RL-style dataset collection on any Gymnasium environment with a Box action space.
+
+The recipe follows D4RL (Fu et al. 2020, section 5): train one behaviour policy, evaluate it
+periodically, keep checkpoints, then roll out fixed policies to make the levels:
+
+``random``
+    uniform random actions;
+``medium``
+    the first checkpoint whose evaluation reaches about a third of the expert level (D4RL-normalized,
+    ``medium_threshold``), confirmed by a longer evaluation, with actions sampled from its stochastic policy;
+``medium-replay``
+    every transition the behaviour policy generated during training up to the medium checkpoint
+    (D4RL's replay buffer; for PPO the recorded rollouts), thinned evenly in time to ``steps`` when longer;
+``expert``
+    the best checkpoint (the highest of the top few checkpoints re-evaluated at length);
+``medium-expert``
+    the medium and expert datasets concatenated: its card names the two parts, which are stored once.
+
+One training run serves every level of an ``(env, algo, seed)``: it lives in
+``work_dir/<env>-<algo>-seed<seed>/`` (``state.json``, ``checkpoints/``, ``transitions/``, the latest
+replay buffer for off-policy algorithms) and a killed run resumes from its last checkpoint. Datasets
+are written atomically by :func:`sb3_modt.data.storage.save_dataset`, so an interrupted collection
+never leaves a half-written dataset. The same command and seed reproduce the same dataset on the same
+machine when training runs uninterrupted (a resumed run re-seeds at the checkpoint, so its later
+checkpoints differ from an uninterrupted run's).
+
+SAC is the default behaviour algorithm, as in D4RL. The embedded datasets use PPO, because SB3's SAC
+takes a gradient step per environment step and is far slower on a CPU, while PPO on 8 envs reaches
+D4RL's medium band in minutes (the measured rates are in ``benchmarks/make_embedded.sh``).
+
+Where each step lives:
+
+- :mod:`~sb3_modt.data.collect.behaviour`: the resumable training run and its record/checkpoint callback;
+- :mod:`~sb3_modt.data.collect.levels`: which checkpoints make ``medium`` and ``expert``;
+- :mod:`~sb3_modt.data.collect.rollouts`: rollouts of a fixed policy;
+- :mod:`~sb3_modt.data.collect.replay`: the recorded transitions as ``medium-replay``, thinned;
+- :mod:`~sb3_modt.data.collect.cards`: the card's provenance, statistics and scores;
+- :mod:`~sb3_modt.data.collect.collection`: :func:`collect`, one level from run to card;
+- :mod:`~sb3_modt.data.collect.minari_export`: a collected dataset written as a Minari dataset;
+- :mod:`~sb3_modt.data.collect.cli`: the ``sb3-modt collect`` command.
+"""
+
+from sb3_modt.data.collect.behaviour import (
+    ALGOS,
+    DEFAULT_ALGO_KWARGS,
+    DEFAULT_N_ENVS,
+    TD3_COLLECTION_NOISE,
+    _algo_class,
+    _TrainingRun,
+    run_dir_for,
+)
+from sb3_modt.data.collect.cards import actions_on_bounds_fraction
+from sb3_modt.data.collect.cli import configure_parser, main
+from sb3_modt.data.collect.collection import collect, default_prefix, load_arrays_of
+from sb3_modt.data.collect.levels import LEVELS, select_checkpoints
+from sb3_modt.data.collect.minari_export import export_minari
+from sb3_modt.data.collect.replay import episode_ends_of, replay_transitions, thin_episodes
+from sb3_modt.data.collect.rollouts import rollout
+
+__all__ = [
+    "ALGOS",
+    "DEFAULT_ALGO_KWARGS",
+    "DEFAULT_N_ENVS",
+    "LEVELS",
+    "TD3_COLLECTION_NOISE",
+    "_TrainingRun",
+    "_algo_class",
+    "actions_on_bounds_fraction",
+    "collect",
+    "configure_parser",
+    "default_prefix",
+    "episode_ends_of",
+    "export_minari",
+    "load_arrays_of",
+    "main",
+    "replay_transitions",
+    "rollout",
+    "run_dir_for",
+    "select_checkpoints",
+    "thin_episodes",
+]

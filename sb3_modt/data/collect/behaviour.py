@@ -1,0 +1,363 @@
+"""The behaviour-policy training run: one resumable SB3 training of an ``(env, algo, seed)``.
+
+The run lives in ``work_dir/<env>-<algo>-seed<seed>/``: ``state.json`` (settings, the checkpoints and
+their evaluations, cached confirmations), ``checkpoints/model_<step>.zip``, ``transitions/chunk_<step>.npz``
+(every transition generated since the previous checkpoint) and, for off-policy algorithms, the latest
+``replay_buffer.pkl``. A checkpoint exists once ``state.json`` names it, so a killed run resumes from
+its last named checkpoint and drops the files written after it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from tqdm.auto import tqdm
+
+from sb3_modt.common.files import atomic_write, atomic_write_json
+
+logger = logging.getLogger("sb3_modt.data.collect")
+
+ALGOS = ("sac", "td3", "ppo")
+
+# Constructor defaults per behaviour algorithm (SB3 defaults otherwise). PPO follows the measured
+# recipe of REFERENCE §7 (8 envs, n_steps 512, batch 64); the off-policy ones D4RL's single env.
+DEFAULT_ALGO_KWARGS: dict[str, dict[str, Any]] = {
+    "ppo": {"n_steps": 512, "batch_size": 64},
+    "sac": {"learning_starts": 10_000},
+    "td3": {"learning_starts": 10_000},
+}
+DEFAULT_N_ENVS = {"ppo": 8, "sac": 1, "td3": 1}
+TD3_COLLECTION_NOISE = 0.1  # TD3's policy is deterministic: D4RL-style datasets add its Gaussian exploration noise
+
+
+def _algo_class(algo: str) -> Any:
+    from stable_baselines3 import PPO, SAC, TD3
+
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    if algo not in classes:
+        raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    return classes[algo]
+
+
+def run_dir_for(work_dir: str | os.PathLike[str], env_id: str, algo: str, seed: int) -> Path:
+    """The folder of the behaviour-policy training run that serves every level of ``(env, algo, seed)``."""
+    safe_env = env_id.replace("/", "_").replace(":", "_")
+    return Path(work_dir) / f"{safe_env}-{algo}-seed{seed}"
+
+
+def _save_through_path(target: Path, save: Callable[[Path], object]) -> None:
+    """Atomic write for SB3's writers that take a path, not a handle (``save``, ``save_replay_buffer``):
+    they write a temporary file beside ``target`` (same suffix, so SB3 adds none), which is flushed to
+    disk and renamed onto ``target``. Handles go through :func:`sb3_modt.common.files.atomic_write`."""
+    temporary = target.with_name(f".tmp_{target.name}")
+    try:
+        save(temporary)
+        with open(temporary, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+
+
+class _RecordAndCheckpoint(BaseCallback):
+    """SB3 callback that records every transition the behaviour policy generates, and every
+    ``eval_freq`` steps evaluates the policy, saves a checkpoint and flushes the transitions."""
+
+    def __init__(self, run: _TrainingRun, progress: tqdm) -> None:
+        super().__init__()
+        self.run = run
+        self.progress = progress
+        self.pending: dict[str, np.ndarray] | None = None
+        self._reset_buffers()
+
+    def _reset_buffers(self) -> None:
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[np.ndarray] = []
+        self.terminated: list[np.ndarray] = []
+        self.truncated: list[np.ndarray] = []
+        self.terminal_obs: list[np.ndarray] = []
+        self.next_obs_last: np.ndarray | None = None
+
+    def _on_step(self) -> bool:
+        obs = np.asarray(self.model._last_obs, dtype=np.float32)  # (n_envs, obs_dim), before the step
+        actions = self.locals.get("clipped_actions", self.locals.get("actions"))
+        dones = np.asarray(self.locals["dones"], dtype=bool)
+        infos = self.locals["infos"]
+        truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos]) & dones
+        self.obs.append(obs.copy())
+        self.actions.append(np.asarray(actions, dtype=np.float32).reshape(len(dones), -1).copy())
+        self.rewards.append(np.asarray(self.locals["rewards"], dtype=np.float32).copy())
+        self.terminated.append(dones & ~truncated)
+        self.truncated.append(truncated)
+        for index in np.flatnonzero(dones):
+            self.terminal_obs.append(np.asarray(infos[index]["terminal_observation"], dtype=np.float32))
+        self.next_obs_last = np.asarray(self.locals["new_obs"], dtype=np.float32).copy()
+        self.progress.update(len(dones))
+        # PPO finishes its last rollout past the goal: those steps are neither checkpointed nor kept.
+        due = self.pending is None and self.run.trained_steps < self.run.train_goal
+        if due and self.num_timesteps >= self.run.next_checkpoint_step():
+            self.pending = self._flush()
+            if not isinstance(self.model, OffPolicyAlgorithm):
+                self._checkpoint()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # Off-policy algorithms store a transition in their replay buffer after this callback's
+        # _on_step: their checkpoint waits for the end of the rollout (one step by default) so that
+        # the saved buffer holds the checkpoint's last transition too.
+        if self.pending is not None:
+            self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        chunk, self.pending = self.pending, None
+        assert chunk is not None  # set by _on_step before either caller runs
+        self.run.checkpoint(self.model, chunk)
+
+    def _flush(self) -> dict[str, np.ndarray]:
+        obs_dim = self.obs[0].shape[1]
+        assert self.next_obs_last is not None  # set by every _on_step
+        chunk = {
+            "observations": np.stack(self.obs),  # (T, n_envs, obs_dim)
+            "actions": np.stack(self.actions),  # (T, n_envs, act_dim)
+            "rewards": np.stack(self.rewards),  # (T, n_envs)
+            "terminated": np.stack(self.terminated),  # (T, n_envs)
+            "truncated": np.stack(self.truncated),  # (T, n_envs)
+            # terminal observations of the done entries, in (t, env) row-major order
+            "terminal_observations": np.asarray(self.terminal_obs, dtype=np.float32).reshape(-1, obs_dim),
+            "next_observations_last": self.next_obs_last,  # (n_envs, obs_dim)
+        }
+        self._reset_buffers()
+        return chunk
+
+
+class _TrainingRun:
+    """The resumable behaviour-policy training of one ``(env, algo, seed)``."""
+
+    def __init__(
+        self,
+        env_id: str,
+        algo: str,
+        seed: int,
+        work_dir: str | os.PathLike[str],
+        eval_freq: int,
+        eval_episodes: int,
+        n_envs: int | None = None,
+        algo_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        self.env_id = env_id
+        self.algo = algo
+        self.seed = seed
+        self.dir = run_dir_for(work_dir, env_id, algo, seed)
+        self.eval_freq = eval_freq
+        self.eval_episodes = eval_episodes
+        self.n_envs = n_envs or DEFAULT_N_ENVS[algo]
+        self.algo_kwargs = {**DEFAULT_ALGO_KWARGS[algo], **(algo_kwargs or {})}
+        self.state_path = self.dir / "state.json"
+        self.state: dict[str, Any] = self._load_state()
+        self.resumed_at: int | None = None
+        self.train_goal = self.trained_steps
+
+    # -------------------------------------------------------------- state
+    def _load_state(self) -> dict[str, Any]:
+        if self.state_path.exists():
+            state = json.loads(self.state_path.read_text())
+            for key, value in (
+                ("env_id", self.env_id),
+                ("algo", self.algo),
+                ("seed", self.seed),
+                ("n_envs", self.n_envs),
+            ):
+                if state.get(key) != value:
+                    raise ValueError(f"{self.state_path}: run was made with {key}={state.get(key)!r}, not {value!r}")
+            if state.get("algo_kwargs") != self.algo_kwargs:
+                raise ValueError(
+                    f"{self.state_path}: run was made with algo_kwargs={state.get('algo_kwargs')}, "
+                    f"not {self.algo_kwargs}; "
+                    "use another work_dir or seed"
+                )
+            return state
+        return {
+            "env_id": self.env_id,
+            "algo": self.algo,
+            "seed": self.seed,
+            "n_envs": self.n_envs,
+            "algo_kwargs": self.algo_kwargs,
+            "eval_freq": self.eval_freq,
+            "eval_episodes": self.eval_episodes,
+            "checkpoints": [],
+            "confirmations": {},
+        }
+
+    def save_state(self) -> None:
+        atomic_write_json(self.state_path, self.state)
+
+    @property
+    def checkpoints(self) -> list[dict[str, Any]]:
+        return self.state["checkpoints"]
+
+    @property
+    def trained_steps(self) -> int:
+        return self.checkpoints[-1]["step"] if self.checkpoints else 0
+
+    def next_checkpoint_step(self) -> int:
+        return min(self.trained_steps + self.eval_freq, self.train_goal)
+
+    # -------------------------------------------------------------- envs and evaluation
+    def make_env(self, n_envs: int, seed: int) -> Any:
+        from stable_baselines3.common.env_util import make_vec_env
+
+        return make_vec_env(self.env_id, n_envs=n_envs, seed=seed)
+
+    def evaluate(self, model: Any, episodes: int, seed: int) -> list[float]:
+        """Returns of ``episodes`` episodes with actions sampled from the stochastic policy."""
+        from stable_baselines3.common.evaluation import evaluate_policy
+
+        env = self.make_env(min(episodes, 10), seed)
+        try:
+            if self.algo == "td3":
+                returns: list[float] = _evaluate_noisy(model, env, episodes, seed)
+            else:
+                returns, _ = evaluate_policy(  # type: ignore[assignment]
+                    model, env, n_eval_episodes=episodes, deterministic=False, return_episode_rewards=True
+                )
+        finally:
+            env.close()
+        return [float(value) for value in returns]
+
+    # -------------------------------------------------------------- checkpoints
+    def checkpoint(self, model: Any, chunk: dict[str, np.ndarray]) -> None:
+        step = self.trained_steps + int(np.prod(chunk["rewards"].shape))
+        returns = self.evaluate(model, self.eval_episodes, seed=self.seed + 1_000_003 + step)
+        (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        model_rel = f"checkpoints/model_{step:09d}.zip"
+        chunk_rel = f"transitions/chunk_{step:09d}.npz"
+        _save_through_path(self.dir / model_rel, model.save)
+        atomic_write(self.dir / chunk_rel, lambda handle: np.savez(handle, **chunk))  # type: ignore[arg-type]
+        if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+            _save_through_path(self.dir / "replay_buffer.pkl", model.save_replay_buffer)
+        entry = {
+            "step": step,
+            "model": model_rel,
+            "transitions": chunk_rel,
+            "resumed_before": self.resumed_at is not None and self.resumed_at == self.trained_steps,
+            "eval_returns": returns,
+            "eval_mean": float(np.mean(returns)),
+            "eval_std": float(np.std(returns)),
+            "wall_time": time.time(),
+        }
+        self.checkpoints.append(entry)
+        self.save_state()  # last: the checkpoint exists only once the state names it
+        logger.info(
+            "%s step %d: eval return %.1f ± %.1f (%d episodes)",
+            self.dir.name,
+            step,
+            entry["eval_mean"],
+            entry["eval_std"],
+            len(returns),
+        )
+
+    def _drop_stale_files(self) -> None:
+        """Remove files of checkpoints that a killed run wrote but never recorded in the state."""
+        known = {c["model"] for c in self.checkpoints} | {c["transitions"] for c in self.checkpoints}
+        for folder in ("checkpoints", "transitions"):
+            for path in (self.dir / folder).glob("*"):
+                if f"{folder}/{path.name}" not in known:
+                    path.unlink()
+
+    # -------------------------------------------------------------- training
+    def train(self, train_steps: int, progress: bool = True) -> None:
+        """Train (or resume training) until ``train_steps`` environment steps are checkpointed.
+
+        PyTorch runs on the process's thread count: ``sb3-modt collect`` sets it to one.
+        """
+        if train_steps % self.n_envs or self.eval_freq % self.n_envs:
+            raise ValueError(
+                f"train_steps ({train_steps}) and eval_freq ({self.eval_freq}) "
+                f"must be multiples of n_envs ({self.n_envs})"
+            )
+        self.train_goal = train_steps
+        if self.trained_steps >= train_steps:
+            return
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._drop_stale_files()
+        model, env = self._resume_model() if self.checkpoints else self._new_model(train_steps)
+        self.save_state()
+        bar = tqdm(
+            total=train_steps,
+            initial=self.trained_steps,
+            desc=f"train {self.algo} {self.env_id}",
+            unit="step",
+            disable=not progress,
+        )
+        try:
+            callback = _RecordAndCheckpoint(self, bar)
+            model.learn(total_timesteps=train_steps - self.trained_steps, callback=callback, reset_num_timesteps=False)
+        finally:
+            bar.close()
+            env.close()
+        if self.trained_steps < train_steps:
+            raise RuntimeError(f"{self.dir}: training stopped at step {self.trained_steps} before {train_steps}")
+
+    def _resume_model(self) -> tuple[Any, Any]:
+        """The last checkpoint's model (and replay buffer) on fresh envs, re-seeded at the checkpoint."""
+        self.resumed_at = self.trained_steps
+        env = self.make_env(self.n_envs, seed=self.seed + 7919 * (1 + self.trained_steps))
+        model = _algo_class(self.algo).load(self.dir / self.checkpoints[-1]["model"], env=env, device="cpu")
+        model.set_random_seed(self.seed + self.trained_steps)
+        buffer_path = self.dir / "replay_buffer.pkl"
+        if hasattr(model, "replay_buffer") and buffer_path.exists():
+            model.load_replay_buffer(buffer_path)
+        logger.info("%s: resuming from checkpoint at step %d", self.dir.name, self.trained_steps)
+        return model, env
+
+    def _new_model(self, train_steps: int) -> tuple[Any, Any]:
+        env = self.make_env(self.n_envs, seed=self.seed)
+        kwargs = dict(self.algo_kwargs)
+        if self.algo == "td3" and "action_noise" not in kwargs:
+            from stable_baselines3.common.noise import NormalActionNoise
+
+            n_actions = int(np.prod(env.action_space.shape))
+            kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), TD3_COLLECTION_NOISE * np.ones(n_actions))
+        if self.algo in ("sac", "td3"):
+            # SB3's default size, grown so that the first run's history never wraps (D4RL kept all of it)
+            kwargs.setdefault("buffer_size", max(1_000_000, train_steps))
+        model = _algo_class(self.algo)("MlpPolicy", env, seed=self.seed, device="cpu", verbose=0, **kwargs)
+        return model, env
+
+    def load_model(self, checkpoint: dict[str, Any]) -> Any:
+        return _algo_class(self.algo).load(self.dir / checkpoint["model"], device="cpu")
+
+
+def _evaluate_noisy(model: Any, env: Any, episodes: int, seed: int) -> list[float]:
+    """Episode returns of a deterministic policy plus TD3's Gaussian collection noise, on a VecEnv."""
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    targets = np.array([(episodes + i) // env.num_envs for i in range(env.num_envs)])
+    counts = np.zeros(env.num_envs, dtype=int)
+    current = np.zeros(env.num_envs)
+    returns: list[float] = []
+    obs = env.reset()
+    while (counts < targets).any():
+        actions, _ = model.predict(obs, deterministic=True)
+        actions = np.clip(
+            actions + TD3_COLLECTION_NOISE * (high - low) / 2 * rng.standard_normal(actions.shape), low, high
+        )
+        obs, rewards, dones, _ = env.step(actions)
+        current += rewards
+        for index in np.flatnonzero(dones):
+            if counts[index] < targets[index]:
+                returns.append(float(current[index]))
+                counts[index] += 1
+            current[index] = 0.0
+    return returns
