@@ -204,7 +204,7 @@ def _hdf5_rows(path: Path) -> int | None:
 
 def _minari_datasets() -> list[DatasetInfo]:
     root = minari_root()
-    found = []
+    found: list[DatasetInfo] = []
     if not root.is_dir():
         return found
     for folder, children, _ in os.walk(root):

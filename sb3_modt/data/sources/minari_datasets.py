@@ -1,0 +1,147 @@
+"""Minari datasets: by id in ``$MINARI_DATASETS_PATH`` (or ``~/.minari/datasets``), or by folder."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _require
+
+
+def minari_root() -> Path:
+    """Minari's dataset folder: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``."""
+    return Path(os.environ.get("MINARI_DATASETS_PATH") or "~/.minari/datasets").expanduser()
+
+
+def find_minari_dataset(dataset_id: str) -> str | None:
+    """The local Minari id for ``dataset_id``; without ``-vN``, the highest local version."""
+    root = minari_root()
+    if re.search(r"-v\d+$", dataset_id):
+        return dataset_id if (root / dataset_id / "data" / "metadata.json").is_file() else None
+    parent = (root / dataset_id).parent
+    stem = Path(dataset_id).name
+    versions = []
+    if parent.is_dir():
+        for child in parent.iterdir():
+            match = re.fullmatch(re.escape(stem) + r"-v(\d+)", child.name)
+            if match and (child / "data" / "metadata.json").is_file():
+                versions.append((int(match.group(1)), child.name))
+    if not versions:
+        return None
+    return (Path(dataset_id).parent / max(versions)[1]).as_posix()
+
+
+def load_minari(dataset_id: str, **options: Any) -> TrajectoryDataset:
+    """Load a local Minari dataset by id through ``minari.load_dataset`` (never with ``download=True``)."""
+    found = find_minari_dataset(dataset_id)
+    if found is None:
+        root = minari_root()
+        raise DatasetNotFoundError(
+            f"minari:{dataset_id}: no local Minari dataset (looked for {root / dataset_id / 'data' / 'metadata.json'}; "
+            f"the folder is $MINARI_DATASETS_PATH or ~/.minari/datasets). Nothing is downloaded here: on a machine "
+            f"with internet, `minari download {dataset_id}` (or `minari.download_dataset('{dataset_id}')`) fetches it; "
+            "copy the resulting folder into the one above."
+        )
+    minari = _require_minari()
+    data_path = minari_root() / found / "data"
+    try:
+        dataset = minari.load_dataset(found)
+    except Exception as error:  # minari raises ValueError, KeyError, AssertionError, OSError...
+        raise DatasetError(
+            f"{data_path}: cannot open Minari dataset {found!r} ({type(error).__name__}: {error})"
+        ) from error
+    return _from_minari(dataset, data_path, options)
+
+
+def load_minari_folder(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
+    """Load a Minari dataset from its folder (the one holding ``data/``, or ``data/`` itself)."""
+    minari = _require_minari()
+    path = Path(path)
+    data_path = path / "data" if (path / "data").is_dir() else path
+    try:
+        dataset = minari.MinariDataset(data_path)
+    except Exception as error:  # as above
+        raise DatasetError(f"{data_path}: cannot open Minari dataset ({type(error).__name__}: {error})") from error
+    return _from_minari(dataset, data_path, options)
+
+
+def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> TrajectoryDataset:
+    where = data_path / "main_data.hdf5"
+    observation_space, action_space = dataset.observation_space, dataset.action_space
+    for key, space in (("observation_space", observation_space), ("action_space", action_space)):
+        if not isinstance(space, spaces.Box):
+            raise DatasetError(f"{data_path / 'metadata.json'}: key {key!r} is {space}; only Box spaces are supported")
+    observations, next_observations, actions, rewards, lengths, terminated = [], [], [], [], [], []
+    try:
+        for episode in dataset.iterate_episodes():
+            key = f"episode_{episode.id}"
+            steps = len(episode.rewards)
+            if steps == 0:
+                raise DatasetError(f"{where}: {key} is empty (0 steps)")
+            for field, value, rows in (
+                ("observations", episode.observations, steps + 1),
+                ("actions", episode.actions, steps),
+                ("terminations", episode.terminations, steps),
+                ("truncations", episode.truncations, steps),
+            ):
+                if len(value) != rows:
+                    raise DatasetError(
+                        f"{where}: {key}/{field} has {len(value)} rows, expected {rows} "
+                        f"({key}/rewards has {steps} steps)"
+                    )
+            obs = np.asarray(episode.observations, dtype=np.float32).reshape(steps + 1, -1)
+            observations.append(obs[:-1])
+            next_observations.append(obs[1:])
+            actions.append(np.asarray(episode.actions, dtype=np.float32).reshape(steps, -1))
+            rewards.append(np.asarray(episode.rewards, dtype=np.float32).reshape(-1))
+            lengths.append(steps)
+            terminated.append(bool(episode.terminations[-1]))
+    except DatasetError:
+        raise
+    except Exception as error:  # h5py/minari errors on a damaged file
+        raise DatasetError(
+            f"{where}: cannot read episodes, the file is truncated or corrupt ({type(error).__name__}: {error})"
+        ) from error
+    if not lengths:
+        raise DatasetError(f"{where}: empty dataset (0 episodes)")
+    metadata = dataset.storage.metadata
+    env_spec = getattr(dataset, "env_spec", None)
+    options.setdefault("name", dataset.id)
+    options.setdefault("env_id", getattr(env_spec, "id", None))
+    if options.get("ref_min_score") is None and options.get("ref_max_score") is None:
+        options["ref_min_score"] = metadata.get("ref_min_score")
+        options["ref_max_score"] = metadata.get("ref_max_score")
+    card = {
+        "source": "minari",
+        "path": str(data_path),
+        "minari_id": dataset.id,
+        "minari_version": dataset.minari_version,
+    }
+    options["metadata"] = {**card, **dict(options.get("metadata") or {})}
+    options.setdefault("observation_space", observation_space)
+    options.setdefault("action_space", action_space)
+    try:
+        return TrajectoryDataset(
+            np.concatenate(observations),
+            np.concatenate(actions),
+            np.concatenate(rewards),
+            np.cumsum(lengths),
+            np.array(terminated),
+            next_observations=np.concatenate(next_observations),
+            **options,
+        )
+    except ValueError as error:
+        raise DatasetError(f"{where}: {error}") from error
+
+
+def _require_minari() -> Any:
+    _require("h5py", "Minari datasets", extra="minari")
+    # minari 0.5.4's HDF5 storage imports Pillow without declaring it as a dependency.
+    _require("PIL", "Minari datasets (minari imports Pillow without declaring it)", extra="minari", package="Pillow")
+    return _require("minari", "Minari datasets", extra="minari")
