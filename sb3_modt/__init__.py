@@ -2,25 +2,15 @@
 
 The algorithms load on first use (PEP 562), so ``import sb3_modt`` does not import PyTorch: a deployment
 that only runs an exported policy (:mod:`sb3_modt.deploy`) can import the package without it.
-To add an algorithm, add its name and module to ``_ALGORITHMS``.
+To add an algorithm, add its entry to :data:`sb3_modt.algorithms.ALGORITHMS`.
 """
 
-import importlib
 import pathlib
 from typing import TYPE_CHECKING, Any
 
 __version__ = (pathlib.Path(__file__).parent / "version.txt").read_text().strip()
 
-# public name -> module that defines it; imported on first attribute access
-_ALGORITHMS = {
-    "BC": "sb3_modt.bc",
-    "CQL": "sb3_modt.baselines",  # IQL and CQL build on torchrl: pip install "sb3-modt[baselines]"
-    "DT": "sb3_modt.modt",
-    "IQL": "sb3_modt.baselines",
-    "MODT": "sb3_modt.modt",
-    "MOTRDT": "sb3_modt.motrdt",
-    "ODTO": "sb3_modt.modt",
-}
+from sb3_modt.algorithms import ALGORITHMS as _ALGORITHMS  # public name -> entry, imported on first access
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from sb3_modt.baselines import CQL, IQL
@@ -30,10 +20,10 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
 
 
 def __getattr__(name: str) -> Any:
-    module = _ALGORITHMS.get(name)
-    if module is None:
+    entry = _ALGORITHMS.get(name)
+    if entry is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
+    value = entry.load()
     globals()[name] = value  # later look-ups skip __getattr__
     return value
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import inspect
 import json
 import os
 import site
@@ -46,6 +45,16 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from sb3_modt.algorithms import (
+    ALGORITHMS,
+    FAMILIES,
+    RUNTIME_ARGUMENTS,
+    algorithm_class,
+    constructor_parameters,
+    entry_of,
+)
+from sb3_modt.algorithms import constructor_defaults as _class_defaults
 
 DEFAULT_SETTING = "default"
 # Suite folder of a source checkout; a bare suite name is looked up here and in ./benchmarks/suites.
@@ -67,7 +76,6 @@ _TOP_KEYS = {
     "resources",
     "reported",
 }
-_FAMILIES = ("transformer", "mlp", "offline_rl")
 _REPORTED_TABLES = ("paper",)
 
 
@@ -76,21 +84,16 @@ class SuiteError(ValueError):
 
 
 def algorithm_classes() -> dict[str, type]:
-    """The classes a suite may name, by their Python names."""
-    from sb3_modt import BC, CQL, DT, IQL, MODT, MOTRDT, ODTO  # IQL/CQL import torchrl when built, not here
-
-    return {"BC": BC, "DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT, "IQL": IQL, "CQL": CQL}
-
-
-_MLP_FAMILIES = {"BC": "mlp", "IQL": "offline_rl", "CQL": "offline_rl"}
+    """The classes a suite may name, by their Python names (IQL/CQL import torchrl when built, not here)."""
+    return {name: algorithm_class(name) for name in ALGORITHMS}
 
 
 def family_of(class_name: str) -> str:
-    return _MLP_FAMILIES.get(class_name, "transformer")
+    return entry_of(class_name).family
 
 
 def default_policy(class_name: str) -> str:
-    return "MlpPolicy" if class_name in _MLP_FAMILIES else "TransformerPolicy"
+    return entry_of(class_name).policy
 
 
 def deep_merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
@@ -412,8 +415,8 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
         raise SuiteError(f"{where}: datasets: duplicate names {sorted({n for n in names if names.count(n) > 1})}")
 
     defaults = data.get("defaults") or {}
-    if not isinstance(defaults, Mapping) or set(defaults) - set(_FAMILIES):
-        raise SuiteError(f"{where}: defaults: expected a mapping with keys among {list(_FAMILIES)}, got {defaults!r}")
+    if not isinstance(defaults, Mapping) or set(defaults) - set(FAMILIES):
+        raise SuiteError(f"{where}: defaults: expected a mapping with keys among {list(FAMILIES)}, got {defaults!r}")
     algorithms: dict[str, dict[str, Any]] = {}
     algorithm_entries = data["algorithms"]
     if not isinstance(algorithm_entries, Mapping):
@@ -427,8 +430,8 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
         if not isinstance(entry, Mapping) or set(entry) - {"class", "kwargs"}:
             raise SuiteError(f"{context}: expected {{class: <name>, kwargs: {{...}}}}, got {entry!r}")
         class_name = str(entry.get("class", label))
-        if class_name not in algorithm_classes():
-            raise SuiteError(f"{context}: unknown class {class_name!r}; known: {sorted(algorithm_classes())}")
+        if class_name not in ALGORITHMS:
+            raise SuiteError(f"{context}: unknown class {class_name!r}; known: {sorted(ALGORITHMS)}")
         kwargs = deep_merge(defaults.get(family_of(class_name)) or {}, entry.get("kwargs") or {})
         check_kwargs(context, class_name, kwargs)
         algorithms[str(label)] = {"class": class_name, "kwargs": kwargs}
@@ -464,43 +467,26 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
     )
 
 
-def _defaults(callable_: Any, skip: int = 0) -> dict[str, Any]:
-    return {
-        name: parameter.default
-        for name, parameter in list(inspect.signature(callable_).parameters.items())[skip:]
-        if parameter.default is not inspect.Parameter.empty
-    }
-
-
 def constructor_defaults(class_name: str) -> dict[str, Any]:
     """Each keyword's default as the class itself sees it (DT's own ``loss_weights`` over MODT's)."""
-    from sb3_modt.common.algorithm import OfflineAlgorithm
-
-    defaults: dict[str, Any] = {}
-    for klass in algorithm_classes()[class_name].__mro__:
-        if issubclass(klass, OfflineAlgorithm) and "__init__" in vars(klass):
-            for name, value in _defaults(klass.__init__).items():
-                defaults.setdefault(name, value)
-    return defaults
+    return _class_defaults(algorithm_class(class_name))
 
 
-# Constructor keywords that do not change what a run computes.
-NOT_RUN_SETTINGS = frozenset(
-    {"env", "dataset", "device", "tensorboard_log", "verbose", "seed", "_init_setup_model", "policy_kwargs",
-     "grad_norm_interval"}
-)  # fmt: skip
+# Constructor keywords that do not change what a run computes (policy_kwargs are resolved on their own;
+# grad_norm_interval only sets how often a diagnostic is logged).
+NOT_RUN_SETTINGS = frozenset({*RUNTIME_ARGUMENTS, "policy_kwargs", "grad_norm_interval"})
 
 
 def resolved_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """Every setting of a run: ``kwargs`` over the class's defaults, ``policy_kwargs`` over the policy's
     (and over the class's own ``default_policy_kwargs``, as DT's), ``target_return`` over the class's
     table of return prompts."""
-    cls = algorithm_classes()[class_name]
+    cls = algorithm_class(class_name)
     settings: dict[str, Any] = {k: v for k, v in constructor_defaults(class_name).items() if k not in NOT_RUN_SETTINGS}
     settings.update({k: v for k, v in kwargs.items() if k != "policy_kwargs"})
     if settings.get("target_return") is None and hasattr(cls, "default_target_returns"):
         settings["default_target_returns"] = cls.default_target_returns
-    policy_kwargs = _defaults(cls.policy_aliases[default_policy(class_name)].__init__)
+    policy_kwargs = _class_defaults(cls.policy_aliases[default_policy(class_name)])
     policy_kwargs.update(getattr(cls, "default_policy_kwargs", {}))
     policy_kwargs.update(kwargs.get("policy_kwargs") or {})
     settings["policy_kwargs"] = policy_kwargs
@@ -509,12 +495,8 @@ def resolved_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any
 
 def check_kwargs(where: str, class_name: str, kwargs: Mapping[str, Any]) -> None:
     """Reject keywords the class (or its policy) does not take, before any run starts."""
-    cls = algorithm_classes()[class_name]
-    accepted: set[str] = set()
-    for klass in cls.__mro__:
-        if "__init__" in vars(klass):
-            accepted |= {p for p in inspect.signature(klass.__init__).parameters if p not in ("self", "kwargs")}
-    accepted -= {"policy", "env", "dataset", "seed", "_init_setup_model"}
+    cls = algorithm_class(class_name)
+    accepted = set(constructor_parameters(cls)) - {"policy", "env", "dataset", "seed", "_init_setup_model"}
     unknown = sorted(set(kwargs) - accepted)
     if unknown:
         raise SuiteError(f"{where}: {class_name} takes no keyword(s) {unknown}; it takes {sorted(accepted)}")
@@ -522,8 +504,7 @@ def check_kwargs(where: str, class_name: str, kwargs: Mapping[str, Any]) -> None
     if not isinstance(policy_kwargs, Mapping):
         raise SuiteError(f"{where}: policy_kwargs: expected a mapping, got {policy_kwargs!r}")
     policy_class = cls.policy_aliases[default_policy(class_name)]
-    policy_accepted = set(inspect.signature(policy_class.__init__).parameters) - {
-        "self",
+    policy_accepted = set(constructor_parameters(policy_class)) - {
         "observation_space",
         "action_space",
         "lr_schedule",

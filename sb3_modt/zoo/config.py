@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import ast
 import difflib
-import inspect
 import json
 import os
 import re
@@ -36,32 +35,20 @@ from typing import Any
 import yaml
 from torch import nn
 
-from sb3_modt.baselines import CQL, IQL
-from sb3_modt.bc import BC
+from sb3_modt.algorithms import RUNTIME_ARGUMENTS, constructor_parameters, zoo_algorithms
 from sb3_modt.common.algorithm import OfflineAlgorithm
-from sb3_modt.modt import DT, MODT, ODTO
 from sb3_modt.modt.modt import POLICY_SETTINGS
-from sb3_modt.motrdt import MOTRDT
 
-# ``--algo`` name -> algorithm. ``bc10`` is the paper's 10%BC: BC with ``top_fraction: 0.1`` in its
-# own file, so that its runs land in ``logs/bc10/`` beside ``logs/bc/``.
-ALGOS: dict[str, type[OfflineAlgorithm]] = {
-    "modt": MODT,
-    "motrdt": MOTRDT,
-    "dt": DT,
-    "odto": ODTO,
-    "bc": BC,
-    "bc10": BC,
-    "iql": IQL,  # pip install "sb3-modt[baselines]" (torchrl)
-    "cql": CQL,
-}
+# ``--algo`` name -> algorithm (sb3_modt.algorithms.ALGORITHMS). ``bc10`` is the paper's 10%BC: BC with
+# ``top_fraction: 0.1`` in its own file, so that its runs land in ``logs/bc10/`` beside ``logs/bc/``.
+ALGOS: dict[str, type[OfflineAlgorithm]] = zoo_algorithms()
 
 CONFIG_DIR_ENV = "SB3_MODT_ZOO_CONFIGS"
 DEFAULT_ENTRY = "default"
 # Keys the runner reads; everything else in an entry goes to the constructor.
 RUNNER_KEYS = ("n_timesteps", "policy", "env")
 # Constructor arguments the runner sets from its flags (or that a file cannot hold).
-RUNNER_SET = ("self", "policy", "env", "dataset", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model")
+RUNNER_SET = RUNTIME_ARGUMENTS
 # Policy arguments the algorithm passes itself (from its own keywords or from the dataset).
 ALGORITHM_SET_POLICY_KWARGS = (
     "observation_space",
@@ -140,33 +127,23 @@ def read_entries(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
 @dataclass(frozen=True)
 class _Param:
     name: str
-    annotation: str
-    owner: str
+    annotation: str  # as written in the signature (the package's modules use postponed annotations)
 
 
 def constructor_params(cls: type) -> dict[str, _Param]:
     """The keyword arguments of ``cls`` (through ``**kwargs`` to its parents), with their annotations."""
-    params: dict[str, _Param] = {}
-    for klass in cls.__mro__:
-        if "__init__" not in vars(klass) or klass is object:
-            continue
-        signature = inspect.signature(vars(klass)["__init__"])
-        for name, parameter in signature.parameters.items():
-            if parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL) or name in params:
-                continue
-            annotation = parameter.annotation if isinstance(parameter.annotation, str) else ""
-            params[name] = _Param(name, annotation, klass.__name__)
-        if not any(p.kind == p.VAR_KEYWORD for p in signature.parameters.values()):
-            break
-    return params
+    return {
+        name: _Param(name, parameter.annotation if isinstance(parameter.annotation, str) else "")
+        for name, parameter in constructor_parameters(cls).items()
+    }
 
 
 def configurable_keys(cls: type) -> dict[str, _Param]:
     """What a file entry may set for ``cls``: its constructor keywords, less the runner's, plus the runner keys."""
     keys = {name: param for name, param in constructor_params(cls).items() if name not in RUNNER_SET}
-    keys["n_timesteps"] = _Param("n_timesteps", "int", "runner")
-    keys["policy"] = _Param("policy", "str", "runner")
-    keys["env"] = _Param("env", "str", "runner")
+    keys["n_timesteps"] = _Param("n_timesteps", "int")
+    keys["policy"] = _Param("policy", "str")
+    keys["env"] = _Param("env", "str")
     return keys
 
 
