@@ -170,6 +170,13 @@ class TransformerPolicy(BasePolicy):
     def action_token(self) -> int:
         return self.tokens_per_step - 1
 
+    def token_offset(self, token: str) -> int:
+        """Position inside a step of the ``"return"``, ``"state"``, ``"region"`` or ``"action"`` token."""
+        offsets = {"return": self.return_token, "state": self.state_token, "action": self.action_token}
+        if self.n_bins is not None:
+            offsets["region"] = self.state_token + 1
+        return offsets[token]
+
     def shared_parameters(self) -> list[nn.Parameter]:
         """Every parameter but the prediction heads': the layers all objectives train together."""
         heads = {id(p) for head in (self.action_head, self.state_head, self.return_head, self.region_head)

@@ -16,6 +16,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.objectives import Batch, Objective
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
@@ -26,6 +27,41 @@ POLICY_SETTINGS = (
     "context_len", "n_bins", "action_head", "head", "state_from", "action_likelihood", "nll_reduction",
     "aux_log_std_min", "reward_scale",
 )  # fmt: skip
+
+
+# ---------------------------------------------------------------------- the loss as data
+# The targets the objectives score, each with the mask of the steps that count: (policy, batch) -> (target, mask).
+def action_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["actions"], batch["mask"]
+
+
+def next_state_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return policy.normalize_observations(batch["next_observations"]), batch["next_mask"]
+
+
+def state_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    """``s_t`` (``state_from="return"``) where the window holds step ``t - 1``: its first step has no history."""
+    mask = batch["mask"].clone()
+    mask[:, 0] = False
+    return policy.normalize_observations(batch["observations"]), mask
+
+
+def next_return_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return (batch["next_returns"] * policy.reward_scale).unsqueeze(-1), batch["mask"]
+
+
+# MO-DT's loss, in the order of ``loss_weights`` (λ0, λ1, λ2). The token is the last one the target may
+# depend on (causal order inside a step, paper §4): TransformerPolicy's docstring tabulates what each sees.
+# fmt: off
+OBJECTIVES = (
+    #          name         token     head           target (and mask)
+    Objective("action_nll", "state",  "action_head", action_target),       # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t)
+    Objective("state_nll",  "action", "state_head",  next_state_target),   # J_1: -log ρ(s_{t+1} | g_<=t, s_<=t, a_<=t)
+    Objective("return_nll", "action", "return_head", next_return_target),  # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t)
+)
+# fmt: on
+# state_from="return", a deviation: J_1 predicts s_t at the g_t token, which also sees g_{t-1} - g_t = r_{t-1}.
+STATE_FROM_RETURN = Objective("state_nll", "return", "state_head", state_target)
 
 
 def _optimizers() -> dict[str, type[th.optim.Optimizer]]:
@@ -86,7 +122,9 @@ class MODT(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
-    n_loss_terms: ClassVar[int] = 3
+    # The loss as data (see OBJECTIVES); its length is that of loss_weights.
+    objectives: ClassVar[tuple[Objective, ...]] = OBJECTIVES
+    n_loss_terms: ClassVar[int] = len(OBJECTIVES)
     # Files written before these settings existed trained online-dt's tanh-Gaussian, summed NLLs, floor -5.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {
         "action_likelihood": "tanh", "nll_reduction": "sum", "aux_log_std_min": -5.0, "optimizer": "lamb",
@@ -152,11 +190,11 @@ class MODT(OfflineAlgorithm):
             raise ValueError(
                 f"loss_weights: expected {self.n_loss_terms} non-negative weights, not all 0, got {list(loss_weights)}"
             )
+        self.action_head, self.head, self.state_from = action_head, head, state_from
         if return_mode not in RETURN_MODES:
             raise ValueError(f"return_mode: {return_mode!r} is not one of {RETURN_MODES}")
-        if return_mode == "predicted" and self.loss_weights[2] == 0:
+        if return_mode == "predicted" and self._weights()["return_nll"] == 0:
             raise ValueError("return_mode: 'predicted' needs a trained return head, but loss_weights[2] (J_2) is 0")
-        self.action_head, self.head, self.state_from = action_head, head, state_from
         self.action_likelihood, self.nll_reduction = action_likelihood, nll_reduction
         self.aux_log_std_min = aux_log_std_min
         if grad_norm_interval < 0:
@@ -170,6 +208,10 @@ class MODT(OfflineAlgorithm):
         self.target_return = target_return
         if _init_setup_model:
             self._setup_model()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.n_loss_terms = len(cls.objectives)
 
     def _setup_model(self) -> None:
         if self.target_return is None:
@@ -210,25 +252,25 @@ class MODT(OfflineAlgorithm):
         return WindowSampler(dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed)
 
     # ------------------------------------------------------------------ the loss
-    def _term_tokens(self) -> dict[str, int]:
-        """Each objective, in the order of ``loss_weights``, and the token it reads (offset inside a step)."""
-        policy = self.policy
-        return {
-            "action_nll": policy.state_token,
-            "state_nll": policy.return_token if self.state_from == "return" else policy.action_token,
-            "return_nll": policy.action_token,
-        }
+    def objective_table(self) -> list[tuple[Objective, float]]:
+        """Each row of ``objectives`` (J_1 as ``state_from`` says) with its weight λ."""
+        rows = (STATE_FROM_RETURN if row.name == "state_nll" and self.state_from == "return" else row
+                for row in self.objectives)  # fmt: skip
+        return list(zip(rows, self.loss_weights, strict=True))
 
-    def _read_tokens(self) -> dict[str, int]:
-        """The objectives with a positive weight and the token each reads.
+    def _loss_terms(self, batch: Batch) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights.
 
         Objectives weighted 0 are neither computed nor logged, and the last block runs only on the
         tokens read (DT's action loss reads the ``s_t`` tokens alone).
         """
-        terms = self._term_tokens().items()
-        return {name: token for (name, token), weight in zip(terms, self.loss_weights) if weight > 0}
+        weighted = [(row, weight) for row, weight in self.objective_table() if weight > 0]
+        hidden = self._hidden(batch)
+        terms = {row.name: row.loss(self.policy, hidden[row.name], batch) for row, _ in weighted}
+        total = sum(weight * terms[row.name] for row, weight in weighted)
+        return total, terms  # type: ignore[return-value]
 
-    def _hidden(self, batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
+    def _hidden(self, batch: Batch) -> dict[str, th.Tensor]:
         """Hidden states (B, K, C) that each objective with a positive weight reads, by objective."""
         policy, reads = self.policy, self._read_tokens()
         by_type = policy.hidden_by_type(
@@ -241,16 +283,18 @@ class MODT(OfflineAlgorithm):
         )
         return {name: by_type[token] for name, token in reads.items()}
 
-    def _weights(self) -> dict[str, float]:
-        """Each objective's weight λ, by name."""
-        return dict(zip(self._term_tokens(), self.loss_weights))
+    # Views of the table by objective name.
+    def _term_tokens(self) -> dict[str, int]:
+        """Each objective and the token it reads (offset inside a step)."""
+        return {row.name: self.policy.token_offset(row.token) for row, _ in self.objective_table()}
 
-    def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
-        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights."""
-        terms = self._objectives(self._hidden(batch), batch)
-        weights = self._weights()
-        total = sum(weights[name] * term for name, term in terms.items())
-        return total, terms  # type: ignore[return-value]
+    def _read_tokens(self) -> dict[str, int]:
+        """The objectives with a positive weight and the token each reads."""
+        return {row.name: self.policy.token_offset(row.token) for row, weight in self.objective_table() if weight > 0}
+
+    def _weights(self) -> dict[str, float]:
+        """Each objective's weight λ."""
+        return {row.name: weight for row, weight in self.objective_table()}
 
     # ------------------------------------------------------------------ diagnostics
     def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
@@ -286,29 +330,6 @@ class MODT(OfflineAlgorithm):
             return self.objective_grad_norms(terms)
         finally:
             self.policy.set_training_mode(was_training)
-
-    def _objectives(self, hidden: dict[str, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
-        """Each objective with a positive weight (those ``hidden`` holds), in the order of ``loss_weights``."""
-        policy, mask = self.policy, batch["mask"]
-        terms: dict[str, th.Tensor] = {}
-        if "action_nll" in hidden:
-            # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t), read at the s_t token.
-            terms["action_nll"] = policy.action_head.loss(hidden["action_nll"], batch["actions"], mask)
-        if "state_nll" in hidden:
-            # J_1: -log ρ(s_t | g_<=t, s_<t, a_<t) at the g_t token (first step of a window has no history),
-            # or -log ρ(s_{t+1} | ... a_t) at the a_t token.
-            if self.state_from == "return":
-                state_mask = mask.clone()
-                state_mask[:, 0] = False
-                target = policy.normalize_observations(batch["observations"])
-            else:
-                state_mask, target = batch["next_mask"], policy.normalize_observations(batch["next_observations"])
-            terms["state_nll"] = policy.state_head.loss(hidden["state_nll"], target, state_mask)
-        if "return_nll" in hidden:
-            # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t), read at the a_t token.
-            target = (batch["next_returns"] * self.reward_scale).unsqueeze(-1)
-            terms["return_nll"] = policy.return_head.loss(hidden["return_nll"], target, mask)
-        return terms
 
     # ------------------------------------------------------------------ acting
     def predict(  # type: ignore[override]

@@ -14,9 +14,14 @@ from typing import Any, ClassVar
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_modt.common.objectives import Batch, Objective
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.modt.modt import MODT
+
+
+def region_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["regions"], batch["mask"]
 
 
 class MOTRDT(MODT):
@@ -28,7 +33,12 @@ class MOTRDT(MODT):
     :param loss_weights: ``(λ0, λ1, λ2, λ3)`` of ``J_DT``, ``J_1``, ``J_2`` and ``J_3`` (regions); 1/4 each
     """
 
-    n_loss_terms: ClassVar[int] = 4
+    # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t), the BCE of the ordinal region code, read where the
+    # action is (the s_t token, before ā_t or a_t is seen): weighted by λ3.
+    objectives: ClassVar[tuple[Objective, ...]] = (
+        *MODT.objectives,
+        Objective("region_bce", "state", "region_head", region_target),
+    )
 
     def __init__(
         self,
@@ -48,16 +58,3 @@ class MOTRDT(MODT):
     @property
     def n_bins(self) -> int:  # type: ignore[override]
         return self._n_bins
-
-    def _term_tokens(self) -> dict[str, int]:
-        # ā_t is read where a_t is, at the s_t token, before either is seen.
-        return {**super()._term_tokens(), "region_bce": self.policy.state_token}
-
-    def _objectives(self, hidden: dict[str, th.Tensor], batch: dict[str, th.Tensor]) -> dict[str, th.Tensor]:
-        terms = super()._objectives(hidden, batch)
-        if "region_bce" in hidden:
-            # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t): BCE of the ordinal code, read at the s_t token.
-            region_head = self.policy.region_head
-            assert region_head is not None
-            terms["region_bce"] = region_head.loss(hidden["region_bce"], batch["regions"], batch["mask"])
-        return terms
