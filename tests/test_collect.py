@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -352,6 +353,21 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path: Path, monkeypatch: p
     with pytest.raises(KeyboardInterrupt):
         save_dataset(tmp_path / "d", _arrays(), {})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_card_value_that_is_not_json_names_the_card(tmp_path: Path) -> None:
+    with pytest.raises(TypeError, match=r"dataset card .*d\.json: set is not JSON serializable"):
+        save_dataset(tmp_path / "d", _arrays(), {"note": {"a"}})
+    assert not (tmp_path / "d.json").exists()
+
+
+def test_collected_files_get_ordinary_permissions(tiny: dict[str, Path]) -> None:
+    umask = os.umask(0)
+    os.umask(umask)
+    run = _run(tiny["work"])
+    written = [tiny["expert"], tiny["expert"].with_suffix(".npz"), run.state_path]
+    written += [run.dir / c[key] for c in run.checkpoints for key in ("model", "transitions")]
+    assert {path.stat().st_mode & 0o777 for path in written} == {0o666 & ~umask}
 
 
 def test_load_errors_name_the_file_and_the_problem(tmp_path: Path) -> None:

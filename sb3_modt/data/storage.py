@@ -32,9 +32,9 @@ A dataset ``<stem>`` is two files side by side:
     ``"concatenation_of": ["hopper-medium-mini.json", "hopper-expert-mini.json"]`` (paths relative
     to the card); such a card has no ``.npz`` of its own and loads as the parts, in order.
 
-Writes are atomic: each file is written to a temporary file in the same folder and moved into place
-with ``os.replace``; the stale card is removed first and the new card written last, so a reader that
-finds a card always finds the complete data it describes.
+Writes are atomic (:func:`sb3_modt.common.files.atomic_write`: a temporary file in the same folder,
+flushed to disk and renamed into place); the stale card is removed first and the new card written
+last, so a reader that finds a card always finds the complete data it describes.
 """
 
 from __future__ import annotations
@@ -42,7 +42,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Mapping, Sequence
@@ -52,6 +51,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.common.files import atomic_write, atomic_write_json
 from sb3_modt.data.dataset import TrajectoryDataset
 
 FORMAT = "sb3-modt-dataset"
@@ -195,40 +195,11 @@ def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------- writing
-def _atomic_replace(target: Path, write: Any) -> None:
-    """Write through ``write(handle)`` into a temporary file beside ``target``, then move it into place."""
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; datasets are shared like any file
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _write_card(card_path: Path, card: Mapping[str, Any]) -> None:
-    text = json.dumps(card, indent=2, sort_keys=False, default=_json_default) + "\n"
-    _atomic_replace(card_path, lambda handle: handle.write(text.encode()))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"dataset card: {type(value).__name__} is not JSON serializable")
+    try:
+        atomic_write_json(card_path, card)
+    except TypeError as error:  # json_default names the type; say which card holds it
+        raise TypeError(f"dataset card {card_path}: {error}") from error
 
 
 def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: Mapping[str, Any]) -> Path:
@@ -256,7 +227,7 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         "data_sha256": data_hash(stored),
     }
     card_path.unlink(missing_ok=True)  # a card only ever describes complete data
-    _atomic_replace(data_path, lambda handle: np.savez_compressed(handle, **stored))
+    atomic_write(data_path, lambda handle: np.savez_compressed(handle, **stored))  # type: ignore[arg-type]
     _write_card(card_path, full_card)
     return card_path
 
