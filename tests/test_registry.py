@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+import writers
 from gymnasium import spaces
 
 from sb3_modt.cli import main as cli_main
@@ -29,11 +29,7 @@ def flat_arrays(n: int = 6) -> dict[str, np.ndarray]:
 
 
 def write_hdf5(path: Path, n: int = 6) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(path, "w") as handle:
-        for key, value in flat_arrays(n).items():
-            handle[key] = value
-    return path
+    return writers.write_hdf5(path, flat_arrays(n))
 
 
 @pytest.fixture
@@ -49,26 +45,19 @@ def places(tmp_path, monkeypatch):
 
 
 def write_minari(dataset_id: str) -> None:
-    minari = pytest.importorskip("minari")
-    pytest.importorskip("PIL")
-    from minari.data_collector import EpisodeBuffer
-
-    buffer = EpisodeBuffer(
-        id=0,
-        observations=np.zeros((4, 2), np.float32),
-        actions=np.zeros((3, 1), np.float32),
-        rewards=np.ones(3),
-        terminations=np.array([False, False, True]),
-        truncations=np.zeros(3, bool),
+    episode = {
+        "observations": np.zeros((4, 2), np.float32),
+        "actions": np.zeros((3, 1), np.float32),
+        "rewards": np.ones(3),
+        "terminations": np.array([False, False, True]),
+        "truncations": np.zeros(3, bool),
+    }
+    writers.write_minari(
+        dataset_id,
+        [episode],
+        spaces.Box(-np.inf, np.inf, (2,), np.float32),
+        spaces.Box(-1, 1, (1,), np.float32),
     )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        minari.create_dataset_from_buffers(
-            dataset_id,
-            [buffer],
-            observation_space=spaces.Box(-np.inf, np.inf, (2,), np.float32),
-            action_space=spaces.Box(-1, 1, (1,), np.float32),
-        )
 
 
 def test_nothing_is_listed_and_nothing_created_where_there_is_nothing(places):

@@ -5,13 +5,14 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
-import warnings
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import writers
 from gymnasium import spaces
+from writers import write_hdf5
 
 from sb3_modt.data import DatasetError, TrajectoryDataset, check_spaces, load_dataset
 from sb3_modt.data.sources import (
@@ -77,19 +78,20 @@ def assert_is_known_dataset(dataset: TrajectoryDataset, arrays: dict[str, np.nda
 def write_d4rl(
     path: Path, arrays: dict[str, np.ndarray], dtype: type = np.float32, column_rewards: bool = False
 ) -> Path:
-    with h5py.File(path, "w") as handle:
-        for key, value in arrays.items():
-            if value.dtype.kind == "f":
-                value = value.astype(dtype)
-            if key == "rewards" and column_rewards:
-                value = value[:, None]
-            handle[key] = value
-        handle["metadata/algorithm"] = "SAC"
-        handle["metadata/iteration"] = np.int64(7)
-        handle["metadata/policy/fc0/weight"] = np.zeros((4, 4))  # D4RL stores policy weights here: skipped
-        handle["infos/qpos"] = np.zeros((len(arrays["rewards"]), 4))
-        handle["infos/action_log_probs"] = np.zeros(len(arrays["rewards"]))
-    return path
+    entries = {key: value.astype(dtype) if value.dtype.kind == "f" else value for key, value in arrays.items()}
+    if column_rewards:
+        entries["rewards"] = entries["rewards"][:, None]
+    return write_hdf5(
+        path,
+        {
+            **entries,
+            "metadata/algorithm": "SAC",
+            "metadata/iteration": np.int64(7),
+            "metadata/policy/fc0/weight": np.zeros((4, 4)),  # D4RL stores policy weights here: skipped
+            "infos/qpos": np.zeros((len(arrays["rewards"]), 4)),
+            "infos/action_log_probs": np.zeros(len(arrays["rewards"])),
+        },
+    )
 
 
 def tree_fingerprint(root: Path) -> dict[str, tuple[str, int]]:
@@ -135,9 +137,7 @@ def test_d4rl_without_timeouts_splits_at_the_1000_step_limit(tmp_path):
         "rewards": np.ones(n, np.float32),
         "terminals": terminals,
     }
-    with h5py.File(tmp_path / "hopper_medium.hdf5", "w") as handle:
-        for key, value in arrays.items():
-            handle[key] = value
+    write_hdf5(tmp_path / "hopper_medium.hdf5", arrays)
     dataset = load_dataset(tmp_path / "hopper_medium.hdf5")
     # 1000 steps (time limit), 201 (terminal at index 1200), 1000 (time limit), 299 cut off.
     assert dataset.episode_lengths.tolist() == [1000, 201, 1000, 299]
@@ -209,39 +209,32 @@ def minari_dir(tmp_path, monkeypatch):
 
 
 def write_minari(dataset_id: str, arrays: dict[str, np.ndarray], **kwargs) -> None:
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
-    buffers, start = [], 0
+    episodes, start = [], 0
     for index, (length, terminated) in enumerate(zip(LENGTHS, TERMINATED)):
         rows = slice(start, start + length)
-        observations = np.concatenate(
-            [arrays["observations"][rows], arrays["next_observations"][start + length - 1][None]]
-        )
         terminations = np.zeros(length, dtype=bool)
         truncations = np.zeros(length, dtype=bool)
         terminations[-1] = terminated
         truncations[-1] = index == 1  # the timed-out episode; the last one has neither flag
-        buffers.append(
-            EpisodeBuffer(
-                id=index,
-                observations=observations,
-                actions=arrays["actions"][rows],
-                rewards=arrays["rewards"][rows].astype(np.float64),
-                terminations=terminations,
-                truncations=truncations,
-            )
+        episodes.append(
+            {
+                "observations": np.concatenate(
+                    [arrays["observations"][rows], arrays["next_observations"][start + length - 1][None]]
+                ),
+                "actions": arrays["actions"][rows],
+                "rewards": arrays["rewards"][rows].astype(np.float64),
+                "terminations": terminations,
+                "truncations": truncations,
+            }
         )
         start += length
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # minari warns about every missing author/description field
-        minari.create_dataset_from_buffers(
-            dataset_id,
-            buffers,
-            observation_space=spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
-            action_space=spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32),
-            **kwargs,
-        )
+    writers.write_minari(
+        dataset_id,
+        episodes,
+        spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
+        spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32),
+        **kwargs,
+    )
 
 
 def test_minari_round_trips_episodes_and_its_reference_scores(minari_dir):
@@ -292,19 +285,7 @@ def test_corrupt_minari_file_names_the_file(minari_dir):
 
 # ---------------------------------------------------------------------------------------------- parquet
 def write_parquet(path: Path, arrays: dict[str, np.ndarray], rows: slice = slice(None)) -> Path:
-    pa = pytest.importorskip("pyarrow")
-    pq = pytest.importorskip("pyarrow.parquet")
-    table: dict[str, list] = {"observations": [], "actions": [], "rewards": [], "dones": []}
-    start = 0
-    for length, terminated in zip(LENGTHS, TERMINATED):
-        window = slice(start, start + length)
-        table["observations"].append(arrays["observations"][window].tolist())
-        table["actions"].append(arrays["actions"][window].tolist())
-        table["rewards"].append(arrays["rewards"][window].tolist())
-        table["dones"].append([False] * (length - 1) + [terminated])
-        start += length
-    pq.write_table(pa.table({key: values[rows] for key, values in table.items()}), path)
-    return path
+    return writers.write_parquet(path, arrays, LENGTHS, TERMINATED, rows)
 
 
 def test_parquet_round_trips_episodes_and_returns_to_go(tmp_path):
@@ -475,8 +456,7 @@ def test_empty_file_and_empty_arrays_are_reported(tmp_path):
     arrays = {key: value[:0] for key, value in known_arrays().items()}
     with pytest.raises(DatasetError, match=r"zero\.hdf5: key 'observations' is empty \(0 rows\)"):
         load_dataset(write_d4rl(tmp_path / "zero.hdf5", arrays))
-    with h5py.File(tmp_path / "nokeys.hdf5", "w"):
-        pass
+    write_hdf5(tmp_path / "nokeys.hdf5", {})
     with pytest.raises(DatasetError, match=r"nokeys\.hdf5: missing required key 'observations'"):
         load_dataset(tmp_path / "nokeys.hdf5")
 
