@@ -26,7 +26,7 @@ _DATASET_OPTIONS = ("action_space", "observation_space", "env_id", "name", "ref_
 
 
 def load_dataset(source: Any, **options: Any) -> TrajectoryDataset:
-    """Load a trajectory dataset from any supported source (see the module docstring).
+    """Load a trajectory dataset from any supported source (listed in :mod:`sb3_modt.data.sources`).
 
     :param source: a path, a prefixed id (``d4rl:``, ``minari:``, ``embedded:``, ``cache:``), a registry
         name, a dict of flat arrays, a list of episode dicts, an SB3 ``ReplayBuffer`` or a dataset
