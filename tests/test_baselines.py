@@ -265,8 +265,9 @@ def test_the_baselines_suite_and_the_d4rl_suite_name_iql_and_cql() -> None:
 
 
 def test_the_d4rl_table_shows_the_papers_cql_and_iql_numbers_as_reported() -> None:
+    from sb3_modt.benchmark.reported import reported_scores
     from sb3_modt.benchmark.suite import load_suite
-    from sb3_modt.benchmark.tables import ScoreTable, render_markdown, reported_scores
+    from sb3_modt.benchmark.tables import ScoreTable, render_markdown
 
     suite = load_suite("d4rl")
     datasets, algorithms = [d.name for d in suite.datasets], list(suite.algorithms)

@@ -16,19 +16,10 @@ import yaml
 
 from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
 from sb3_modt.benchmark.cli import attention_report
+from sb3_modt.benchmark.reported import reported_scores
+from sb3_modt.benchmark.statistics import aggregate_scores, interquartile_mean, iqm_difference
 from sb3_modt.benchmark.suite import SUITES_DIR, SuiteError, load_suite
-from sb3_modt.benchmark.tables import (
-    TOTAL,
-    aggregate_scores,
-    interquartile_mean,
-    iqm_difference,
-    load_results,
-    render_latex,
-    render_markdown,
-    reported_scores,
-    score_table,
-    table_csv,
-)
+from sb3_modt.benchmark.tables import TOTAL, load_results, render_latex, render_markdown, score_table, table_csv
 
 OUTPUTS = [
     "results.jsonl",
@@ -229,7 +220,8 @@ def test_a_changed_class_default_changes_the_run_keys(tiny_data: dict, monkeypat
 
 
 def test_ablation_aggregates_give_each_setting_its_iqm_and_action_gradient_share(tiny_data: dict) -> None:
-    from sb3_modt.benchmark.tables import action_gradient_share, label_runs, render_ablation_aggregates
+    from sb3_modt.benchmark.report import action_gradient_share, render_ablation_aggregates
+    from sb3_modt.benchmark.tables import label_runs
 
     suite = parse_suite(tiny_data)
     (ablation,) = suite.ablations
@@ -383,12 +375,13 @@ def test_bootstrap_intervals_contain_the_estimate_and_shrink_with_more_runs(hand
 
 def test_rliable_and_the_numpy_bootstrap_agree(hand_written: pd.DataFrame) -> None:
     """Runs where rliable works (pandas < 3 with arch < 8): `.ci/rliable_check` makes such an environment."""
-    from sb3_modt.benchmark import tables
+    from sb3_modt.benchmark import statistics
 
-    if tables._rliable() is None:
+    if statistics._rliable() is None:
+        reason = statistics._rliable_reason
         if os.environ.get("SB3_MODT_REQUIRE_RLIABLE"):
-            pytest.fail(f"SB3_MODT_REQUIRE_RLIABLE is set, but rliable does not work here: {tables._rliable_reason}")
-        pytest.skip(f"rliable does not work here (bash .ci/rliable_check runs this test): {tables._rliable_reason}")
+            pytest.fail(f"SB3_MODT_REQUIRE_RLIABLE is set, but rliable does not work here: {reason}")
+        pytest.skip(f"rliable does not work here (bash .ci/rliable_check runs this test): {reason}")
     ok = hand_written[hand_written["status"] == "ok"]
     ours = aggregate_scores(ok, reps=5000, backend="numpy")
     theirs = aggregate_scores(ok, reps=5000, backend="rliable")
@@ -443,17 +436,17 @@ def test_aggregates_fall_back_in_one_line_when_rliable_fails_after_import(
     hand_written: pd.DataFrame, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     """rliable 1.2 imports with arch >= 8 and then fails inside it; `--tables-only` crashed on that."""
-    from sb3_modt.benchmark import tables
+    from sb3_modt.benchmark import statistics
 
     class Library:
         @staticmethod
         def get_interval_estimates(*args, **kwargs):
             raise TypeError("Only NumPy arrays and pandas DataFrames and Series are supported in keyword\narguments.")
 
-    monkeypatch.setattr(tables, "_rliable", lambda: (Library, None))
-    monkeypatch.setattr(tables, "_rliable_noted", set())
+    monkeypatch.setattr(statistics, "_rliable", lambda: (Library, None))
+    monkeypatch.setattr(statistics, "_rliable_noted", set())
     ok = hand_written[hand_written["status"] == "ok"]
-    with caplog.at_level("WARNING", logger=tables.__name__):
+    with caplog.at_level("WARNING", logger=statistics.__name__):
         first = aggregate_scores(ok, reps=500)
         second = aggregate_scores(ok, reps=500)
     assert (first["backend"] == "numpy").all()
@@ -502,7 +495,7 @@ def test_profile_axis_bar_labels_and_session_threads(
     import matplotlib.pyplot as plt
 
     from sb3_modt.benchmark import cli as bench_cli
-    from sb3_modt.benchmark.tables import plot_bars, plot_performance_profile
+    from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
 
     figures = []
     close = plt.close

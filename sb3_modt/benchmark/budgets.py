@@ -4,7 +4,7 @@ IQM difference to the baseline per budget.
 A suite with ``budgets: [1000, 2500, 5000]`` trains each run once for the largest budget and evaluates
 it after each (:func:`sb3_modt.benchmark.runner.run_one` stores them in the row's ``budget_scores``).
 :func:`at_budget` turns those rows into ordinary one-score rows, so every table of
-:mod:`sb3_modt.benchmark.tables` works on any budget.
+:mod:`sb3_modt.benchmark.tables` and :mod:`sb3_modt.benchmark.statistics` works on any budget.
 """
 
 from __future__ import annotations
@@ -17,7 +17,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_modt.common.files import atomic_write, atomic_write_text
+from sb3_modt.benchmark.plots import plot_budget_curve
+from sb3_modt.benchmark.statistics import aggregate_scores, iqm_difference
+from sb3_modt.benchmark.tables import render_markdown, score_table
+from sb3_modt.common.files import atomic_write_text
 
 SCORE_FIELDS = ("normalized_mean", "normalized_std", "return_mean", "return_std", "episode_length_mean")
 
@@ -60,8 +63,6 @@ def budget_summary(
     Only the datasets on which every algorithm has a run at that budget count (like with like).
     :return: ``(aggregates, differences)``, both with an ``updates`` column
     """
-    from sb3_modt.benchmark.tables import aggregate_scores, iqm_difference
-
     aggregates, differences = [], []
     for updates in budgets:
         rows = at_budget(frame, updates)
@@ -125,38 +126,11 @@ def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, 
     return text
 
 
-def plot_budget_curve(aggregates: pd.DataFrame, path: str | os.PathLike[str], title: str = "") -> Path:
-    """Normalized score (IQM over all runs, 95% CI band) against gradient updates, one line per algorithm."""
-    from sb3_modt.benchmark.tables import _pyplot
-
-    plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(6.0, 4.0))
-    for algorithm in dict.fromkeys(aggregates["algorithm"]):
-        curve = aggregates[aggregates["algorithm"] == algorithm].sort_values("updates")
-        curve = curve[np.isfinite(curve["iqm"].astype(float))]
-        if curve.empty:
-            continue
-        (line,) = axis.plot(curve["updates"], curve["iqm"], marker="o", label=algorithm)
-        axis.fill_between(curve["updates"], curve["iqm_low"], curve["iqm_high"], color=line.get_color(), alpha=0.15)
-    axis.set_xlabel("gradient updates")
-    axis.set_ylabel("normalized score (IQM, 95% CI)")
-    axis.set_title(title)
-    axis.grid(alpha=0.3)
-    axis.legend(fontsize=8)
-    figure.tight_layout()
-    path = Path(path)
-    atomic_write(path, lambda handle: figure.savefig(handle, format=path.suffix.lstrip(".") or "png"))
-    plt.close(figure)
-    return path
-
-
 def render_budgets(
     suite: Any, frame: pd.DataFrame, out_dir: str | os.PathLike[str], reps: int = 5000, baseline: str = "DT"
 ) -> dict[str, Path]:
     """Write ``table_<updates>.md`` per budget (the paper's layout), ``budgets.{md,csv}`` and
     ``budget_curve.png`` for a suite with budgets; ``frame`` holds its main runs, labelled."""
-    from sb3_modt.benchmark.tables import render_markdown, score_table
-
     out = Path(out_dir)
     datasets = [d.name for d in suite.datasets]
     algorithms = list(suite.algorithms)

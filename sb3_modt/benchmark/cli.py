@@ -105,7 +105,7 @@ def main(args: argparse.Namespace) -> int:
         return 1
     if suite.attention is not None:
         attention_report(suite, out)
-    from sb3_modt.benchmark.tables import render_suite
+    from sb3_modt.benchmark.report import render_suite
 
     written = render_suite(suite, out)
     print(written["report.md"].read_text())
