@@ -576,3 +576,17 @@ def test_mini9_suite_is_the_papers_grid_on_embedded_data_at_three_budgets() -> N
     assert set(suite.algorithms) == {"BC", "10%BC", "DT", "ODT-O", "MO-DT", "MO-TRDT"}
     assert len(suite.seeds) >= 5 and len(suite.budgets) >= 3 and suite.eval_episodes >= 20
     assert all(run.budgets == tuple(suite.budgets) for run in suite.runs())
+
+
+def test_a_new_output_folder_trains_and_shows_the_committed_table_as_reference(tiny_data: dict, tmp_path: Path) -> None:
+    from sb3_modt.benchmark.cli import DEFAULT_OUT, reference_table
+
+    suite = parse_suite(tiny_data)
+    committed = tmp_path / "committed"
+    (committed / suite.name).mkdir(parents=True)
+    (committed / suite.name / "table.md").write_text("| dataset | DT |\n|---|---:|\n| syn-0 | 1.0 |\n")
+    text = reference_table(suite, tmp_path / "new", committed=committed)
+    assert text is not None and "Reference: the committed results" in text and "| syn-0 | 1.0 |" in text
+    assert reference_table(suite, committed / suite.name, committed=committed) is None  # resuming the committed one
+    assert reference_table(suite, tmp_path / "new", committed=tmp_path / "nothing") is None
+    assert DEFAULT_OUT == Path("results")  # not benchmarks/results: a fresh clone trains instead of re-rendering

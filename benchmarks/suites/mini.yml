@@ -1,7 +1,7 @@
 # All six algorithms of the paper's Table 1 on the embedded Hopper datasets, 5 seeds, with the
 # paper's ablations on 2 seeds; sized to run in the background on 2 CPU cores in a few hours
 # (resumable: stop it at any time, the same command continues).
-#   nice -n 10 sb3-modt benchmark mini --threads 1   -> benchmarks/results/mini/
+#   nice -n 10 sb3-modt benchmark mini --threads 1 --out benchmarks/results/mini
 name: mini
 description: >
   BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the embedded Hopper datasets (Gymnasium Hopper-v5),

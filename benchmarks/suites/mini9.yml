@@ -3,7 +3,7 @@
 # (one training, three scores). Sized for about ten hours of a 2-core CPU machine
 # (`python benchmarks/suite_cost.py mini9` prints the estimate); resumable: stop it at any time, the same
 # command continues.
-#   nice -n 10 sb3-modt benchmark mini9 --threads 1   -> benchmarks/results/mini9/
+#   nice -n 10 sb3-modt benchmark mini9 --threads 1 --out benchmarks/results/mini9
 name: mini9
 description: >
   BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the nine embedded medium, medium-replay and medium-expert

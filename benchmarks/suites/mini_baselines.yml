@@ -1,7 +1,7 @@
 # IQL and CQL (torchrl's losses) on the embedded Hopper datasets, 3 seeds, beside the mini suite's
 # columns: the same data, harness and evaluation. Needs the optional extra:
 #   pip install "sb3-modt[baselines]"
-#   nice -n 10 sb3-modt benchmark mini_baselines --threads 1   -> benchmarks/results/mini_baselines/
+#   nice -n 10 sb3-modt benchmark mini_baselines --threads 1 --out benchmarks/results/mini_baselines
 # Sized for 2 CPU cores: at 2 x 256 units and batch 256 an IQL update takes about 13 ms and a CQL update
 # about 110 ms on one core here, so 5000 updates are ~1 min per IQL run and ~9 min per CQL run
 # (18 runs: about 1.5 hours on one core, plus the evaluations). The papers train 1e6 updates; this

@@ -1,5 +1,5 @@
 # Probe behind the README: is the ~21.7 on hopper-medium-expert-mini the action likelihood or the auxiliary objectives?
-#   nice -n 10 sb3-modt benchmark probe_medium_expert --threads 1   -> benchmarks/results/probe_medium_expert/
+#   nice -n 10 sb3-modt benchmark probe_medium_expert --threads 1 --out benchmarks/results/probe_medium_expert
 name: probe_medium_expert
 description: MO-DT on hopper-medium-expert-mini with its action objective alone (censored likelihood, reward subtraction) and with the tanh likelihood; seed 0, 10 episodes. Where does the medium-expert failure come from?
 seeds: 1

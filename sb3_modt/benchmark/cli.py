@@ -1,9 +1,13 @@
 """``sb3-modt benchmark SUITE``: run a suite (resumable), then render its tables, figures and attention maps.
 
-sb3-modt benchmark quick                                  # benchmarks/suites/quick.yml -> benchmarks/results/quick/
-sb3-modt benchmark mini --seeds 5 --out results/mini      # resumes: finished runs are skipped
+sb3-modt benchmark quick                                  # benchmarks/suites/quick.yml -> results/quick/
+sb3-modt benchmark mini --out benchmarks/results/mini     # resumes the committed study: finished runs are skipped
 sb3-modt benchmark d4rl --backend ray --ray-address auto  # one Ray task per run on a cluster
-sb3-modt benchmark mini --tables-only                     # re-render from results.jsonl
+sb3-modt benchmark mini --tables-only --out benchmarks/results/mini   # re-render from results.jsonl
+
+The output folder defaults to ``results/<suite>`` under the working directory, so a fresh checkout trains
+the suite; the committed results of the same suite (``benchmarks/results/<suite>/``) are printed after
+the new table as the reference.
 """
 
 from __future__ import annotations
@@ -21,9 +25,12 @@ from pathlib import Path
 from typing import Any
 
 from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, RayResourceError, machine_info, plan_local, run_suite
-from sb3_modt.benchmark.suite import Suite, SuiteError, load_suite
+from sb3_modt.benchmark.suite import SUITES_DIR, Suite, SuiteError, load_suite
 
 SESSIONS_FILE = "sessions.jsonl"
+DEFAULT_OUT = Path("results")
+# The results committed with a source checkout, shown as the reference for a new run of the same suite.
+COMMITTED_RESULTS = SUITES_DIR.parent / "results"
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -33,7 +40,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--eval-episodes", type=int, default=None, help="evaluation episodes per run instead of the suite's"
     )
-    parser.add_argument("--out", default=None, help="output folder (default: benchmarks/results/<suite>)")
+    parser.add_argument("--out", default=None, help="output folder (default: results/<suite>)")
     parser.add_argument(
         "--backend", choices=BACKENDS, default="local", help="local process pool or one Ray task per run"
     )
@@ -77,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
     except SuiteError as error:
         print(f"sb3-modt benchmark: {error}", file=sys.stderr)
         return 2
-    out = Path(args.out or Path("benchmarks") / "results" / suite.name)
+    out = Path(args.out or DEFAULT_OUT / suite.name)
     ablations = not args.no_ablations
     if args.dry_run:
         return _dry_run(suite, out, ablations, args)
@@ -109,8 +116,31 @@ def main(args: argparse.Namespace) -> int:
 
     written = render_suite(suite, out)
     print(written["report.md"].read_text())
+    reference = reference_table(suite, out)
+    if reference:
+        print(reference)
     print(f"Wrote {', '.join(sorted(written))} to {out}")
     return 1 if counts.get("failed") else 0
+
+
+def reference_table(suite: Suite, out: Path, committed: Path | None = None) -> str | None:
+    """The committed table of the same suite with where it was measured, when ``out`` is another folder."""
+    reference = (committed or COMMITTED_RESULTS) / suite.name
+    if not (reference / "table.md").is_file() or reference.resolve() == out.resolve():
+        return None
+    from sb3_modt.benchmark.tables import load_results, successful
+
+    rows = successful(load_results(reference / RESULTS_FILE)) if (reference / RESULTS_FILE).is_file() else None
+    where = ""
+    if rows is not None and not rows.empty and "machine.cpu" in rows:
+        machine = rows.iloc[-1]
+        cores = machine.get("machine.cores")
+        where = f", measured on {machine['machine.cpu']}" + (f" ({int(cores)} cores)" if cores == cores else "")
+    return (
+        f"## Reference: the committed results ({os.path.relpath(reference)}{where})\n\n"
+        "The same suite, seeds and settings; a different machine or library version can differ within the seeds' "
+        "spread.\n\n" + (reference / "table.md").read_text()
+    )
 
 
 def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace) -> int:
