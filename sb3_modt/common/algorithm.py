@@ -17,16 +17,10 @@ from __future__ import annotations
 import inspect
 import io
 import json
-import os
 import pathlib
-import pickle
-import tempfile
 import time
 import warnings
-import zipfile
-import zlib
 from collections import defaultdict
-from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -40,62 +34,21 @@ from stable_baselines3.common.utils import configure_logger, get_system_info
 
 from sb3_modt.common.allocator import keep_freed_memory
 from sb3_modt.common.context import check_observation
+from sb3_modt.common.save_util import (
+    FORMAT_VERSION,
+    make_lr_schedule,
+    package_version,
+    read_model,
+    space_from_json,
+    space_to_json,
+    tensor_bytes,
+    write_model,
+)
 from sb3_modt.data.dataset import TrajectoryDataset, WindowBatch, WindowSampler
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
-FORMAT_VERSION = 1
 PRECISIONS = ("fp32", "bf16")
-# The JSON part of a model file is settings and spaces: kilobytes. A larger one is refused unread.
-MAX_DATA_BYTES = 64 * 2**20
-
-
-# ---------------------------------------------------------------------- schedules and spaces as JSON
-def make_lr_schedule(learning_rate: float | str) -> Callable[[float], float]:
-    """A float is constant; ``"lin_<x>"`` decays linearly from ``x`` to 0 over ``learn()`` (rl-zoo's notation)."""
-    if isinstance(learning_rate, str):
-        if not learning_rate.startswith("lin_"):
-            raise ValueError(f"learning_rate: {learning_rate!r} is neither a number nor 'lin_<value>'")
-        initial = float(learning_rate[4:])
-        return lambda progress_remaining: progress_remaining * initial
-    if callable(learning_rate):
-        raise ValueError("learning_rate: pass a float or 'lin_<value>' (a callable cannot be saved as plain data)")
-    value = float(learning_rate)
-    return lambda _: value
-
-
-def _finite_or_str(values: np.ndarray) -> list[Any]:
-    return [v if np.isfinite(v) else str(v) for v in values.astype(np.float64).reshape(-1).tolist()]
-
-
-def space_to_json(space: spaces.Space) -> dict[str, Any]:
-    if not isinstance(space, spaces.Box):
-        raise ValueError(f"only Box spaces are supported, got {space}")
-    return {
-        "type": "Box",
-        "shape": list(space.shape),
-        "dtype": str(space.dtype),
-        "low": _finite_or_str(space.low),
-        "high": _finite_or_str(space.high),
-    }
-
-
-def space_from_json(data: dict[str, Any]) -> spaces.Box:
-    if data.get("type") != "Box":
-        raise ValueError(f"unsupported space type {data.get('type')!r}")
-    shape = tuple(int(s) for s in data["shape"])
-    dtype = np.dtype(data["dtype"])
-    low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)
-    high = np.array([float(v) for v in data["high"]], dtype=np.float64).reshape(shape).astype(dtype)
-    return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
-
-
-def _contains_pickle(value: Any) -> bool:
-    if isinstance(value, dict):
-        return ":serialized:" in value or any(_contains_pickle(v) for v in value.values())
-    if isinstance(value, list):
-        return any(_contains_pickle(v) for v in value)
-    return False
 
 
 class _UpdateCounterEnv:
@@ -522,7 +475,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             "format": "sb3-modt",
             "format_version": FORMAT_VERSION,
             "algorithm": type(self).__name__,
-            "sb3_modt_version": _package_version(),
+            "sb3_modt_version": package_version(),
             "policy_class": next(
                 (alias for alias, cls in self.policy_aliases.items() if cls is self.policy_class),
                 self.policy_class.__name__,
@@ -555,45 +508,16 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param include_optimizer: also store the optimizer, the RNG states and the sampler state, so that
             ``learn(..., reset_num_timesteps=False)`` after ``load`` continues exactly
         """
-        data = self._json_data()
-
-        def tensors(obj: Any) -> bytes:
-            buffer = io.BytesIO()
-            th.save(obj, buffer)
-            return buffer.getvalue()
-
         entries = {
-            "data": json.dumps(data, indent=2).encode(),
-            "policy.pth": tensors(self.policy.state_dict()),
+            "data": json.dumps(self._json_data(), indent=2).encode(),
+            "policy.pth": tensor_bytes(self.policy.state_dict()),
             "_stable_baselines3_version": stable_baselines3.__version__.encode(),
             "system_info.txt": get_system_info(print_info=False)[1].encode(),
         }
         if include_optimizer:
-            entries["policy.optimizer.pth"] = tensors(self.policy.optimizer.state_dict())
-            entries["pytorch_variables.pth"] = tensors({"torch_rng_state": self._torch_rng_state})
-
-        def write(stream: Any) -> None:
-            with zipfile.ZipFile(stream, mode="w", compression=zipfile.ZIP_DEFLATED) as archive:
-                for name, payload in entries.items():
-                    archive.writestr(name, payload)
-
-        if isinstance(path, io.BufferedIOBase):
-            write(path)
-            return
-        target = pathlib.Path(path)
-        if target.suffix != ".zip":
-            target = target.with_name(target.name + ".zip")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        try:
-            with os.fdopen(handle, "wb") as stream:
-                write(stream)
-                stream.flush()
-                os.fsync(stream.fileno())
-            os.replace(temporary, target)
-        except BaseException:
-            pathlib.Path(temporary).unlink(missing_ok=True)
-            raise
+            entries["policy.optimizer.pth"] = tensor_bytes(self.policy.optimizer.state_dict())
+            entries["pytorch_variables.pth"] = tensor_bytes({"torch_rng_state": self._torch_rng_state})
+        write_model(path, entries)
 
     @classmethod
     def load(  # type: ignore[override]
@@ -615,69 +539,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             tools) and hand it to SB3's own loader; only for files you trust, loading them can run code
         :param kwargs: settings to override
         """
-        name = str(path) if not isinstance(path, io.BufferedIOBase) else "<stream>"
-        if (
-            isinstance(path, (str, pathlib.Path))
-            and not pathlib.Path(path).exists()
-            and pathlib.Path(f"{path}.zip").exists()
-        ):
-            path = f"{path}.zip"
-            name = str(path)
-        try:
-            with zipfile.ZipFile(path) as archive:
-                files = {info.filename: info for info in archive.infolist()}
-                if "data" not in files:
-                    raise ValueError(f"{name}: not a model file (no 'data' entry), found {sorted(files)}")
-                if files["data"].file_size > MAX_DATA_BYTES:
-                    raise ValueError(
-                        f"{name}: 'data' declares {files['data'].file_size} bytes, more than a model file's settings "
-                        f"can need ({MAX_DATA_BYTES}); refused unread"
-                    )
-                data = json.loads(archive.read("data"))
-                payloads = {
-                    key: archive.read(key)
-                    for key in ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth")
-                    if key in files
-                }
-        except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError, zlib.error) as error:
-            raise ValueError(f"{name}: truncated or corrupt model file ({type(error).__name__}: {error})") from error
-        except NotImplementedError as error:  # zipfile, on a damaged compression-method field
-            raise ValueError(f"{name}: corrupt model file ({error})") from error
-        if not isinstance(data, dict):
-            raise ValueError(f"{name}: 'data' is not a JSON object")
-        # Checked before anything else in the file is trusted, whatever format it claims.
-        if _contains_pickle(data) and not allow_pickle:
-            raise ValueError(
-                f"{name}: the file holds pickled Python objects, and loading them can run arbitrary code; "
-                "sb3-modt refuses such files. Pass allow_pickle=True only for a file you trust."
-            )
-        if data.get("format") != "sb3-modt":
-            if _contains_pickle(data):
-                return super().load(path, env=env, device=device, **kwargs)  # type: ignore[misc]
-            raise ValueError(f"{name}: not an sb3-modt model file")
-        if data.get("format_version") != FORMAT_VERSION:
-            raise ValueError(
-                f"{name}: model format version {data.get('format_version')} is not supported "
-                f"(this sb3-modt reads version {FORMAT_VERSION})"
-            )
-        if data.get("algorithm") != cls.__name__:
-            raise ValueError(f"{name}: the file holds a {data.get('algorithm')} model, not a {cls.__name__}")
-        if "policy.pth" not in payloads:
-            raise ValueError(f"{name}: not a complete model file (no 'policy.pth' entry), found {sorted(files)}")
-        try:
-            stored = {
-                key: th.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
-                for key, payload in payloads.items()
-            }
-        except pickle.UnpicklingError as error:
-            raise ValueError(
-                f"{name}: a .pth entry is not a plain tensor file: it is corrupt, or it holds objects other than "
-                f"tensors, and unpickling them can run arbitrary code; refused ({str(error).splitlines()[-1][:200]})"
-            ) from error
-        except (RuntimeError, EOFError, ValueError, TypeError) as error:
-            raise ValueError(f"{name}: a .pth entry is truncated or corrupt ({error})") from error
-        if not isinstance(stored["policy.pth"], dict):
-            raise ValueError(f"{name}: policy.pth holds a {type(stored['policy.pth']).__name__}, not a state dict")
+        file = read_model(path, cls.__name__, allow_pickle)
+        if file.from_sb3:
+            return super().load(file.path, env=env, device=device, **kwargs)  # type: ignore[misc]
+        name, data, stored = file.name, file.data, file.tensors
         try:
             # A file made before a setting existed was made with that setting's behaviour of the time.
             settings = {**cls._settings_of_older_files, **data["settings"], **kwargs}
@@ -757,7 +622,3 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "dataset", "sampler"]
-
-
-def _package_version() -> str:
-    return (pathlib.Path(__file__).parents[1] / "version.txt").read_text().strip()

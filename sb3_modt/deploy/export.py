@@ -26,9 +26,9 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_modt.common.algorithm import space_to_json
 from sb3_modt.common.heads import GaussianHead
 from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
+from sb3_modt.common.save_util import space_to_json
 
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
