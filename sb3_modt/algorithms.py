@@ -12,7 +12,10 @@ from __future__ import annotations
 import importlib
 import inspect
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the class type only: importing this module must not import torch
+    from sb3_modt.common.algorithm import OfflineAlgorithm
 
 FAMILIES = ("transformer", "mlp", "offline_rl")
 # Constructor arguments that say where and how a model runs, not what it computes: a run's key, a
@@ -40,7 +43,7 @@ class AlgorithmEntry:
         """The policy alias its runs use."""
         return "TransformerPolicy" if self.family == "transformer" else "MlpPolicy"
 
-    def load(self) -> type:
+    def load(self) -> type[OfflineAlgorithm]:
         return getattr(importlib.import_module(self.module), self.name)  # type: ignore[no-any-return]
 
 
@@ -68,12 +71,12 @@ def entry_of(name: str) -> AlgorithmEntry:
         raise KeyError(f"unknown algorithm {name!r}; known: {sorted(ALGORITHMS)}") from None
 
 
-def algorithm_class(name: str) -> type:
+def algorithm_class(name: str) -> type[OfflineAlgorithm]:
     """The class of a public name (``"MODT"``), imported on first use."""
     return entry_of(name).load()
 
 
-def zoo_algorithms() -> dict[str, type]:
+def zoo_algorithms() -> dict[str, type[OfflineAlgorithm]]:
     """The zoo runner's ``--algo`` names and their classes."""
     return {zoo: entry.load() for entry in ALGORITHMS.values() for zoo in entry.zoo_names}
 

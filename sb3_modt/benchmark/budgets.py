@@ -78,7 +78,7 @@ def budget_summary(
         table.insert(1, "updates", updates)
         table["datasets"] = len(complete)
         aggregates.append(table)
-        if baseline in algorithms:
+        if baseline is not None and baseline in algorithms:
             diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
             diff.insert(1, "updates", updates)
             differences.append(diff)

@@ -194,14 +194,15 @@ def _run(
     lengths: list[int] = []
     episode_return, episode_length = 0.0, 0
     for _ in range(args.n_timesteps):
-        action, state = model.predict(
+        action, state = model.predict(  # type: ignore[call-arg]  # the transformers' predict takes the reward
             observation,
             state=state,
             episode_start=np.array([episode_start]),
             deterministic=not args.stochastic,
             reward=np.array([reward]),
         )
-        observation, reward, terminated, truncated, _ = env.step(action)
+        observation, step_reward, terminated, truncated, _ = env.step(action)
+        reward = float(step_reward)
         if args.video:
             frames.append(env.render())
         episode_return += float(reward)

@@ -127,7 +127,7 @@ def register() -> dict[str, type]:
     return added
 
 
-def _patch_experiment_manager(manager: type) -> None:
+def _patch_experiment_manager(manager: Any) -> None:
     """Fit rl-zoo's ``ExperimentManager`` to offline algorithms, for them only (other algorithms are untouched).
 
     rl-zoo divides ``--eval-freq`` and ``--save-freq`` by ``n_envs``, as each env step counts ``n_envs``
