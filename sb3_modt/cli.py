@@ -23,6 +23,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("sb3_modt.deploy.cli", "export a trained model to ONNX, to run without PyTorch"),
 }
 
+# Commands that train, and so set the process-wide allocator policy (sb3_modt.common.allocator).
+TRAINING_COMMANDS = ("train", "benchmark")
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -37,9 +40,10 @@ def main(argv: list[str] | None = None) -> int:
             module.configure_parser(sub_parser)
             sub_parser.set_defaults(_main=module.main)
     args = parser.parse_args(argv)
-    from sb3_modt.common.allocator import keep_freed_memory
+    if args.command in TRAINING_COMMANDS:
+        from sb3_modt.common.allocator import keep_freed_memory
 
-    keep_freed_memory()  # training-sized buffers are reused instead of faulted in afresh
+        keep_freed_memory()  # for the whole process: training-sized buffers are reused, not faulted in afresh
     return int(args._main(args) or 0)
 
 

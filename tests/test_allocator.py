@@ -69,12 +69,39 @@ print((before - rss_kib()) // 1024)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
-@pytest.mark.parametrize(("env_value", "kept"), [(None, True), ("0", False)])
-def test_learn_keeps_freed_memory_unless_disabled(env_value, kept) -> None:
+def test_learn_leaves_the_allocator_alone() -> None:
+    """A process-wide setting is not a library call's to make: learn() keeps glibc's default."""
     env = {key: value for key, value in os.environ.items() if key != "SB3_MODT_KEEP_FREED_MEMORY"}
-    if env_value is not None:
-        env["SB3_MODT_KEEP_FREED_MEMORY"] = env_value
     done = subprocess.run([sys.executable, "-c", LEARN], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert int(done.stdout.split()[-1]) > 56  # the 64 MiB went back to the kernel at once
+
+
+COMMAND = """
+import sys, torch
+from sb3_modt.cli import main
+
+def rss_kib():
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+
+main(sys.argv[1:])  # an error in the command itself (no such dataset) comes after the dispatch
+x = torch.ones(64 * 2**20 // 4)
+before = rss_kib()
+del x
+print((before - rss_kib()) // 1024)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+@pytest.mark.parametrize(
+    ("argv", "kept"),
+    [(["train", "--algo", "dt", "--dataset", "no-such-dataset"], True), (["datasets"], False)],
+    ids=["train", "datasets"],
+)
+def test_the_training_commands_keep_freed_memory_for_their_process(argv, kept) -> None:
+    env = {key: value for key, value in os.environ.items() if key != "SB3_MODT_KEEP_FREED_MEMORY"}
+    done = subprocess.run([sys.executable, "-c", COMMAND, *argv], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     released = int(done.stdout.split()[-1])
     assert (released < 8) if kept else (released > 56)

@@ -21,6 +21,7 @@ import pathlib
 import time
 import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -32,7 +33,6 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopT
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 
-from sb3_modt.common.allocator import keep_freed_memory
 from sb3_modt.common.context import check_observation
 from sb3_modt.common.save_util import (
     FORMAT_VERSION,
@@ -255,6 +255,15 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _make_policy(self) -> Any:
         raise NotImplementedError
 
+    def _policy_kwargs_with_data(self) -> dict[str, Any]:
+        """``policy_kwargs``, plus the dataset's observation mean and std (for the policy's normalization)
+        where they do not set them."""
+        kwargs = dict(self.policy_kwargs)
+        if self.dataset is not None:
+            kwargs.setdefault("state_mean", self.dataset.state_mean)
+            kwargs.setdefault("state_std", self.dataset.state_std)
+        return kwargs
+
     def _select_training_data(self, dataset: TrajectoryDataset) -> TrajectoryDataset:
         """The part of ``dataset`` this algorithm trains on: all of it (%BC keeps its top fraction).
 
@@ -304,12 +313,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.policy.set_training_mode(True)
         totals: dict[str, float] = defaultdict(float)
         autocast = th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16")
-        learning_rate = self._current_learning_rate()
+        rates = self._learning_rates()
         for _ in range(gradient_steps):
-            learning_rate = self._current_learning_rate()
-            for group in self.policy.optimizer.param_groups:
-                group["lr"] = learning_rate
-            batch = self._batch_to_tensors(self.sampler.sample(self.batch_size))
+            rates = self._learning_rates()
+            self._apply_learning_rates(rates)
+            batch = self._batch_to_tensors(self.sampler.sample(self.batch_size))  # type: ignore[union-attr]
             with autocast:
                 loss, terms = self._loss_terms(batch)
             if not th.isfinite(loss):
@@ -322,15 +330,35 @@ class OfflineAlgorithm(BaseAlgorithm):
                 self._grad_norms = self.objective_grad_norms(terms)
             self.policy.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self._clip_gradients()
             self.policy.optimizer.step()
+            self._after_update()
             self._n_updates += 1
             totals["loss"] += float(loss.detach())
             for name, value in terms.items():
                 totals[name] += float(value.detach())
         means = {name: value / max(gradient_steps, 1) for name, value in totals.items()}
-        means["learning_rate"] = learning_rate
+        means.update(self._logged_learning_rates(rates))
         return means
+
+    # The update's steps that an algorithm with several optimizers or target networks changes.
+    def _learning_rates(self) -> dict[str, float]:
+        """The learning rate of each optimizer for the next update."""
+        return {"learning_rate": self._current_learning_rate()}
+
+    def _apply_learning_rates(self, rates: dict[str, float]) -> None:
+        for group in self.policy.optimizer.param_groups:
+            group["lr"] = rates["learning_rate"]
+
+    def _logged_learning_rates(self, rates: dict[str, float]) -> dict[str, float]:
+        """What ``train`` reports of ``rates`` (``train/learning_rate``...)."""
+        return rates
+
+    def _clip_gradients(self) -> None:
+        th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+
+    def _after_update(self) -> None:
+        """Called after each optimizer step (target networks' updates)."""
 
     def _setup_learn(
         self,
@@ -383,13 +411,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param reset_num_timesteps: False continues the step count and the learning-rate schedule
         :param progress_bar: show a progress bar over updates
 
-        The first call in a process also calls :func:`sb3_modt.common.allocator.keep_freed_memory`
-        (glibc keeps freed training buffers for the next update instead of faulting them in afresh;
-        ``SB3_MODT_KEEP_FREED_MEMORY=0`` leaves the allocator alone).
+        Process-wide settings are left to the caller: the ``sb3-modt`` commands and the benchmark workers
+        call :func:`sb3_modt.common.allocator.keep_freed_memory` (a script may too).
         """
         if self.sampler is None:
             raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
-        keep_freed_memory()
         self._learning = False
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
@@ -444,6 +470,15 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
         """As float32 (n, obs_dim), and whether a single observation was given."""
         return check_observation(observation, tuple(self.observation_space.shape))
+
+    def _predict_memoryless(self, observation: Any, act: Callable[[th.Tensor], th.Tensor]) -> tuple[np.ndarray, None]:
+        """``predict`` of a policy without context: ``act`` maps observations (n, obs_dim) to actions in ``[-1, 1]``."""
+        obs, single = self._check_observation(observation)
+        if self.policy.training:  # a walk over every module: not on each call
+            self.policy.set_training_mode(False)
+        scaled = act(th.from_numpy(obs).to(self.device)).cpu().numpy()
+        actions = self._unscale_action(scaled)
+        return (actions[0] if single else actions), None
 
     def _unscale_action(self, scaled: np.ndarray) -> np.ndarray:
         low, high = self.action_space.low, self.action_space.high

@@ -8,8 +8,10 @@ stay in the heap for the next allocation. The process then keeps its peak reside
 exits, which is what a training run needs anyway. ``python benchmarks/allocator.py`` measures the
 difference in a fresh training process.
 
-``learn()``, the ``sb3-modt`` commands and the benchmark workers call it; set
-``SB3_MODT_KEEP_FREED_MEMORY=0`` to leave the allocator alone. Elsewhere than glibc on Linux it does nothing.
+A process-wide setting, so an entry point's choice, never a library call's: the ``sb3-modt train`` and
+``sb3-modt benchmark`` commands and the benchmark workers call it (``learn()`` does not); a training
+script may call it first thing. Set ``SB3_MODT_KEEP_FREED_MEMORY=0`` to leave the allocator alone.
+Elsewhere than glibc on Linux it does nothing.
 """
 
 from __future__ import annotations
