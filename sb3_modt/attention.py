@@ -135,13 +135,7 @@ def record_attention(
                 for key, value in contexts.items()
             }
             with th.inference_mode():
-                tokens = policy.embed(
-                    policy.normalize_observations(part["observations"]),
-                    part["returns_to_go"] * policy.reward_scale,
-                    part["actions"],
-                    part["timesteps"],
-                    part.get("regions"),
-                )  # (B, K * n, C)
+                tokens = policy.embed(*policy.network_inputs(part))  # (B, K * n, C)
                 records = policy.transformer.capture_attention(True)
                 policy.transformer(tokens[:, :n_seen])
             for block, record in enumerate(records):

@@ -12,7 +12,6 @@ The defaults are the papers' MuJoCo settings, not torchrl's, which differ (see e
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from typing import Any, ClassVar
 
 import numpy as np
@@ -349,10 +348,8 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
         return 1000.0 / spread if spread > 0 else 1.0
 
     def _make_policy(self) -> OfflineRLPolicy:
-        kwargs = dict(self.policy_kwargs)
+        kwargs = self._policy_kwargs_with_data()
         if self.dataset is not None:
-            kwargs.setdefault("state_mean", self.dataset.state_mean)
-            kwargs.setdefault("state_std", self.dataset.state_std)
             kwargs.setdefault("reward_scale", self._reward_scale())
         kwargs.update(loss=self._loss_name, loss_kwargs={**self._loss_kwargs(), "gamma": self.gamma})
         return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
@@ -429,43 +426,23 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
     def _actor_learning_rate(self) -> float:
         return self.actor_learning_rate
 
-    def _train(self, gradient_steps: int) -> dict[str, float]:
-        """One update of every network per step: torchrl's loss terms, each network's own Adam step, then
-        the target Q-functions' soft update (``tau``)."""
-        self.policy.set_training_mode(True)
-        totals: dict[str, float] = defaultdict(float)
-        optimizers = self.policy.optimizer.optimizers
-        autocast = th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16")
-        rates = self._learning_rates()
-        for _ in range(gradient_steps):
-            rates = self._learning_rates()
-            for name, optimizer in optimizers.items():
-                for group in optimizer.param_groups:
-                    group["lr"] = rates[name]
-            batch = self._batch_to_tensors(self.sampler.sample(self.batch_size))
-            with autocast:
-                loss, terms = self._loss_terms(batch)
-            if not th.isfinite(loss):
-                bad = [name for name, value in terms.items() if not th.isfinite(value)]
-                raise FloatingPointError(
-                    f"non-finite loss at update {self._n_updates + 1}: term(s) {bad or ['loss']} "
-                    f"({ {k: float(v) for k, v in terms.items()} }); no weight was changed"
-                )
-            self.policy.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if self.max_grad_norm is not None:
-                for params in self.policy._network_parameters().values():
-                    th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-            self.policy.optimizer.step()
-            self._target_update.step()
-            self._n_updates += 1
-            totals["loss"] += float(loss.detach())
-            for name, value in terms.items():
-                totals[name] += float(value.detach())
-        means = {name: value / max(gradient_steps, 1) for name, value in totals.items()}
-        means["learning_rate"] = rates["qvalue"]
-        means["actor_learning_rate"] = rates["actor"]
-        return means
+    # One update of every network per step: torchrl's loss terms, each network's own Adam step (at its own
+    # learning rate, clipped on its own), then the target Q-functions' soft update (``tau``).
+    def _apply_learning_rates(self, rates: dict[str, float]) -> None:
+        for name, optimizer in self.policy.optimizer.optimizers.items():
+            for group in optimizer.param_groups:
+                group["lr"] = rates[name]
+
+    def _logged_learning_rates(self, rates: dict[str, float]) -> dict[str, float]:
+        return {"learning_rate": rates["qvalue"], "actor_learning_rate": rates["actor"]}
+
+    def _clip_gradients(self) -> None:
+        if self.max_grad_norm is not None:
+            for params in self.policy._network_parameters().values():
+                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+
+    def _after_update(self) -> None:
+        self._target_update.step()
 
     # ------------------------------------------------------------------ acting
     def predict(  # type: ignore[override]
@@ -477,13 +454,8 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
         reward: Any = None,
     ) -> tuple[np.ndarray, None]:
         """Actions for one observation or a batch (the policy's mode when ``deterministic``); ``state`` stays None."""
-        obs, single = self._check_observation(observation)
-        if self.policy.training:
-            self.policy.set_training_mode(False)
         with th.no_grad():
-            scaled = self.policy(th.from_numpy(obs).to(self.device), deterministic=deterministic).cpu().numpy()
-        actions = self._unscale_action(scaled)
-        return (actions[0] if single else actions), None
+            return self._predict_memoryless(observation, lambda obs: self.policy(obs, deterministic=deterministic))
 
     def q_value(self, observation: np.ndarray, action: np.ndarray) -> np.ndarray:
         """``min_i Q_i(s, a)`` for env-unit actions, in the training rewards' units."""

@@ -141,10 +141,7 @@ class BC(OfflineAlgorithm):
         return dataset if self.top_fraction is None else dataset.top_fraction(self.top_fraction)
 
     def _make_policy(self) -> BCPolicy:
-        kwargs = dict(self.policy_kwargs)
-        if self.dataset is not None:
-            kwargs.setdefault("state_mean", self.dataset.state_mean)
-            kwargs.setdefault("state_std", self.dataset.state_std)
+        kwargs = self._policy_kwargs_with_data()
         return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
 
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
@@ -161,10 +158,5 @@ class BC(OfflineAlgorithm):
         reward: Any = None,
     ) -> tuple[np.ndarray, None]:
         """Actions for one observation or a batch; BC is memoryless, so ``state`` stays None."""
-        obs, single = self._check_observation(observation)
-        if self.policy.training:  # a walk over every module: not on each call
-            self.policy.set_training_mode(False)
         with th.inference_mode():
-            scaled = self.policy(th.from_numpy(obs).to(self.device)).cpu().numpy()
-        actions = self._unscale_action(scaled)
-        return (actions[0] if single else actions), None
+            return self._predict_memoryless(observation, self.policy)

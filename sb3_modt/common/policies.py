@@ -21,7 +21,7 @@ or state ``s_t``           ``g_t`` (``state_from="return"``, a deviation: ``g_t`
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -191,6 +191,17 @@ class TransformerPolicy(BasePolicy):
     # ------------------------------------------------------------------ sequence building
     def normalize_observations(self, observations: th.Tensor) -> th.Tensor:
         return (observations - self.state_mean) / self.state_std
+
+    def network_inputs(self, batch: Mapping[str, th.Tensor]) -> tuple[th.Tensor, ...]:
+        """A window batch's ``(observations, returns, actions, timesteps, regions)`` as :meth:`embed` takes
+        them: observations normalized, returns-to-go scaled by ``reward_scale`` (regions None for DT, MO-DT)."""
+        return (
+            self.normalize_observations(batch["observations"]),
+            batch["returns_to_go"] * self.reward_scale,
+            batch["actions"],
+            batch["timesteps"],
+            batch.get("regions"),
+        )  # type: ignore[return-value]
 
     def embed(
         self,

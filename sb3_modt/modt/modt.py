@@ -64,6 +64,16 @@ OBJECTIVES = (
 STATE_FROM_RETURN = Objective("state_nll", "return", "state_head", state_target)
 
 
+def _passed_on(arguments: dict[str, Any]) -> dict[str, Any]:
+    """A preset's constructor arguments (its ``locals()``) as keywords for its parent's constructor.
+
+    A preset (DT, ODT-O) only changes defaults, and declares them in its signature (what the docs, the
+    zoo configs and the benchmark's run keys read); everything is passed on as given.
+    """
+    passed = {name: value for name, value in arguments.items() if name not in ("self", "kwargs", "__class__")}
+    return {**passed, **arguments["kwargs"]}
+
+
 def _optimizers() -> dict[str, type[th.optim.Optimizer]]:
     from pytorch_optimizer import Lamb
 
@@ -129,6 +139,8 @@ class MODT(OfflineAlgorithm):
     _settings_of_older_files: ClassVar[dict[str, Any]] = {
         "action_likelihood": "tanh", "nll_reduction": "sum", "aux_log_std_min": -5.0, "optimizer": "lamb",
     }  # fmt: skip
+    # A preset's transformer size; policy_kwargs entries override it one by one.
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {}
     # The initial return prompt by environment family when target_return is not given.
     default_target_returns: ClassVar[dict[str, float]] = PAPER_TARGET_RETURNS
 
@@ -174,7 +186,7 @@ class MODT(OfflineAlgorithm):
             weight_decay=weight_decay,
             max_grad_norm=max_grad_norm,
             precision=precision,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs={**self.default_policy_kwargs, **(policy_kwargs or {})},
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             seed=seed,
@@ -238,14 +250,7 @@ class MODT(OfflineAlgorithm):
                 f"policy_kwargs: {clash} are set by {type(self).__name__}'s own argument(s) of the same name; "
                 f"pass {clash[0]}=... to {type(self).__name__}(), not in policy_kwargs"
             )
-        kwargs: dict[str, Any] = {
-            **settings,
-            "optimizer_class": _optimizers()[self.optimizer],
-            **self.policy_kwargs,
-        }
-        if self.dataset is not None:
-            kwargs.setdefault("state_mean", self.dataset.state_mean)
-            kwargs.setdefault("state_std", self.dataset.state_std)
+        kwargs = {**settings, "optimizer_class": _optimizers()[self.optimizer], **self._policy_kwargs_with_data()}
         return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
 
     def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
@@ -273,14 +278,7 @@ class MODT(OfflineAlgorithm):
     def _hidden(self, batch: Batch) -> dict[str, th.Tensor]:
         """Hidden states (B, K, C) that each objective with a positive weight reads, by objective."""
         policy, reads = self.policy, self._read_tokens()
-        by_type = policy.hidden_by_type(
-            policy.normalize_observations(batch["observations"]),
-            batch["returns_to_go"] * self.reward_scale,
-            batch["actions"],
-            batch["timesteps"],
-            batch.get("regions"),
-            token_types=list(reads.values()),
-        )
+        by_type = policy.hidden_by_type(*policy.network_inputs(batch), token_types=list(reads.values()))
         return {name: by_type[token] for name, token in reads.items()}
 
     # Views of the table by objective name.
@@ -426,23 +424,9 @@ class DT(MODT):
         action_head: str = "deterministic",
         action_likelihood: str = "censored",  # unused by the deterministic head; for action_head="gaussian"
         return_mode: str = "subtract",
-        policy_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            dataset,
-            batch_size=batch_size,
-            weight_decay=weight_decay,
-            optimizer=optimizer,
-            loss_weights=loss_weights,
-            action_head=action_head,
-            action_likelihood=action_likelihood,
-            return_mode=return_mode,
-            policy_kwargs={**self.default_policy_kwargs, **(policy_kwargs or {})},
-            **kwargs,
-        )
+        super().__init__(**_passed_on(locals()))
 
 
 class ODTO(DT):
@@ -472,14 +456,4 @@ class ODTO(DT):
         action_likelihood: str = "tanh",
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            policy,
-            env,
-            dataset,
-            batch_size=batch_size,
-            weight_decay=weight_decay,
-            optimizer=optimizer,
-            action_head=action_head,
-            action_likelihood=action_likelihood,
-            **kwargs,
-        )
+        super().__init__(**_passed_on(locals()))
