@@ -135,6 +135,12 @@ class OfflineRLPolicy(BasePolicy):
     :param optimizer_kwargs: its keyword arguments
     """
 
+    optimizer: _OptimizerSet  # type: ignore[assignment]  # one per network, seen as one
+    # buffers (register_buffer)
+    state_mean: th.Tensor
+    state_std: th.Tensor
+    reward_scale: th.Tensor
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -169,7 +175,7 @@ class OfflineRLPolicy(BasePolicy):
 
         if loss not in ("iql", "cql"):
             raise ValueError(f"loss: {loss!r} is neither 'iql' nor 'cql'")
-        obs_dim, act_dim = int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
+        obs_dim, act_dim = int(np.prod(observation_space.shape or ())), int(np.prod(action_space.shape))
         net_arch = list(net_arch)
         self._kwargs = {
             "loss": loss, "loss_kwargs": dict(loss_kwargs or {}), "net_arch": net_arch, "activation": activation,
@@ -230,7 +236,7 @@ class OfflineRLPolicy(BasePolicy):
     def _make_optimizers(self, learning_rate: float) -> _OptimizerSet:
         return _OptimizerSet(
             {
-                name: self.optimizer_class(params, lr=learning_rate, **self.optimizer_kwargs)
+                name: self.optimizer_class(params, lr=learning_rate, **self.optimizer_kwargs)  # type: ignore[call-arg]
                 for name, params in self._network_parameters().items()
             }
         )
@@ -269,7 +275,7 @@ class OfflineRLPolicy(BasePolicy):
             action = self.actor(td)["action"]
         return action.clamp(-1.0, 1.0)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
         return self(observation, deterministic=deterministic)
 
     def state_value(self, observations: th.Tensor) -> th.Tensor:
@@ -298,6 +304,7 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": OfflineRLPolicy}
     policy: OfflineRLPolicy
+    policy_class: type[OfflineRLPolicy]
     _loss_name: ClassVar[str] = ""
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
     _terms: ClassVar[tuple[str, ...]] = ()
@@ -368,7 +375,7 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
         # settings with the file's from the layer widths instead, before anything is allocated.
         stored = sum(t.numel() for t in state_dict.values() if isinstance(t, th.Tensor))
         kwargs = self.policy_kwargs
-        obs_dim, act_dim = int(np.prod(self.observation_space.shape)), int(np.prod(self.action_space.shape))
+        obs_dim, act_dim = int(np.prod(self.observation_space.shape or ())), int(np.prod(self.action_space.shape or ()))
         widths = [int(w) for w in kwargs.get("net_arch", (256, 256))]
         declared = 0
         for in_dim in (obs_dim, obs_dim + act_dim):

@@ -37,6 +37,10 @@ class BCPolicy(BasePolicy):
     :param optimizer_kwargs: its keyword arguments
     """
 
+    # buffers (register_buffer)
+    state_mean: th.Tensor
+    state_std: th.Tensor
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -57,7 +61,7 @@ class BCPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
         )
-        obs_dim, act_dim = int(np.prod(observation_space.shape)), int(np.prod(action_space.shape))
+        obs_dim, act_dim = int(np.prod(observation_space.shape or ())), int(np.prod(action_space.shape))
         self._kwargs = {"net_arch": list(net_arch), "activation": activation, "dropout": dropout}
         self.register_buffer(
             "state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32)
@@ -72,7 +76,7 @@ class BCPolicy(BasePolicy):
             width = hidden
         layers += [nn.Linear(width, act_dim), nn.Tanh()]
         self.net = nn.Sequential(*layers)
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), **self._kwargs}
@@ -80,7 +84,7 @@ class BCPolicy(BasePolicy):
     def forward(self, observations: th.Tensor) -> th.Tensor:  # type: ignore[override]
         return self.net((observations - self.state_mean) / self.state_std)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
         return self(observation.float())
 
 
@@ -107,6 +111,7 @@ class BC(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": BCPolicy}
     policy: BCPolicy
+    policy_class: type[BCPolicy]
 
     def __init__(
         self,

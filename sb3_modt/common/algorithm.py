@@ -22,7 +22,7 @@ import time
 import warnings
 from collections import defaultdict
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import stable_baselines3
@@ -30,8 +30,10 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_modt.common.context import check_observation
 from sb3_modt.common.save_util import (
@@ -57,7 +59,7 @@ class _UpdateCounterEnv:
 
     num_envs = 1
 
-    def __init__(self, env: Any = None) -> None:
+    def __init__(self, env: VecEnv | None = None) -> None:
         self._env = env
 
     def __getattr__(self, name: str) -> Any:
@@ -119,7 +121,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     :param _init_setup_model: build the networks now (``load`` builds them itself)
     """
 
-    policy: Any
+    policy: BasePolicy
+    action_space: spaces.Box  # the only kind supported (supported_action_spaces)
     # Settings added after a release with a new default, and the value files written before hold.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {}
     # Updates between two measures of each objective's gradient norm (0: never; multi-objective algorithms).
@@ -202,13 +205,11 @@ class OfflineAlgorithm(BaseAlgorithm):
             "ref_min_score": dataset.ref_min_score,
             "ref_max_score": dataset.ref_max_score,
         }
-        if not (
-            np.allclose(dataset.action_space.low, action_space.low)
-            and np.allclose(dataset.action_space.high, action_space.high)
-        ):
+        data_space, action_space = cast(spaces.Box, dataset.action_space), cast(spaces.Box, action_space)
+        if not (np.allclose(data_space.low, action_space.low) and np.allclose(data_space.high, action_space.high)):
             raise ValueError(
-                f"dataset: action bounds [{dataset.action_space.low.tolist()}, "
-                f"{dataset.action_space.high.tolist()}] of dataset {dataset.name!r} differ from the env's "
+                f"dataset: action bounds [{data_space.low.tolist()}, "
+                f"{data_space.high.tolist()}] of dataset {dataset.name!r} differ from the env's "
                 f"[{action_space.low.tolist()}, {action_space.high.tolist()}]"
             )
         self.dataset = dataset
@@ -246,13 +247,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         if seed is None:
             return
         self.seed = seed
-        if getattr(self, "sampler", None) is not None:
-            self.sampler.rng = np.random.default_rng(seed)
+        sampler = getattr(self, "sampler", None)
+        if sampler is not None:
+            sampler.rng = np.random.default_rng(seed)
         self._pending_sampler_rng = None  # a loaded sampler position gives way to the new seed
         if hasattr(self, "_torch_rng_state"):
             self._torch_rng_state = th.get_rng_state()  # just seeded with `seed`
 
-    def _make_policy(self) -> Any:
+    def _make_policy(self) -> BasePolicy:
         raise NotImplementedError
 
     def _policy_kwargs_with_data(self) -> dict[str, Any]:
@@ -282,6 +284,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def set_dataset(self, dataset: TrajectoryDataset) -> None:
         """Attach (or replace) the training data, e.g. after ``load`` to continue training."""
         self._adopt_dataset(dataset)
+        assert self.dataset is not None  # the adopted one (BC's top fraction)
         self.sampler = self._make_sampler(self.dataset)
         self._restore_sampler_rng()  # a model loaded without data continues where its sampler stopped
 
@@ -440,12 +443,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._learning = False
         return self
 
-    def get_env(self) -> Any:
+    def get_env(self) -> VecEnv | None:
         """The env; while ``learn`` runs, a stand-in with ``num_envs = 1`` (its other attributes are the env's)
         so that SB3 callbacks (progress bar, checkpoints, evaluations) count one step per gradient update,
         not one per evaluation env."""
         if getattr(self, "_learning", False):
-            return _UpdateCounterEnv(self.env)
+            return cast(VecEnv, _UpdateCounterEnv(self.env))  # a VecEnv to the callbacks
         return self.env
 
     def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
@@ -469,7 +472,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     # ------------------------------------------------------------------ inference helpers
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
         """As float32 (n, obs_dim), and whether a single observation was given."""
-        return check_observation(observation, tuple(self.observation_space.shape))
+        return check_observation(observation, tuple(self.observation_space.shape or ()))
 
     def _predict_memoryless(self, observation: Any, act: Callable[[th.Tensor], th.Tensor]) -> tuple[np.ndarray, None]:
         """``predict`` of a policy without context: ``act`` maps observations (n, obs_dim) to actions in ``[-1, 1]``."""

@@ -79,6 +79,10 @@ class TransformerPolicy(BasePolicy):
     :param optimizer_kwargs: its keyword arguments
     """
 
+    # buffers (register_buffer)
+    state_mean: th.Tensor
+    state_std: th.Tensor
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -114,7 +118,7 @@ class TransformerPolicy(BasePolicy):
         )
         if state_from not in ("return", "action"):
             raise ValueError(f"state_from: {state_from!r} is not 'return' or 'action'")
-        obs_dim = int(np.prod(observation_space.shape))
+        obs_dim = int(np.prod(observation_space.shape or ()))
         act_dim = int(np.prod(action_space.shape))
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.context_len = context_len
@@ -150,12 +154,12 @@ class TransformerPolicy(BasePolicy):
         self.action_head = make_head(
             action_head, embed_dim, act_dim, squash=True, likelihood=action_likelihood, reduction=nll_reduction
         )
-        aux = dict(reduction=nll_reduction, log_std_min=aux_log_std_min)
+        aux: dict[str, Any] = dict(reduction=nll_reduction, log_std_min=aux_log_std_min)
         self.state_head = make_head(head, embed_dim, obs_dim, **aux)
         self.return_head = make_head(head, embed_dim, 1, **aux)
         self.region_head = BernoulliHead(embed_dim, self.region_dim, nll_reduction) if self.region_dim else None
 
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     # Token positions inside one step.
     @property
@@ -370,5 +374,5 @@ class TransformerPolicy(BasePolicy):
         hidden, _ = self.transformer(extra, past=cache, attn_mask=mask[:, None])
         return self.return_head.mode(hidden[:, -1]).squeeze(-1).float().cpu().numpy()
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
         raise NotImplementedError("TransformerPolicy acts through its algorithm's predict(), which carries the context")

@@ -31,7 +31,7 @@ TENSOR_ENTRIES = ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth")
 
 
 # ---------------------------------------------------------------------- schedules and spaces as JSON
-def make_lr_schedule(learning_rate: float | str) -> Callable[[float], float]:
+def make_lr_schedule(learning_rate: float | str | Callable[[float], float]) -> Callable[[float], float]:
     """A float is constant; ``"lin_<x>"`` decays linearly from ``x`` to 0 over ``learn()`` (rl-zoo's notation)."""
     if isinstance(learning_rate, str):
         if not learning_rate.startswith("lin_"):

@@ -132,6 +132,7 @@ class MODT(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
+    policy_class: type[TransformerPolicy]
     # The loss as data (see OBJECTIVES); its length is that of loss_weights.
     objectives: ClassVar[tuple[Objective, ...]] = OBJECTIVES
     n_loss_terms: ClassVar[int] = len(OBJECTIVES)
@@ -307,7 +308,7 @@ class MODT(OfflineAlgorithm):
         norms = {}
         for name, term in terms.items():
             grads = th.autograd.grad(weights[name] * term, shared, retain_graph=True, allow_unused=True)
-            norms[name] = float(th.sqrt(sum(g.float().pow(2).sum() for g in grads if g is not None)))
+            norms[name] = float(th.sqrt(sum(g.float().pow(2).sum() for g in grads if g is not None)))  # type: ignore[arg-type]
         return norms
 
     def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
@@ -354,7 +355,7 @@ class MODT(OfflineAlgorithm):
         if state is None:
             state = self.policy.new_context(
                 n_envs,
-                float(self.target_return),
+                float(self.target_return),  # type: ignore[arg-type]
                 self.eval_context_len,  # type: ignore[arg-type]
             )
             starts = np.ones(n_envs, dtype=bool)
