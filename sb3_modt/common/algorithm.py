@@ -14,7 +14,6 @@ Subclasses supply the policy and the loss: ``_make_policy()`` and ``_loss_terms(
 
 from __future__ import annotations
 
-import inspect
 import io
 import json
 import pathlib
@@ -35,6 +34,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_modt.algorithms import constructor_parameters
 from sb3_modt.common.context import check_observation
 from sb3_modt.common.save_util import (
     FORMAT_VERSION,
@@ -489,14 +489,9 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ save / load
     def _settings(self) -> dict[str, Any]:
-        names = [
-            name
-            for cls in type(self).__mro__
-            if issubclass(cls, OfflineAlgorithm) and "__init__" in vars(cls)
-            for name in inspect.signature(cls.__init__).parameters
-        ]
+        """The constructor's arguments as this model holds them, for the model file (plain data)."""
         settings = {}
-        for name in dict.fromkeys(names):
+        for name in constructor_parameters(type(self)):
             if name in self._not_settings or name.startswith("_") or not hasattr(self, name):
                 continue
             value = getattr(self, name)
