@@ -7,7 +7,8 @@ progress bar) and changes what offline training must change:
 - a "timestep" is one gradient update, so ``learn(total_timesteps)`` counts updates and callbacks fire
   once per update;
 - the model file holds JSON and tensors only: spaces, schedules and settings are written as plain data
-  and ``load`` never unpickles, unless the caller opts in for a file made by other SB3 tools.
+  and ``load`` never unpickles, unless the caller opts in for a file made by other SB3 tools (the file
+  format and its checks are :mod:`sb3_modt.common.save_util`'s).
 
 Subclasses supply the policy and the loss: ``_make_policy()`` and ``_loss_terms(batch)``.
 """
