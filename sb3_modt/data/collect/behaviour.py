@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -26,23 +27,55 @@ from sb3_modt.common.files import atomic_write, atomic_write_json
 
 logger = logging.getLogger("sb3_modt.data.collect")
 
-ALGOS = ("sac", "td3", "ppo")
+ALGOS = ("sac", "td3", "ppo", "ppo_tanh")
 
 # Constructor defaults per behaviour algorithm (SB3 defaults otherwise). PPO follows the measured
 # recipe of REFERENCE §7 (8 envs, n_steps 512, batch 64); the off-policy ones D4RL's single env.
 DEFAULT_ALGO_KWARGS: dict[str, dict[str, Any]] = {
     "ppo": {"n_steps": 512, "batch_size": 64},
+    "ppo_tanh": {"n_steps": 512, "batch_size": 64},
     "sac": {"learning_starts": 10_000},
     "td3": {"learning_starts": 10_000},
 }
-DEFAULT_N_ENVS = {"ppo": 8, "sac": 1, "td3": 1}
+DEFAULT_N_ENVS = {"ppo": 8, "ppo_tanh": 8, "sac": 1, "td3": 1}
+# ``ppo_tanh``: PPO whose Gaussian acts through tanh, a = low + (tanh(u) + 1) (high - low) / 2, as SAC's
+# and D4RL's policies do: its actions lie inside the bounds where a clipped Gaussian (``ppo``) puts
+# many exactly on them. The tanh is part of the training envs, so PPO itself is unchanged.
+SQUASHED = ("ppo_tanh",)
+RAW_BOUND = 10.0
+
+
+def squash_actions(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The env action of a ``ppo_tanh`` policy output (float64 tanh, then float32: on a bound only
+    where tanh rounds to 1 in float32, |u| > 9)."""
+    squashed = np.tanh(np.asarray(raw, dtype=np.float64))
+    return (low + (squashed + 1.0) * (high - low) / 2.0).astype(np.float32)
+
+
+class TanhActions(gym.ActionWrapper):  # type: ignore[type-arg]
+    """Exposes the action space ``[-RAW_BOUND, RAW_BOUND]``; applies :func:`squash_actions` on the way in."""
+
+    def __init__(self, env: gym.Env) -> None:  # type: ignore[type-arg]
+        super().__init__(env)
+        space = env.action_space
+        bounded = isinstance(space, gym.spaces.Box) and np.isfinite(space.low).all() and np.isfinite(space.high).all()
+        if not bounded:
+            raise ValueError(f"ppo_tanh: needs a Box action space with finite bounds, got {space}")
+        self.low, self.high = space.low.astype(np.float64), space.high.astype(np.float64)
+        # SB3 asks for finite bounds; beyond +-10, tanh is 1 in float32 anyway, so the clip changes nothing.
+        self.action_space = gym.spaces.Box(-RAW_BOUND, RAW_BOUND, shape=space.shape, dtype=np.float32)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        return squash_actions(action, self.low, self.high)
+
+
 TD3_COLLECTION_NOISE = 0.1  # TD3's policy is deterministic: D4RL-style datasets add its Gaussian exploration noise
 
 
 def _algo_class(algo: str) -> Any:
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    classes = {"ppo": PPO, "ppo_tanh": PPO, "sac": SAC, "td3": TD3}
     if algo not in classes:
         raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
     return classes[algo]
@@ -91,7 +124,7 @@ class _RecordAndCheckpoint(BaseCallback):
 
     def _on_step(self) -> bool:
         obs = np.asarray(self.model._last_obs, dtype=np.float32)  # (n_envs, obs_dim), before the step
-        actions = self.locals.get("clipped_actions", self.locals.get("actions"))
+        actions = self.run.executed_actions(self.locals.get("clipped_actions", self.locals.get("actions")))
         dones = np.asarray(self.locals["dones"], dtype=bool)
         infos = self.locals["infos"]
         truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos]) & dones
@@ -157,6 +190,7 @@ class _TrainingRun:
     ) -> None:
         self.env_id = env_id
         self.algo = algo
+        self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # the env's action bounds (ppo_tanh)
         self.seed = seed
         self.dir = run_dir_for(work_dir, env_id, algo, seed)
         self.eval_freq = eval_freq
@@ -217,7 +251,18 @@ class _TrainingRun:
     def make_env(self, n_envs: int, seed: int) -> Any:
         from stable_baselines3.common.env_util import make_vec_env
 
-        return make_vec_env(self.env_id, n_envs=n_envs, seed=seed)
+        wrapper = TanhActions if self.algo in SQUASHED else None
+        return make_vec_env(self.env_id, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+
+    def executed_actions(self, actions: Any) -> np.ndarray:
+        """What the env executed for the policy's ``actions`` (the squashed ones for ``ppo_tanh``)."""
+        if self.algo not in SQUASHED:
+            return np.asarray(actions)
+        if self._bounds is None:
+            env = gym.make(self.env_id)
+            self._bounds = (env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64))
+            env.close()
+        return squash_actions(actions, *self._bounds)
 
     def evaluate(self, model: Any, episodes: int, seed: int) -> list[float]:
         """Returns of ``episodes`` episodes with actions sampled from the stochastic policy."""

@@ -75,6 +75,6 @@ def _policy_fn(run: _TrainingRun, model: Any, seed: int) -> Callable[[np.ndarray
         action, _ = model.predict(obs, deterministic=run.algo == "td3")
         if run.algo == "td3":
             action = action + TD3_COLLECTION_NOISE * scale * rng.standard_normal(action.shape)
-        return action
+        return run.executed_actions(action)
 
     return act
