@@ -58,8 +58,7 @@ class TanhActions(gym.ActionWrapper):  # type: ignore[type-arg]
     def __init__(self, env: gym.Env) -> None:  # type: ignore[type-arg]
         super().__init__(env)
         space = env.action_space
-        bounded = isinstance(space, gym.spaces.Box) and np.isfinite(space.low).all() and np.isfinite(space.high).all()
-        if not bounded:
+        if not (isinstance(space, gym.spaces.Box) and np.isfinite(space.low).all() and np.isfinite(space.high).all()):
             raise ValueError(f"ppo_tanh: needs a Box action space with finite bounds, got {space}")
         self.low, self.high = space.low.astype(np.float64), space.high.astype(np.float64)
         # SB3 asks for finite bounds; beyond +-10, tanh is 1 in float32 anyway, so the clip changes nothing.
@@ -259,8 +258,8 @@ class _TrainingRun:
         if self.algo not in SQUASHED:
             return np.asarray(actions)
         if self._bounds is None:
-            env = gym.make(self.env_id)
-            self._bounds = (env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64))
+            env = TanhActions(gym.make(self.env_id))  # checks the space is a bounded Box
+            self._bounds = (env.low, env.high)
             env.close()
         return squash_actions(actions, *self._bounds)
 
