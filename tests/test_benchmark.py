@@ -590,3 +590,13 @@ def test_a_new_output_folder_trains_and_shows_the_committed_table_as_reference(t
     assert reference_table(suite, committed / suite.name, committed=committed) is None  # resuming the committed one
     assert reference_table(suite, tmp_path / "new", committed=tmp_path / "nothing") is None
     assert DEFAULT_OUT == Path("results")  # not benchmarks/results: a fresh clone trains instead of re-rendering
+
+
+def test_a_dataset_subset_runs_the_same_runs_under_the_same_keys(tiny_data: dict) -> None:
+    suite = parse_suite(tiny_data)
+    subset = suite.with_overrides(datasets=["syn-1"])
+    assert [d.name for d in subset.datasets] == ["syn-1"] and subset.attention is None  # its dataset left out
+    assert {r.key for r in subset.runs()} <= {r.key for r in suite.runs()}
+    assert {r.dataset.name for r in subset.runs()} == {"syn-1"}
+    with pytest.raises(SuiteError, match=r"--datasets: \['nope'\] are not datasets of suite tiny"):
+        suite.with_overrides(datasets=["nope"])

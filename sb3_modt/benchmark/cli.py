@@ -40,6 +40,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--eval-episodes", type=int, default=None, help="evaluation episodes per run instead of the suite's"
     )
+    parser.add_argument(
+        "--datasets", nargs="+", default=None, metavar="NAME", help="run only these datasets of the suite"
+    )
     parser.add_argument("--out", default=None, help="output folder (default: results/<suite>)")
     parser.add_argument(
         "--backend", choices=BACKENDS, default="local", help="local process pool or one Ray task per run"
@@ -74,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
     # kill (SIGTERM) stops like Ctrl-C: the worker processes are ended with the harness.
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes)
+        suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes, args.datasets)
         for key in ("cpus_per_run", "gpus_per_run"):
             value = getattr(args, key, None)
             if value is not None:

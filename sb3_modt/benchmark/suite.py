@@ -265,10 +265,29 @@ class Suite:
 
     # ------------------------------------------------------------------ overrides
     def with_overrides(
-        self, seeds: int | None = None, updates: int | None = None, eval_episodes: int | None = None
+        self,
+        seeds: int | None = None,
+        updates: int | None = None,
+        eval_episodes: int | None = None,
+        datasets: list[str] | None = None,
     ) -> Suite:
-        """The suite with the command line's ``--seeds N`` (seeds 0..N-1), ``--updates``, ``--eval-episodes``."""
+        """The suite with the command line's ``--seeds N`` (seeds 0..N-1), ``--updates``, ``--eval-episodes``
+        and ``--datasets`` (a subset of its datasets: the same runs, so the same keys)."""
         suite = copy.deepcopy(self)
+        if datasets is not None:
+            names = [d.name for d in suite.datasets]
+            unknown = sorted(set(datasets) - set(names))
+            if unknown or not datasets:
+                raise SuiteError(f"--datasets: {unknown or datasets} are not datasets of suite {self.name} ({names})")
+            suite.datasets = [d for d in suite.datasets if d.name in datasets]
+            suite.ablations = [
+                Ablation(a.name, a.algorithms, a.settings, a.seeds, [d for d in a.datasets if d in datasets])
+                if a.datasets is not None
+                else a
+                for a in suite.ablations
+            ]
+            if suite.attention is not None and suite.attention.dataset not in datasets:
+                suite.attention = None
         if seeds is not None:
             suite.seeds = list(range(_positive_int("--seeds", seeds)))
             suite.ablations = [
