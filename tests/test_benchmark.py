@@ -600,3 +600,12 @@ def test_a_dataset_subset_runs_the_same_runs_under_the_same_keys(tiny_data: dict
     assert {r.dataset.name for r in subset.runs()} == {"syn-1"}
     with pytest.raises(SuiteError, match=r"--datasets: \['nope'\] are not datasets of suite tiny"):
         suite.with_overrides(datasets=["nope"])
+
+
+def test_a_dataset_made_again_under_the_same_name_gets_new_run_keys(tiny_data: dict, tmp_path: Path) -> None:
+    path = write_synthetic(tmp_path / "again.npz", seed=0)
+    data = {**tiny_data, "datasets": [{"name": "again", "source": str(path), "env_id": "Hopper-v5"}], "attention": None}
+    before = {r.key for r in parse_suite(data).runs()}
+    assert before == {r.key for r in parse_suite(data).runs()}  # stable while the file is the same
+    write_synthetic(path, seed=1)  # the same name and path, other data
+    assert before.isdisjoint({r.key for r in parse_suite(data).runs()})

@@ -34,6 +34,7 @@ the main configuration reuses the main run, and changing ``--updates`` never mix
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import os
@@ -111,6 +112,49 @@ def _stable_json(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
 
 
+def _local_path(source: str) -> Path | None:
+    """The file or folder a dataset source names on this machine, or None."""
+    if Path(source).exists():
+        return Path(source)
+    from sb3_modt.data import registry
+
+    prefix, _, rest = source.partition(":")
+    found: str | os.PathLike[str] | None
+    try:
+        if prefix == "d4rl" and rest:
+            found = registry.find_d4rl_file(rest)
+        elif prefix == "minari" and rest:
+            found = registry.find_minari_dataset(rest)
+        else:
+            found = registry.resolve(source, sources=("embedded", "cache"))
+    except (ValueError, OSError):
+        return None
+    return None if found is None or not Path(found).exists() else Path(found)
+
+
+@functools.lru_cache(maxsize=256)
+def _fingerprint_of(path: str, size: int, mtime_ns: int) -> str:
+    digest = hashlib.sha1()
+    root = Path(path)
+    files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+    for file in files:
+        digest.update(str(file.relative_to(root) if root.is_dir() else file.name).encode())
+        with open(file, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def data_fingerprint(source: str) -> str | None:
+    """A hash of the dataset's local files (a package dataset: its card, which holds the data's statistics and
+    the command that made it; any other file or folder: its bytes), or None when none is found."""
+    path = _local_path(source)
+    if path is None:
+        return None
+    stat = path.stat()
+    return _fingerprint_of(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
 @dataclass(frozen=True)
 class DatasetSpec:
     """One dataset of a suite.
@@ -130,7 +174,13 @@ class DatasetSpec:
         return load_dataset(self.source or self.name, **self.options)
 
     def identity(self) -> dict[str, Any]:
-        return {"name": self.name, "source": self.source or self.name, "options": self.options}
+        """What names this dataset in a run's key: its name, source, options and a fingerprint of its files
+        (so a dataset collected again under the same name gives new keys; absent when no local file is found)."""
+        identity = {"name": self.name, "source": self.source or self.name, "options": self.options}
+        fingerprint = data_fingerprint(self.source or self.name)
+        if fingerprint is not None:
+            identity["data"] = fingerprint
+        return identity
 
 
 @dataclass(frozen=True)
