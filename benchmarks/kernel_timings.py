@@ -55,7 +55,7 @@ def _explicit(q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> None
 
 
 def linear_rows() -> list[str]:
-    from sb3_modt.common.policies import _pack_for_onednn
+    from sb3_modt.common.inference import _pack_for_onednn
 
     lines = ["| rows | fp32 (µs) | bf16 (µs) | bf16, packed weights (µs) | fp32 weights, bf16 in/out (µs) |",
              "|---|---|---|---|---|"]  # fmt: skip

@@ -196,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
             if script == "train":
                 from rl_zoo3.train import train
 
+                from sb3_modt.common.allocator import keep_freed_memory
+
+                keep_freed_memory()  # an entry point, as sb3-modt train: freed training buffers are kept
                 train()
             else:
                 from rl_zoo3.enjoy import enjoy
