@@ -7,18 +7,20 @@ import json
 import numpy as np
 import pytest
 
+from sb3_modt.data.collect import LEVELS as LEVEL_NAMES
 from sb3_modt.data.storage import EMBEDDED_DIR, embedded_names, load_arrays, load_package_dataset
 
 REQUIRED = ("hopper-random-mini", "hopper-medium-mini", "hopper-medium-replay-mini", "hopper-medium-expert-mini")
-MAX_BYTES = 30 * 1024 * 1024
+SHIPPED = tuple(f"{env}-{level}-mini" for env in ("hopper", "walker2d") for level in LEVEL_NAMES)
+MAX_BYTES = 60 * 1024 * 1024
 
 
 def _card(name: str) -> dict:
     return json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
 
 
-def test_the_default_datasets_are_shipped_within_30_mb() -> None:
-    assert set(REQUIRED) <= set(embedded_names())
+def test_the_default_datasets_are_shipped_within_60_mb() -> None:
+    assert set(REQUIRED) <= set(SHIPPED) <= set(embedded_names())
     files = [path for path in EMBEDDED_DIR.iterdir() if path.suffix in (".npz", ".json")]
     assert sum(path.stat().st_size for path in files) <= MAX_BYTES
 
@@ -74,9 +76,12 @@ def test_levels_have_the_quality_their_names_say() -> None:
     assert replay["behaviour_policy"]["medium"]["checkpoint_step"] == medium["behaviour_policy"]["checkpoint_step"]
 
 
-def test_embedded_cards_record_the_ppo_recipe_and_the_command() -> None:
-    for name in ("hopper-medium-mini", "hopper-medium-replay-mini", "hopper-expert-mini"):
-        card = _card(name)
-        assert card["behaviour_algo"] == "ppo" and card["behaviour_n_envs"] == 8
-        assert card["behaviour_train_steps"] > card["behaviour_policy"].get("checkpoint_step", 0)
-        assert card["command"].startswith("sb3-modt collect --env Hopper-v5") and "--suffix=-mini" in card["command"]
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+def test_embedded_cards_record_the_ppo_tanh_recipe_and_the_command(env_id: str) -> None:
+    prefix = env_id.split("-")[0].lower()
+    for level in ("medium", "medium-replay", "expert"):
+        card = _card(f"{prefix}-{level}-mini")
+        assert card["behaviour_algo"] == "ppo_tanh" and card["behaviour_n_envs"] == 8
+        assert card["actions_on_bounds_fraction"] <= 0.05
+        assert card["behaviour_train_steps"] >= card["behaviour_policy"].get("checkpoint_step", 0)
+        assert card["command"].startswith(f"sb3-modt collect --env {env_id}") and "--suffix=-mini" in card["command"]
