@@ -12,6 +12,32 @@ TINY = {"embed_dim": 16, "n_layer": 2, "n_head": 2, "dropout": 0.0}
 TINY_KWARGS = {"batch_size": 8, "context_len": 4, "warmup_steps": 5, "policy_kwargs": TINY, "seed": 0}
 
 
+def model_list() -> list[type]:
+    """The algorithms every generic test runs: the four transformers and BC (a function: importing the
+    classes at collection time would import them before the tests' own settings)."""
+    from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
+
+    return [MODT, MOTRDT, DT, ODTO, BC]
+
+
+def make_model(cls: type, dataset: TrajectoryDataset, dropout: float | None = None, **kwargs: object) -> object:
+    """A tiny model of ``cls``; ``dropout`` turns dropout on (so that its random stream matters)."""
+    from sb3_modt import BC
+
+    if cls is BC:
+        net = {"net_arch": [16], **({} if dropout is None else {"dropout": dropout})}
+        return BC("MlpPolicy", dataset=dataset, **{"batch_size": 8, "seed": 0, "policy_kwargs": net, **kwargs})
+    settings: dict[str, object] = dict(TINY_KWARGS)
+    if dropout is not None:
+        settings["policy_kwargs"] = {**TINY, "dropout": dropout}
+    return cls("TransformerPolicy", dataset=dataset, **{**settings, **kwargs})
+
+
+def parameters(model: object) -> list[th.Tensor]:
+    """A copy of the model's parameters."""
+    return [p.detach().clone() for p in model.policy.parameters()]  # type: ignore[attr-defined]
+
+
 def toy_arrays(n_episodes: int = 12, length: int = 25, obs_dim: int = 11, act_dim: int = 3, seed: int = 0) -> dict:
     """Episodes in which the action is a fixed smooth function of the state (learnable)."""
     rng = np.random.default_rng(seed)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY, TINY_KWARGS, toy_arrays
+from conftest import TINY, TINY_KWARGS, make_model, model_list, parameters, toy_arrays
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -26,18 +26,8 @@ from sb3_modt.data import TrajectoryDataset
 from sb3_modt.evaluation import OfflineEvalCallback, evaluate
 
 TRANSFORMERS = [MODT, MOTRDT, DT, ODTO]
-MODEL_LIST = [*TRANSFORMERS, BC]
-
-
-def make(cls, dataset, **kwargs):
-    if cls is BC:
-        settings = {"batch_size": 8, "seed": 0, "policy_kwargs": {"net_arch": [16]}, **kwargs}
-        return BC("MlpPolicy", dataset=dataset, **settings)
-    return cls("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, **kwargs})
-
-
-def parameters(model) -> list[th.Tensor]:
-    return [p.detach().clone() for p in model.policy.parameters()]
+MODEL_LIST = model_list()
+make = make_model
 
 
 def rollout(model, observations: np.ndarray, starts: np.ndarray) -> np.ndarray:

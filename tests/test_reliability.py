@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY, TINY_KWARGS, toy_arrays
+from conftest import make_model, model_list, parameters, toy_arrays
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.save_util import json_to_data, save_to_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -23,26 +23,17 @@ from sb3_modt.data import TrajectoryDataset
 from sb3_modt.evaluation import evaluate
 
 TRANSFORMERS = [MODT, MOTRDT, DT, ODTO]
-MODEL_LIST = [*TRANSFORMERS, BC]
+MODEL_LIST = model_list()
 by_name = {"ids": lambda c: c.__name__}
 
 
 def make(cls, dataset, **kwargs):
     """A tiny model with dropout on, so that the dropout random stream matters."""
-    if cls is BC:
-        settings = {"batch_size": 8, "seed": 0, "warmup_steps": 5, "policy_kwargs": {"net_arch": [16], "dropout": 0.1}}
-        return BC("MlpPolicy", dataset=dataset, **{**settings, **kwargs})
-    return cls(
-        "TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, "dropout": 0.1}, **kwargs}
-    )
+    return make_model(cls, dataset, dropout=0.1, **{**({"warmup_steps": 5} if cls is BC else {}), **kwargs})
 
 
 def fresh_dataset() -> TrajectoryDataset:
     return TrajectoryDataset.from_arrays(**toy_arrays(), env_id="Hopper-v5", name="toy-hopper")
-
-
-def parameters(model) -> list[th.Tensor]:
-    return [p.detach().clone() for p in model.policy.parameters()]
 
 
 def assert_same_parameters(a, b) -> None:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_modt.benchmark.suite import Run, Suite, algorithm_classes, default_policy
+from sb3_modt.common.files import json_default
 
 logger = logging.getLogger(__name__)
 
@@ -93,11 +94,12 @@ class ResultsFile:
 
 
 def _json_default(value: Any) -> Any:
-    if hasattr(value, "item"):
-        return value.item()
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return str(value)
+    """Numpy values and paths as :func:`sb3_modt.common.files.json_default`; anything else as its text (a row
+    is never lost to an odd value)."""
+    try:
+        return json_default(value)
+    except TypeError:
+        return str(value)
 
 
 # ---------------------------------------------------------------------------------------------- one run
