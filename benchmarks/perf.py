@@ -98,6 +98,9 @@ class Args:
     """split an update of each contender (CPU only): its matrix products replayed alone vs everything else"""
     projected_updates: int = 100_000
     """updates of a paper-scale run, for the projected wall time"""
+    matmul_size: int = 2048
+    """side of the square matmul that measures the machine's peak (bf16 is emulated, and slow, on CPUs
+    without AVX-512 BF16 or AMX: use a small size for a smoke run there)"""
     quick: bool = False
     """smoke test: MODT only, 1 warm-up, 2 repetitions, 5 predict calls, 200 eval steps, no memory runs"""
     output: str = ""
@@ -483,9 +486,12 @@ def run(args: Args) -> str:
         + ("yes" if kept else "no"),
         "",
     ]
-    peaks = {"fp32": matmul_peak(args.device, th.float32), "bf16": matmul_peak(args.device, th.bfloat16)}
+    peaks = {
+        "fp32": matmul_peak(args.device, th.float32, args.matmul_size),
+        "bf16": matmul_peak(args.device, th.bfloat16, args.matmul_size),
+    }
     lines += [
-        f"Matmul peak (2048^2): fp32 {peaks['fp32']:,.0f} GFLOP/s, bf16 {peaks['bf16']:,.0f} GFLOP/s",
+        f"Matmul peak ({args.matmul_size}^2): fp32 {peaks['fp32']:,.0f} GFLOP/s, bf16 {peaks['bf16']:,.0f} GFLOP/s",
         "",
         "### Training update (ms; median, min-max over interleaved repetitions)",
         "",

@@ -27,7 +27,7 @@ def test_miniature_run_reports_every_section(perf, tmp_path) -> None:
     perf.main([
         "--threads", "1", "--embed-dim", "16", "--n-layer", "1", "--n-head", "2", "--context-len", "4",
         "--batch-size", "8", "--warmup", "1", "--repeats", "2", "--predict-calls", "3", "--eval-steps", "5",
-        "--no-memory", "--no-reference", "--output", str(output),
+        "--no-memory", "--no-reference", "--matmul-size", "128", "--output", str(output),
     ])  # fmt: skip
     report = output.read_text()
     for heading in ("Training update", "Where an update's time goes", "predict()", "Sampler", "Hopper-v5 evaluation"):
@@ -77,7 +77,8 @@ def test_script_runs_against_the_reference(tmp_path) -> None:
     subprocess.run(
         [sys.executable, str(SCRIPT), "--threads", "1", "--embed-dim", "16", "--n-layer", "1", "--n-head", "2",
          "--context-len", "4", "--batch-size", "8", "--warmup", "1", "--repeats", "2", "--predict-calls", "2",
-         "--predict-envs", "1", "--eval-steps", "0", "--no-memory", "--algorithms", "MODT", "--output", str(output)],
+         "--predict-envs", "1", "--eval-steps", "0", "--no-memory", "--algorithms", "MODT", "--matmul-size", "128",
+         "--output", str(output)],
         check=True, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     report = output.read_text()
