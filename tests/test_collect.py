@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 from pathlib import Path
@@ -14,6 +15,7 @@ from sb3_modt.data.collect import LEVELS, _TrainingRun, collect, replay_transiti
 from sb3_modt.data.storage import load_arrays, load_package_dataset, save_dataset
 
 ENV = "Hopper-v5"
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 STEPS = 300
 TINY = dict(
     steps=STEPS,
@@ -176,6 +178,34 @@ def test_a_longer_run_serves_a_shorter_budget_without_training(tiny: dict[str, P
     assert len(_run(tiny["work"]).checkpoints) == before
     assert card["behaviour_train_steps"] == 1024 and card["behaviour_policy"]["checkpoint_step"] <= 1024
     assert [c["step"] for c in card["behaviour_checkpoints"]] == [512, 1024]
+
+
+def test_shrinking_a_rollout_level_gives_the_shorter_collection(tiny: dict[str, Path], tmp_path: Path) -> None:
+    """benchmarks/shrink_embedded.py cut the shipped Walker2d sets: its claim is that a rollout level's
+    first N transitions are the collection with ``steps=N``, card statistics included."""
+    spec = importlib.util.spec_from_file_location("shrink_embedded", BENCHMARKS / "shrink_embedded.py")
+    shrink_module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(shrink_module)  # type: ignore[union-attr]
+    copies = tmp_path / "copies"
+    copies.mkdir()
+    for level in ("medium", "expert", "medium-replay"):
+        for suffix in (".json", ".npz"):
+            (copies / f"hopper-{level}{suffix}").write_bytes(tiny[level].with_suffix(suffix).read_bytes())
+    (copies / "hopper-medium-expert.json").write_bytes(tiny["medium-expert"].read_bytes())
+    for level in ("medium", "expert", "medium-replay"):
+        shrink_module.shrink(copies / f"hopper-{level}", 150, "test")
+    shrink_module.remake_medium_expert(copies, "hopper", "")
+    short = tmp_path / "short"
+    for level in ("medium", "expert"):
+        direct = json.loads(collect(ENV, level, out=short, work_dir=tiny["work"], **{**TINY, "steps": 150}).read_text())
+        shrunk = json.loads((copies / f"hopper-{level}.json").read_text())
+        assert shrunk["data_sha256"] == direct["data_sha256"] and shrunk["n_transitions"] == 150
+        assert shrunk["command"] == direct["command"].replace(str(short), str(tiny["out"]))
+        assert shrunk["return_mean"] == direct["return_mean"] and shrunk["derived"]["by"] == "test"
+    replay = load_package_dataset(copies / "hopper-medium-replay.json")
+    assert replay.num_transitions <= 150 and replay.num_episodes >= 2
+    both, _ = load_arrays(copies / "hopper-medium-expert.json")
+    assert len(both["rewards"]) == 300
 
 
 def test_existing_dataset_made_by_the_same_command_is_kept(tiny: dict[str, Path]) -> None:

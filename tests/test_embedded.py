@@ -36,7 +36,11 @@ def test_embedded_dataset_loads_by_name_and_matches_its_card(name: str) -> None:
     assert int(dataset.terminated.sum()) == card["n_terminal_episodes"]
     assert float(dataset.episode_returns.mean()) == pytest.approx(card["return_mean"], rel=1e-5)
     assert float(dataset.episode_returns.std()) == pytest.approx(card["return_std"], rel=1e-4)
-    assert 90_000 <= dataset.num_transitions <= 200_000
+    # rollout levels hold exactly their collection steps, medium-replay whole episodes up to them,
+    # medium-expert both parts; the sizes are picked to fit three envs under 60 MB
+    steps = card["collection_steps"]
+    assert steps >= 20_000
+    assert 0.95 * steps <= dataset.num_transitions <= 2 * steps
     assert dataset.observations.shape[1] == 11 and dataset.actions.shape[1] == 3
     assert dataset.next_observations is not None and dataset.episode_lengths.max() <= 1000
     assert dataset.ref_min_score == pytest.approx(-20.272305) and dataset.ref_max_score == pytest.approx(3234.3)

@@ -19,8 +19,10 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from tqdm.auto import tqdm
 
 from sb3_modt.common.files import atomic_write, atomic_write_json
@@ -68,6 +70,73 @@ class TanhActions(gym.ActionWrapper):  # type: ignore[type-arg]
         return squash_actions(action, self.low, self.high)
 
 
+class RunningObsNormalizer(BaseFeaturesExtractor):
+    """The policy's input layer: ``clip((obs - mean) / sqrt(var + 1e-8), -10, 10)``, as rl-zoo's
+    ``normalize: true`` (VecNormalize) gives PPO on HalfCheetah, but inside the network.
+
+    The statistics are buffers of the model, so a saved checkpoint acts on raw observations wherever it
+    runs (periodic evaluation, confirmation, the rollouts of a level) and the collector records the
+    env's own observations. They change only through :meth:`observe`, which the collector calls once per
+    training step with the observations the policy acted on; evaluations leave them alone.
+    Enabled by ``"normalize_observations": true`` in the behaviour algorithm's arguments.
+    """
+
+    CLIP = 10.0
+    mean: th.Tensor
+    var: th.Tensor
+    count: th.Tensor
+
+    def __init__(self, observation_space: gym.spaces.Box) -> None:
+        size = int(np.prod(observation_space.shape))  # type: ignore[arg-type]
+        super().__init__(observation_space, features_dim=size)
+        self.register_buffer("mean", th.zeros(size, dtype=th.float64))
+        self.register_buffer("var", th.ones(size, dtype=th.float64))
+        self.register_buffer("count", th.tensor(1e-4, dtype=th.float64))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        flat = observations.flatten(1)
+        scaled = (flat.double() - self.mean) / th.sqrt(self.var + 1e-8)
+        return scaled.clamp(-self.CLIP, self.CLIP).to(flat.dtype)
+
+    @th.no_grad()
+    def observe(self, observations: np.ndarray) -> None:
+        """Merge a batch ``(n, obs_dim)`` into the running mean and variance (Chan et al.'s parallel update)."""
+        batch = th.as_tensor(np.asarray(observations), dtype=th.float64, device=self.mean.device).flatten(1)
+        n = float(batch.shape[0])
+        batch_mean, batch_var = batch.mean(0), batch.var(0, unbiased=False)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.var.copy_((self.var * self.count + batch_var * n + delta.square() * self.count * n / total) / total)
+        self.mean.add_(delta * n / total)
+        self.count.copy_(total)
+
+
+def _normalizers(model: Any) -> list[RunningObsNormalizer]:
+    return [module for module in model.policy.modules() if isinstance(module, RunningObsNormalizer)]
+
+
+ACTIVATIONS = {"relu": th.nn.ReLU, "tanh": th.nn.Tanh, "elu": th.nn.ELU}
+
+
+def _constructor_kwargs(algo_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The JSON-friendly behaviour arguments as SB3 takes them: ``normalize_observations`` becomes the
+    policy's :class:`RunningObsNormalizer`, ``policy_kwargs.activation_fn`` a name (``"relu"``) its class."""
+    kwargs = dict(algo_kwargs)
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", None) or {})
+    if kwargs.pop("normalize_observations", False):
+        policy_kwargs["features_extractor_class"] = RunningObsNormalizer
+    activation = policy_kwargs.get("activation_fn")
+    if isinstance(activation, str):
+        if activation not in ACTIVATIONS:
+            raise ValueError(
+                f"algo_kwargs: policy_kwargs.activation_fn must be one of {sorted(ACTIVATIONS)}, got {activation!r}"
+            )
+        policy_kwargs["activation_fn"] = ACTIVATIONS[activation]
+    if policy_kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    return kwargs
+
+
 TD3_COLLECTION_NOISE = 0.1  # TD3's policy is deterministic: D4RL-style datasets add its Gaussian exploration noise
 
 
@@ -110,7 +179,11 @@ class _RecordAndCheckpoint(BaseCallback):
         self.run = run
         self.progress = progress
         self.pending: dict[str, np.ndarray] | None = None
+        self.normalizers: list[RunningObsNormalizer] = []
         self._reset_buffers()
+
+    def _init_callback(self) -> None:
+        self.normalizers = _normalizers(self.model)
 
     def _reset_buffers(self) -> None:
         self.obs: list[np.ndarray] = []
@@ -128,6 +201,8 @@ class _RecordAndCheckpoint(BaseCallback):
         infos = self.locals["infos"]
         truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos]) & dones
         self.obs.append(obs.copy())
+        for normalizer in self.normalizers:
+            normalizer.observe(obs)
         self.actions.append(np.asarray(actions, dtype=np.float32).reshape(len(dones), -1).copy())
         self.rewards.append(np.asarray(self.locals["rewards"], dtype=np.float32).copy())
         self.terminated.append(dones & ~truncated)
@@ -367,7 +442,7 @@ class _TrainingRun:
 
     def _new_model(self, train_steps: int) -> tuple[Any, Any]:
         env = self.make_env(self.n_envs, seed=self.seed)
-        kwargs = dict(self.algo_kwargs)
+        kwargs = _constructor_kwargs(self.algo_kwargs)
         if self.algo == "td3" and "action_noise" not in kwargs:
             from stable_baselines3.common.noise import NormalActionNoise
 
