@@ -2,6 +2,7 @@
 
     python benchmarks/level_check.py            # every env with embedded data
     python benchmarks/level_check.py hopper
+    python benchmarks/level_check.py --datasets # also the README's table of every shipped dataset
 
 Per env: medium's mean normalized return (target [20, 80]), the mean of medium-expert's better half of
 episodes (target >= medium + 20), medium-replay's 10th percentile (target < medium), and per dataset the
@@ -27,6 +28,39 @@ def normalized(name: str) -> np.ndarray:
     return np.asarray(normalized_score(dataset, dataset.episode_returns.astype(np.float64)))
 
 
+def _steps(value: int) -> str:
+    return f"{value / 1e6:g}M" if value >= 1_000_000 else f"{value / 1e3:g}k"
+
+
+def _behaviour(card: dict) -> str:
+    policy = card["behaviour_policy"]
+    if card["level"] == "random":
+        return policy["policy"]
+    if card["level"] == "medium-expert":
+        return "medium + expert"
+    if card["level"] == "medium-replay":
+        medium = policy["medium"]["checkpoint_step"]
+        return f"every policy up to {_steps(medium)} steps ({_steps(policy['replay_transitions_total'])} transitions)"
+    return f"checkpoint at {_steps(policy['checkpoint_step'])} steps ({policy['eval_d4rl_normalized_return_mean']:.1f})"
+
+
+def dataset_table(envs: list[str]) -> None:
+    header = "| dataset | transitions | episodes | return mean ± std | normalized |"
+    print(header + " behaviour policy (30-episode evaluation, normalized) |")
+    print("|---|---:|---:|---|---:|---|")
+    for env in envs:
+        for level in LEVELS:
+            name = f"{env}-{level}-mini"
+            card = json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
+            print(
+                f"| `{name}` | {card['n_transitions']:,} | {card['n_episodes']:,} | "
+                f"{card['return_mean']:,.1f} ± {card['return_std']:,.1f} | {card['d4rl_normalized_return_mean']:.1f} | "
+                f"{_behaviour(card)} |"
+            )
+    total = sum(path.stat().st_size for path in EMBEDDED_DIR.iterdir() if path.suffix in (".npz", ".json"))
+    print(f"\n{total / 1e6:.1f} MB of npz files and cards")
+
+
 def main(envs: list[str]) -> None:
     print("| env | medium | medium-expert top half | medium-replay 10th pct | actions on bounds (max) |")
     print("|---|---:|---:|---:|---:|")
@@ -44,5 +78,9 @@ def main(envs: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    arguments = [arg for arg in sys.argv[1:] if arg != "--datasets"]
     found = sorted({p.name.split("-")[0] for p in EMBEDDED_DIR.glob("*-medium-mini.json")})
-    main(sys.argv[1:] or found)
+    main(arguments or found)
+    if "--datasets" in sys.argv[1:]:
+        print()
+        dataset_table(arguments or found)
