@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_modt.benchmark.plots import plot_budget_curve
-from sb3_modt.benchmark.statistics import aggregate_scores, iqm_difference
+from sb3_modt.benchmark.statistics import aggregate_scores, complete_datasets, iqm_difference
 from sb3_modt.benchmark.tables import render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
 
@@ -68,9 +68,7 @@ def budget_summary(
         rows = at_budget(frame, updates)
         if rows.empty:
             continue
-        complete = [
-            d for d in datasets if all(((rows["dataset"] == d) & (rows["algorithm"] == a)).any() for a in algorithms)
-        ]
+        complete = complete_datasets(rows, datasets, algorithms)
         if not complete:
             continue
         rows = rows[rows["dataset"].isin(complete)]

@@ -14,7 +14,7 @@ from sb3_modt.benchmark.budgets import render_budgets
 from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
 from sb3_modt.benchmark.reported import reported_scores
 from sb3_modt.benchmark.runner import RESULTS_FILE
-from sb3_modt.benchmark.statistics import aggregate_scores, iqm_difference
+from sb3_modt.benchmark.statistics import aggregate_scores, complete_datasets, iqm_difference
 from sb3_modt.benchmark.suite import Ablation, Suite
 from sb3_modt.benchmark.tables import (
     ScoreTable,
@@ -112,7 +112,7 @@ def render_suite(
     )
     write("table.csv", table_csv(table, reported))
     # Aggregates compare like with like: only the datasets on which every algorithm has a run.
-    complete = [d for d in datasets if (table.count.loc[d, algorithms] > 0).all()]
+    complete = complete_datasets(main, datasets, algorithms)
     main_complete = main[main["dataset"].isin(complete)] if not main.empty else main
     aggregates = aggregate_scores(main_complete, algorithms, complete, reps=reps) if complete else pd.DataFrame()
     differences = (

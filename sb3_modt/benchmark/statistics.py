@@ -32,6 +32,17 @@ def _per_dataset(
     return [runs.loc[runs["dataset"] == d, value].to_numpy(dtype=float) for d in datasets]
 
 
+def complete_datasets(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> list[str]:
+    """The datasets on which every algorithm has at least one run in ``rows``: aggregates over them compare
+    like with like while a suite is still running."""
+    if "normalized_mean" in rows:
+        rows = rows[rows["normalized_mean"].notna()]
+    if rows.empty:
+        return []
+    done = set(zip(rows["dataset"], rows["algorithm"], strict=True))
+    return [d for d in datasets if all((d, a) in done for a in algorithms)]
+
+
 def stratified_bootstrap(groups: Sequence[np.ndarray], reps: int, rng: np.random.Generator) -> np.ndarray:
     """``(reps, N)`` resamples of all runs, each dataset's runs resampled with replacement on their own."""
     samples = [group[rng.integers(0, len(group), size=(reps, len(group)))] for group in groups if len(group)]

@@ -67,14 +67,13 @@ def rollout(
 def _policy_fn(run: _TrainingRun, model: Any, seed: int) -> Callable[[np.ndarray], np.ndarray]:
     """Actions sampled from the checkpoint's stochastic policy (TD3: deterministic plus Gaussian noise)."""
     model.set_random_seed(seed)
+    if run.algo != "td3":
+        return lambda obs: run.executed_actions(model.predict(obs, deterministic=False)[0])
     rng = np.random.default_rng(seed)
-    space = model.action_space
-    scale = (space.high - space.low) / 2
+    noise_scale = TD3_COLLECTION_NOISE * (model.action_space.high - model.action_space.low) / 2
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        action, _ = model.predict(obs, deterministic=run.algo == "td3")
-        if run.algo == "td3":
-            action = action + TD3_COLLECTION_NOISE * scale * rng.standard_normal(action.shape)
-        return run.executed_actions(action)
+    def act_with_noise(obs: np.ndarray) -> np.ndarray:
+        action, _ = model.predict(obs, deterministic=True)
+        return run.executed_actions(action + noise_scale * rng.standard_normal(action.shape))
 
-    return act
+    return act_with_noise
