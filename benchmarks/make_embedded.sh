@@ -9,13 +9,19 @@
 #
 # One training run per env serves every level; it lives in collect_work/ (gitignored).
 #
-# The behaviour learner is ppo_tanh: PPO (8 envs, n_steps 512, batch 64) whose Gaussian acts through
-# tanh, the squashed-Gaussian family of D4RL's SAC policies, so the actions lie inside the bounds (the
-# clipped Gaussian of plain PPO put a third of Hopper's actions exactly on +-1). SAC itself, the
+# The behaviour learner is ppo_tanh: PPO whose Gaussian acts through tanh, the squashed-Gaussian family of
+# D4RL's SAC policies, so the actions lie inside the bounds (the clipped Gaussian of plain PPO put a third
+# of Hopper's actions exactly on +-1). Hopper and Walker2d: 8 envs, n_steps 512, batch 64. HalfCheetah:
+# rl-zoo's tuned PPO for it (1 env, observation normalization, 256x256 ReLU networks, log_std_init -2;
+# its normalization is inside the policy, so the datasets keep the raw observations). SAC itself, the
 # collector's default, reached Hopper-v5 476 and Walker2d-v5 361 after 32,500 updates (140k env steps
 # with 4 envs) in the hour the machine that built these sets could give it, while ppo_tanh reaches the
-# levels in minutes. HalfCheetah-v5 is not built yet: PPO without observation normalization stayed far
-# below D4RL's medium band (667, normalized 7.6, after 350k steps).
+# levels in minutes.
+#
+# Sizes (three envs under 60 MB): random 20k transitions, Hopper's other levels 100k, Walker2d's and
+# HalfCheetah's 65k. Hopper's random and Walker2d's sets were collected at 100k and cut with
+# benchmarks/shrink_embedded.py: a rollout level's first N transitions are exactly what --steps N
+# writes, Walker2d's medium-replay was thinned a second time (see each card's "derived").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,20 +30,35 @@ PYTHON=${PYTHON:-python}
 NICE=(nice -n 10)
 NOTE="D4RL trained its behaviour policies with SAC, whose tanh-squashed actions lie inside the bounds; this recipe trains PPO (8 envs) acting through the same tanh (ppo_tanh), because SB3's SAC reaches the levels far too slowly on the 2-core machine that built it."
 
-collect_env() {  # env id, training steps, steps between checkpoints
-    "${NICE[@]}" "$PYTHON" -m sb3_modt.cli collect --env "$1" --level all --steps 100000 --seed 0 \
-        --algo ppo_tanh --train-steps "$2" --eval-freq "$3" --eval-episodes 10 --confirm-episodes 30 \
-        --medium-threshold 33.3333 --medium-max-threshold 70 \
-        --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work --no-progress --note "$NOTE"
+collect_env() {  # env id, training steps, steps between checkpoints, transitions per level, extra flags...
+    local env=$1 train=$2 freq=$3 steps=$4
+    shift 4
+    for level in random medium medium-replay expert medium-expert; do
+        "${NICE[@]}" "$PYTHON" -m sb3_modt.cli collect --env "$env" --level "$level" \
+            --steps "$([ "$level" = random ] && echo 20000 || echo "$steps")" --seed 0 \
+            --algo ppo_tanh --train-steps "$train" --eval-freq "$freq" --eval-episodes 10 --confirm-episodes 30 \
+            --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work --no-progress --note "$NOTE" "$@"
+    done
+}
+
+NOTE_HALFCHEETAH="D4RL trained its behaviour policies with SAC, whose tanh-squashed actions lie inside the bounds; this recipe trains PPO (1 env, rl-zoo's HalfCheetah hyperparameters, observation normalization inside the policy) acting through the same tanh (ppo_tanh), because SB3's SAC reaches the levels far too slowly on the 2-core machine that built it."
+HALFCHEETAH_PPO='{"normalize_observations": true, "batch_size": 64, "n_steps": 512, "gamma": 0.98,
+ "learning_rate": 2.0633e-05, "ent_coef": 0.000401762, "clip_range": 0.1, "n_epochs": 20, "gae_lambda": 0.92,
+ "max_grad_norm": 0.8, "vf_coef": 0.58096, "policy_kwargs": {"log_std_init": -2, "ortho_init": false,
+ "activation_fn": "relu", "net_arch": {"pi": [256, 256], "vf": [256, 256]}}}'
+
+hopper() { collect_env Hopper-v5 1000000 25000 100000 --medium-threshold 33.3333 --medium-max-threshold 70; }
+walker2d() { collect_env Walker2d-v5 2000000 50000 65000 --medium-threshold 33.3333 --medium-max-threshold 70; }
+halfcheetah() {
+    collect_env HalfCheetah-v5 1000000 25000 65000 --n-envs 1 --algo-kwargs "$HALFCHEETAH_PPO" \
+        --medium-threshold MEDIUM_HC --medium-max-threshold 70 --note "$NOTE_HALFCHEETAH"
 }
 
 case "${1:-all}" in
-    Hopper-v5) collect_env Hopper-v5 1000000 25000 ;;
-    Walker2d-v5) collect_env Walker2d-v5 2000000 50000 ;;
-    all)
-        collect_env Hopper-v5 1000000 25000
-        collect_env Walker2d-v5 2000000 50000
-        ;;
-    *) echo "usage: $0 [Hopper-v5|Walker2d-v5]" >&2; exit 2 ;;
+    Hopper-v5) hopper ;;
+    Walker2d-v5) walker2d ;;
+    HalfCheetah-v5) halfcheetah ;;
+    all) hopper && walker2d && halfcheetah ;;
+    *) echo "usage: $0 [Hopper-v5|Walker2d-v5|HalfCheetah-v5]" >&2; exit 2 ;;
 esac
 du -ch sb3_modt/data/embedded/*.npz sb3_modt/data/embedded/*.json | tail -1

@@ -10,6 +10,20 @@ from sb3_modt.data import TrajectoryDataset
 
 TINY = {"embed_dim": 16, "n_layer": 2, "n_head": 2, "dropout": 0.0}
 TINY_KWARGS = {"batch_size": 8, "context_len": 4, "warmup_steps": 5, "policy_kwargs": TINY, "seed": 0}
+# A D4RL-style collection in seconds: PPO on a 2,048-step budget, every checkpoint acceptable as medium.
+TINY_COLLECT = dict(
+    steps=300,
+    seed=0,
+    algo="ppo",
+    train_steps=2048,
+    eval_freq=512,
+    eval_episodes=2,
+    confirm_episodes=2,
+    medium_threshold=0.0,
+    medium_max_threshold=100.0,
+    algo_kwargs={"n_steps": 64},
+    progress=False,
+)
 
 
 def model_list() -> list[type]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_COLLECT
 
 from sb3_modt.data import collect as collect_module
 from sb3_modt.data.collect import LEVELS, _TrainingRun, collect, replay_transitions, run_dir_for, thin_episodes
@@ -16,20 +17,8 @@ from sb3_modt.data.storage import load_arrays, load_package_dataset, save_datase
 
 ENV = "Hopper-v5"
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-STEPS = 300
-TINY = dict(
-    steps=STEPS,
-    seed=0,
-    algo="ppo",
-    train_steps=2048,
-    eval_freq=512,
-    eval_episodes=2,
-    confirm_episodes=2,
-    medium_threshold=0.0,
-    medium_max_threshold=100.0,
-    algo_kwargs={"n_steps": 64},
-    progress=False,
-)
+TINY = TINY_COLLECT
+STEPS = TINY["steps"]
 
 
 @pytest.fixture(scope="module")

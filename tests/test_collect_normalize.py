@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_COLLECT
 
 from sb3_modt.data.collect import collect
 from sb3_modt.data.collect.behaviour import RunningObsNormalizer, _constructor_kwargs, _normalizers, _TrainingRun
@@ -49,19 +50,8 @@ def test_the_json_arguments_become_the_policy_pieces() -> None:
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_checkpoints_carry_the_statistics_of_exactly_the_recorded_training_observations(tmp_path: Path) -> None:
     kwargs = {"normalize_observations": True, "n_steps": 64}
-    options = dict(
-        steps=300,
-        algo="ppo_tanh",
-        train_steps=1024,
-        eval_freq=512,
-        eval_episodes=2,
-        confirm_episodes=2,
-        medium_threshold=0.0,
-        algo_kwargs=kwargs,
-        out=tmp_path / "out",
-        work_dir=tmp_path / "work",
-        progress=False,
-    )
+    options = {**TINY_COLLECT, "algo": "ppo_tanh", "train_steps": 1024, "algo_kwargs": kwargs}
+    options.update(out=tmp_path / "out", work_dir=tmp_path / "work")
     card = json.loads(collect("Hopper-v5", "medium-replay", **options).read_text())
     assert card["behaviour_algo_kwargs"]["normalize_observations"] is True
     run = _TrainingRun("Hopper-v5", "ppo_tanh", 0, tmp_path / "work", 512, 2, algo_kwargs=kwargs)

@@ -8,6 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import TINY_COLLECT
 
 from sb3_modt.data import load_dataset
 from sb3_modt.data.collect import collect
@@ -35,19 +36,8 @@ def test_the_wrapper_exposes_a_wide_space_and_feeds_the_env_its_bounds() -> None
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_a_ppo_tanh_collection_keeps_every_action_inside_the_bounds(tmp_path: Path) -> None:
-    options = dict(
-        steps=600,
-        algo="ppo_tanh",
-        train_steps=2048,
-        eval_freq=1024,
-        eval_episodes=1,
-        confirm_episodes=2,
-        algo_kwargs={"n_steps": 64},
-        medium_threshold=0.0,
-        out=tmp_path / "out",
-        work_dir=tmp_path / "work",
-        progress=False,
-    )
+    options = {**TINY_COLLECT, "steps": 600, "algo": "ppo_tanh", "eval_freq": 1024, "eval_episodes": 1}
+    options.update(out=tmp_path / "out", work_dir=tmp_path / "work")
     for level in ("medium", "medium-replay"):
         card = json.loads(collect("Hopper-v5", level, **options).read_text())
         actions = load_dataset(str(tmp_path / "out" / f"hopper-{level}.json")).actions
