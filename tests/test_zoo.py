@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -86,6 +87,26 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------- shipped configs
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_every_embedded_dataset_has_an_entry_for_its_env(algo: str) -> None:
+    """`sb3-modt train --algo X --dataset <embedded>` finds the CPU-sized entry, never the paper-sized default."""
+    from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS
+    from sb3_modt.data.storage import EMBEDDED_DIR, embedded_names
+
+    entries = load_file(algo)
+    for name in embedded_names():
+        card = json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
+        assert name in entries, f"zoo_configs/{algo}.yml has no entry for {name}"
+        assert entries[name].env == card["env_id"]
+        # the prompt of the same table as the Hopper entry's (the paper's, or Chen et al.'s for DT/ODT-O)
+        family = name.split("-")[0]
+        target, hopper = entries[name].kwargs.get("target_return"), entries[f"hopper-{card['level']}-mini"]
+        for table in (PAPER_TARGET_RETURNS, DT_TARGET_RETURNS):
+            if hopper.kwargs.get("target_return") == table["hopper"]:
+                assert target == table[family]
+        assert (target is None) == (hopper.kwargs.get("target_return") is None)
+
+
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_every_shipped_config_entry_loads_and_builds_its_model(algo: str) -> None:
     th.set_num_threads(1)

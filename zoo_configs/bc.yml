@@ -22,8 +22,8 @@ default:
   precision: fp32
   policy_kwargs: "dict(net_arch=[256, 256], activation='relu', dropout=0.1)"
 
-# The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
-# size. DEVIATION from `default` (the paper's values), on purpose:
+# The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
+# are trained at a CPU-feasible size. DEVIATION from `default` (the paper's values), on purpose:
 #   batch 64 and 5e3 updates instead of default's 256 and 1e5
 # (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the paper's values;
 # `-params` or a copy of an entry restores them.
@@ -49,6 +49,56 @@ hopper-expert-mini:
 
 hopper-random-mini:
   env: Hopper-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+walker2d-medium-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+walker2d-medium-replay-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+walker2d-medium-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+walker2d-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+walker2d-random-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+halfcheetah-medium-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+halfcheetah-medium-replay-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+halfcheetah-medium-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+halfcheetah-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+halfcheetah-random-mini:
+  env: HalfCheetah-v5
   n_timesteps: !!float 5e3
   batch_size: 64
 

@@ -37,8 +37,8 @@ default:
   max_grad_norm: null
   policy_kwargs: "dict(net_arch=[256, 256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 
-# The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
-# size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6 and
+# The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
+# are trained at a CPU-feasible size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6 and
 #   2 x 256 units instead of 3 x 256
 # (minutes on 2 CPU cores; the mini_baselines suite uses the same). `-params` restores the paper's values.
 hopper-medium-mini:
@@ -59,6 +59,46 @@ hopper-expert-mini:
   policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 hopper-random-mini:
   env: Hopper-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+walker2d-medium-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+walker2d-medium-replay-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+walker2d-medium-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+walker2d-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+walker2d-random-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+halfcheetah-medium-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+halfcheetah-medium-replay-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+halfcheetah-medium-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+halfcheetah-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
+halfcheetah-random-mini:
+  env: HalfCheetah-v5
   n_timesteps: !!float 5e3
   policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=True, tanh_squash=True, log_std_bounds=[-20.0, 2.0])"
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5

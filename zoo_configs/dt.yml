@@ -31,7 +31,8 @@ default:
   precision: fp32
   policy_kwargs: "dict(embed_dim=128, n_layer=3, n_head=1, dropout=0.1, activation='relu', timestep_embedding=True)"
 
-# The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
+# The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
+# are trained at a CPU-feasible
 # size. DEVIATION from `default` (the published values), on purpose:
 #   embedding 64, 2 layers, 2 heads, batch 64, 5e3 updates, warmup 500 updates
 #   instead of 128/3/1, 1e5 and 1e4
@@ -72,6 +73,86 @@ hopper-expert-mini:
 hopper-random-mini:
   env: Hopper-v5
   target_return: 3600
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+walker2d-medium-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+walker2d-medium-replay-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+walker2d-medium-expert-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+walker2d-expert-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+walker2d-random-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+halfcheetah-medium-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+halfcheetah-medium-replay-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+halfcheetah-medium-expert-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+halfcheetah-expert-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+halfcheetah-random-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500

@@ -31,8 +31,8 @@ default:
   max_grad_norm: null
   policy_kwargs: "dict(net_arch=[256, 256], activation='relu', state_dependent_std=False, tanh_squash=False, log_std_bounds=[-10.0, 2.0])"
 
-# The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
-# size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6
+# The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
+# are trained at a CPU-feasible size. DEVIATION from `default` (the paper's values), on purpose: 5e3 updates instead of 1e6
 # (minutes on 2 CPU cores; the mini_baselines suite uses the same). `-params` restores the paper's values.
 hopper-medium-mini:
   env: Hopper-v5
@@ -52,6 +52,46 @@ hopper-expert-mini:
 
 hopper-random-mini:
   env: Hopper-v5
+  n_timesteps: !!float 5e3
+
+walker2d-medium-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+
+walker2d-medium-replay-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+
+walker2d-medium-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+
+walker2d-expert-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+
+walker2d-random-mini:
+  env: Walker2d-v5
+  n_timesteps: !!float 5e3
+
+halfcheetah-medium-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+
+halfcheetah-medium-replay-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+
+halfcheetah-medium-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+
+halfcheetah-expert-mini:
+  env: HalfCheetah-v5
+  n_timesteps: !!float 5e3
+
+halfcheetah-random-mini:
+  env: HalfCheetah-v5
   n_timesteps: !!float 5e3
 
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5

@@ -32,7 +32,8 @@ default:
   precision: fp32
   policy_kwargs: "dict(embed_dim=512, n_layer=4, n_head=4, dropout=0.1, activation='relu', timestep_embedding=False)"
 
-# The embedded *-mini datasets (Hopper-v5, made by `sb3-modt collect`) are trained at a CPU-feasible
+# The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
+# are trained at a CPU-feasible
 # size. DEVIATION from `default` (the published values), on purpose:
 #   embedding 64, 2 layers, 2 heads, batch 64, 5e3 updates, warmup 500 updates
 #   instead of 512/4/4, 256, 1e5 and 1e4
@@ -73,6 +74,86 @@ hopper-expert-mini:
 hopper-random-mini:
   env: Hopper-v5
   target_return: 3600
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+walker2d-medium-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+walker2d-medium-replay-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+walker2d-medium-expert-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+walker2d-expert-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+walker2d-random-mini:
+  env: Walker2d-v5
+  target_return: 5000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+halfcheetah-medium-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+halfcheetah-medium-replay-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+halfcheetah-medium-expert-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+halfcheetah-expert-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+halfcheetah-random-mini:
+  env: HalfCheetah-v5
+  target_return: 6000
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
