@@ -11,7 +11,9 @@ from sb3_modt.data.collect import LEVELS as LEVEL_NAMES
 from sb3_modt.data.storage import EMBEDDED_DIR, embedded_names, load_arrays, load_package_dataset
 
 REQUIRED = ("hopper-random-mini", "hopper-medium-mini", "hopper-medium-replay-mini", "hopper-medium-expert-mini")
-SHIPPED = tuple(f"{env}-{level}-mini" for env in ("hopper", "walker2d") for level in LEVEL_NAMES)
+SHIPPED = tuple(f"{env}-{level}-mini" for env in ("hopper", "walker2d", "halfcheetah") for level in LEVEL_NAMES)
+# training envs of each env's ppo_tanh run: 8 as REFERENCE §7's PPO; HalfCheetah rl-zoo's tuned single env
+N_ENVS = {"Hopper-v5": 8, "Walker2d-v5": 8, "HalfCheetah-v5": 1}
 MAX_BYTES = 60 * 1024 * 1024
 
 
@@ -80,12 +82,20 @@ def test_levels_have_the_quality_their_names_say() -> None:
     assert replay["behaviour_policy"]["medium"]["checkpoint_step"] == medium["behaviour_policy"]["checkpoint_step"]
 
 
-@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+@pytest.mark.parametrize("env_id", sorted(N_ENVS))
 def test_embedded_cards_record_the_ppo_tanh_recipe_and_the_command(env_id: str) -> None:
     prefix = env_id.split("-")[0].lower()
     for level in ("medium", "medium-replay", "expert"):
         card = _card(f"{prefix}-{level}-mini")
-        assert card["behaviour_algo"] == "ppo_tanh" and card["behaviour_n_envs"] == 8
+        assert card["behaviour_algo"] == "ppo_tanh" and card["behaviour_n_envs"] == N_ENVS[env_id]
         assert card["actions_on_bounds_fraction"] <= 0.05
         assert card["behaviour_train_steps"] >= card["behaviour_policy"].get("checkpoint_step", 0)
         assert card["command"].startswith(f"sb3-modt collect --env {env_id}") and "--suffix=-mini" in card["command"]
+
+
+def test_halfcheetah_policy_normalized_its_observations_and_the_data_holds_raw_ones() -> None:
+    card = _card("halfcheetah-medium-mini")
+    assert card["behaviour_algo_kwargs"]["normalize_observations"] is True
+    observations = load_package_dataset("halfcheetah-medium-mini").observations
+    # raw HalfCheetah observations: joint velocities spread far beyond a normalized unit scale
+    assert observations.std(axis=0).max() > 3.0

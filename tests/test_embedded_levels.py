@@ -17,8 +17,7 @@ from sb3_modt.data import load_dataset
 from sb3_modt.data.registry import EMBEDDED_DIR
 from sb3_modt.data.scores import normalized_score
 
-# HalfCheetah-v5 is not shipped yet: PPO without observation normalization stays far below its medium band.
-ENVS = ("hopper", "walker2d")
+ENVS = ("hopper", "walker2d", "halfcheetah")
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 
 

@@ -7,9 +7,9 @@
 name: mini9
 description: >
   BC, 10%BC, DT, ODT-O, MO-DT and MO-TRDT on the nine embedded medium, medium-replay and medium-expert
-  datasets of Hopper-v5, Walker2d-v5 and HalfCheetah-v5 (collected with SAC as D4RL's), 5 seeds, a small
-  transformer (embedding 64, 2 blocks, 4 heads, K=20, batch 64), each run evaluated over 20 episodes after
-  1,000, 2,500 and 5,000 updates of the same training.
+  datasets of Hopper-v5, Walker2d-v5 and HalfCheetah-v5 (collected by ppo_tanh, PPO acting through tanh),
+  5 seeds, a small transformer (embedding 64, 2 blocks, 4 heads, K=20, batch 64), each run evaluated over
+  20 episodes after 1,000, 2,500 and 5,000 updates of the same training.
 seeds: 5
 budgets: [1000, 2500, 5000]
 eval_episodes: 20
