@@ -541,6 +541,8 @@ def test_budgets_evaluate_one_training_at_each_budget_without_changing_it(tiny_d
         assert name in written and written[name].is_file(), name
     report = (tmp_path / "b" / "report.md").read_text()
     assert "2 updates" in report and "IQM - IQM(DT)" in report
+    budgets = (tmp_path / "b" / "budgets.md").read_text()
+    assert "| datasets | 1 | 1 |" in budgets and "single run per dataset" in budgets  # one seed: no spread
 
 
 def test_at_budget_takes_each_rows_score_at_that_budget() -> None:

@@ -106,7 +106,14 @@ def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, 
         lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
     runs = aggregates.groupby("updates")["runs"].sum()
     lines.append("| runs | " + " | ".join(str(int(runs.get(b, 0))) for b in budgets) + " |")
+    covered = aggregates.groupby("updates")["datasets"].first()
+    lines.append("| datasets | " + " | ".join(str(int(covered.get(b, 0))) for b in budgets) + " |")
     text = "\n".join(lines) + "\n"
+    if (aggregates["runs"] <= aggregates["datasets"]).any():
+        text += (
+            "\nSome algorithms have a single run per dataset at a budget: the stratified bootstrap has nothing to "
+            "resample there, so those intervals collapse to the point and say nothing about the spread over seeds.\n"
+        )
     if baseline and not differences.empty:
         lines = [f"\n| IQM - IQM({baseline}) [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
         lines.append("|---|" + "---:|" * len(budgets))
