@@ -1,0 +1,102 @@
+"""Write a budgeted study's tables into the README, between its markers, from the committed results.
+
+    python benchmarks/readme_study.py mini9            # re-render benchmarks/results/mini9, then the README
+    python benchmarks/readme_study.py mini9 --check    # exit 1 if the README's block is not what they give
+
+The block between ``<!-- study:<suite> -->`` and ``<!-- /study:<suite> -->`` holds the suite's status
+(runs finished, machine, CPU time), the seeds each dataset has so far, the IQM of every algorithm at each
+budget with 95% stratified-bootstrap intervals, ``IQM - IQM(DT)`` per budget, the paper-layout table at
+the largest budget and the budget curve. Everything else in the README (the reading of the numbers) is
+prose written by people; this script only keeps the numbers true to ``results.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from sb3_modt.benchmark.report import _status, render_suite
+from sb3_modt.benchmark.suite import load_suite
+from sb3_modt.benchmark.tables import label_runs, load_results
+from sb3_modt.common.files import atomic_write_text
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _seeds(suite_name: str, results: Path) -> str:
+    """``dataset: n seeds`` for every dataset, counting the seeds every algorithm has finished there."""
+    suite = load_suite(suite_name)
+    main = label_runs(load_results(results / "results.jsonl"), suite.main_runs())
+    parts = []
+    for dataset in suite.datasets:
+        rows = main[main["dataset"] == dataset.name] if not main.empty else main
+        counts = [int((rows["algorithm"] == algorithm).sum()) for algorithm in suite.algorithms] if len(rows) else [0]
+        parts.append(f"{dataset.name.removesuffix('-mini')} {min(counts)}")
+    return "Seeds every algorithm has finished, per dataset: " + ", ".join(parts) + "."
+
+
+def block(suite_name: str, results: Path, relative: str) -> str:
+    """The README block for ``suite_name`` from the rendered files in ``results``, which the README
+    names ``relative`` (the committed folder, relative to the repository)."""
+    suite = load_suite(suite_name)
+    frame = load_results(results / "results.jsonl")
+    largest = max(suite.budgets)
+    lines = [
+        f"<!-- study:{suite_name} -->",
+        f"<!-- written by `python benchmarks/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
+        _status(frame, suite).strip(),
+        "",
+        _seeds(suite_name, results),
+        "",
+        (results / "budgets.md").read_text().strip(),
+        "",
+        f"After {largest:,} updates (mean ± std over seeds; `{relative}/table_<updates>.md` has each budget):",
+        "",
+        (results / f"table_{largest}.md").read_text().strip(),
+        "",
+        f"![{suite_name}: score against training budget]({relative}/budget_curve.png)",
+        f"<!-- /study:{suite_name} -->",
+    ]
+    return "\n".join(lines)
+
+
+def replace_block(readme: str, suite_name: str, text: str) -> str:
+    start, end = f"<!-- study:{suite_name} -->", f"<!-- /study:{suite_name} -->"
+    if start not in readme or end not in readme:
+        raise SystemExit(f"README.md: no {start} ... {end} markers to write between")
+    head, rest = readme.split(start, 1)
+    return head + text + rest.split(end, 1)[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("suite")
+    parser.add_argument("--results", type=Path, default=None, help="default benchmarks/results/<suite>")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    parser.add_argument("--check", action="store_true", help="compare only; render into a temporary copy")
+    args = parser.parse_args(argv)
+    results = (args.results or ROOT / "benchmarks" / "results" / args.suite).resolve()
+    suite = load_suite(args.suite)
+    readme = args.readme.read_text()
+    shown = str(results.relative_to(ROOT)) if results.is_relative_to(ROOT) else str(results)
+    if args.check:
+        with tempfile.TemporaryDirectory() as folder:
+            copy = Path(folder) / "results"
+            shutil.copytree(results, copy)
+            render_suite(suite, copy)
+            expected = replace_block(readme, args.suite, block(args.suite, copy, shown))
+        if expected != readme:
+            print(f"{args.readme}: the {args.suite} block differs from its results; run without --check")
+            return 1
+        return 0
+    render_suite(suite, results)
+    atomic_write_text(args.readme, replace_block(readme, args.suite, block(args.suite, results, shown)))
+    print(f"{args.readme}: {args.suite} block written from {results}/results.jsonl")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
