@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 import torch.nn.functional as F
-from conftest import TINY, TINY_KWARGS
+from conftest import TINY, TINY_KWARGS, make_model
 
 from sb3_modt import DT, MODT, MOTRDT
 from sb3_modt.common.kernels import dropout, dropout_add, keep_mask
@@ -259,3 +259,18 @@ def test_objectives_weighted_zero_are_not_computed(toy_dataset) -> None:
     assert set(model.train(2)) == {"loss", "action_nll", "return_nll", "learning_rate"}
     with pytest.raises(ValueError, match=r"loss_weights: .*not all 0"):
         MOTRDT("TransformerPolicy", dataset=toy_dataset, loss_weights=(0, 0, 0, 0), **TINY_KWARGS)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_on_a_cpu_without_bf16_instructions_warns(toy_dataset, monkeypatch, native: bool) -> None:
+    import warnings
+
+    from sb3_modt.common import algorithm
+
+    monkeypatch.setattr(algorithm, "native_cpu_bf16", lambda: native)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        make_model(MODT, toy_dataset, precision="bf16")
+        make_model(MODT, toy_dataset)  # fp32 never warns
+    emulated = [w for w in caught if "without bf16 instructions" in str(w.message)]
+    assert len(emulated) == (0 if native else 1)

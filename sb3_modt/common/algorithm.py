@@ -54,6 +54,11 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 PRECISIONS = ("fp32", "bf16")
 
 
+def native_cpu_bf16() -> bool:
+    """Whether this CPU has bf16 instructions (AVX-512 BF16 or AMX), without which bf16 is emulated."""
+    return bool(th.cpu._is_avx512_bf16_supported() or th.cpu._is_amx_tile_supported())
+
+
 class _UpdateCounterEnv:
     """Stands in for ``training_env`` while ``learn`` runs: one callback step is one update (``num_envs = 1``),
     however many envs the model's evaluation env has; other attributes are the evaluation env's."""
@@ -172,6 +177,13 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.weight_decay = weight_decay
         self.max_grad_norm = max_grad_norm
         self.precision = precision
+        if precision == "bf16" and self.device.type == "cpu" and not native_cpu_bf16():
+            warnings.warn(
+                "precision='bf16' on a CPU without bf16 instructions (AVX-512 BF16 or AMX): its matrix products "
+                "are emulated, slower than fp32 (predict about 5x on a Zen 2 EPYC; README, Performance)",
+                UserWarning,
+                stacklevel=2,
+            )
         self.dataset_info: dict[str, Any] = {}
         self.sampler: WindowSampler | None = None
         if dataset is not None:
