@@ -4,10 +4,11 @@
     python benchmarks/readme_study.py mini9 --check    # exit 1 if the README's block is not what they give
 
 The block between ``<!-- study:<suite> -->`` and ``<!-- /study:<suite> -->`` holds the suite's status
-(runs finished, machine, CPU time), the seeds each dataset has so far, the IQM of every algorithm at each
-budget with 95% stratified-bootstrap intervals, ``IQM - IQM(DT)`` per budget, the paper-layout table at
-the largest budget and the budget curve. Everything else in the README (the reading of the numbers) is
-prose written by people; this script only keeps the numbers true to ``results.jsonl``.
+(runs finished, machine, CPU time) and the seeds each dataset has so far; for a suite with budgets the
+IQM of every algorithm at each budget with 95% stratified-bootstrap intervals, ``IQM - IQM(DT)`` per
+budget, the paper-layout table at the largest budget and the budget curve; for another suite its
+table. Everything else in the README (the reading of the numbers) is prose written by people; this
+script only keeps the numbers true to ``results.jsonl``.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ def block(suite_name: str, results: Path, relative: str) -> str:
     names ``relative`` (the committed folder, relative to the repository)."""
     suite = load_suite(suite_name)
     frame = load_results(results / "results.jsonl")
-    largest = max(suite.budgets)
     lines = [
         f"<!-- study:{suite_name} -->",
         f"<!-- written by `python benchmarks/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
@@ -51,15 +51,21 @@ def block(suite_name: str, results: Path, relative: str) -> str:
         "",
         _seeds(suite_name, results),
         "",
-        (results / "budgets.md").read_text().strip(),
-        "",
-        f"After {largest:,} updates (mean ± std over seeds; `{relative}/table_<updates>.md` has each budget):",
-        "",
-        (results / f"table_{largest}.md").read_text().strip(),
-        "",
-        f"![{suite_name}: score against training budget]({relative}/budget_curve.png)",
-        f"<!-- /study:{suite_name} -->",
     ]
+    if suite.budgets:
+        largest = max(suite.budgets)
+        lines += [
+            (results / "budgets.md").read_text().strip(),
+            "",
+            f"After {largest:,} updates (mean ± std over seeds; `{relative}/table_<updates>.md` has each budget):",
+            "",
+            (results / f"table_{largest}.md").read_text().strip(),
+            "",
+            f"![{suite_name}: score against training budget]({relative}/budget_curve.png)",
+        ]
+    else:
+        lines.append((results / "table.md").read_text().strip())
+    lines.append(f"<!-- /study:{suite_name} -->")
     return "\n".join(lines)
 
 

@@ -17,8 +17,9 @@ def _script():
     return module
 
 
-def test_the_readme_mini9_block_matches_the_committed_results() -> None:
-    assert _script().main(["mini9", "--check"]) == 0, "run `python benchmarks/readme_study.py mini9`"
+@pytest.mark.parametrize("suite", ["mini9", "mini_baselines"])
+def test_the_readme_block_matches_the_committed_results(suite: str) -> None:
+    assert _script().main([suite, "--check"]) == 0, f"run `python benchmarks/readme_study.py {suite}`"
 
 
 def test_the_block_goes_between_the_markers_and_nowhere_else() -> None:
