@@ -51,7 +51,7 @@ hopper() { collect_env Hopper-v5 1000000 25000 100000 --medium-threshold 33.3333
 walker2d() { collect_env Walker2d-v5 2000000 50000 65000 --medium-threshold 33.3333 --medium-max-threshold 70; }
 halfcheetah() {
     collect_env HalfCheetah-v5 1000000 25000 65000 --n-envs 1 --algo-kwargs "$HALFCHEETAH_PPO" \
-        --medium-threshold MEDIUM_HC --medium-max-threshold 70 --note "$NOTE_HALFCHEETAH"
+        --medium-threshold 20 --medium-max-threshold 70 --note "$NOTE_HALFCHEETAH"
 }
 
 case "${1:-all}" in
