@@ -177,6 +177,30 @@ def test_a_failing_run_is_recorded_and_the_others_finish(tiny_data: dict, tmp_pa
     assert "2 failed, retried on resume" in (tmp_path / "report.md").read_text()
 
 
+def test_a_stopped_run_is_not_recorded_as_failed(tiny_data: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """tensordict's hooks raise a RuntimeError while a SIGTERM's KeyboardInterrupt unwinds a torchrl loss:
+    that is the harness being stopped, and the run must be redone on resume, not reported as failed."""
+    from sb3_modt.benchmark import runner
+
+    class Stopped:
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def learn(self, *args: object, **kwargs: object) -> None:
+            try:
+                raise KeyboardInterrupt("signal 15")
+            except KeyboardInterrupt:
+                raise RuntimeError("Converting a tensordict to boolean value is not permitted") from None
+
+    run = parse_suite(dict(tiny_data, ablations={}, attention=None, seeds=1)).runs()[0]
+    monkeypatch.setattr(runner, "algorithm_classes", lambda: {run.class_name: Stopped})
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        runner.run_one(run)
+    # any other error is still a failed run, recorded
+    monkeypatch.setattr(Stopped, "learn", lambda self, *a, **k: (_ for _ in ()).throw(RuntimeError("boom")))
+    assert runner.run_one(run)["status"] == "failed"
+
+
 def test_suite_errors_name_the_key(tiny_data: dict) -> None:
     bad = dict(tiny_data, algorithms={"DT": {"class": "DT", "kwargs": {"bach_size": 3}}})
     with pytest.raises(SuiteError, match=r"algorithms\.DT.*bach_size"):

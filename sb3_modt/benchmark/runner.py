@@ -184,7 +184,8 @@ def _evaluate_at_budgets(run: Run, evaluate_model: Callable[[Any], dict[str, Any
 def run_one(
     run: Run, out_dir: str | os.PathLike[str] | None = None, threads: int | None = None, device: str = "cpu"
 ) -> dict[str, Any]:
-    """Train ``run`` for its budget, evaluate the final policy, and return its result row (never raises).
+    """Train ``run`` for its budget, evaluate the final policy, and return its result row (raises only
+    when stopped: a KeyboardInterrupt, also one that a library turned into another error on its way out).
 
     A run with ``budgets`` is also evaluated after each of them, in the same training: the row's
     ``budget_scores`` lists one evaluation per budget, and its top-level scores are the last one's.
@@ -237,12 +238,31 @@ def run_one(
             row["model_path"] = str(path)
         row.update(status="ok", **final)
     except Exception as error:  # a failed run is a result too: record it and let the others go on
+        interrupt = _interrupt_behind(error)
+        if interrupt is not None:  # a library's cleanup raised while a stop was under way: a stop, not a result
+            raise interrupt from error
         row.update(status="failed", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc(limit=8))
     row["wall_time_s"] = time.time() - started
     # CPU seconds of this process (all its threads): what the run costs on a machine shared with other jobs.
     row["cpu_time_s"] = time.process_time() - cpu_started
     row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     return row
+
+
+def _interrupt_behind(error: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (Ctrl-C, or the harness's SIGTERM) that ``error`` was raised while handling, if any.
+
+    Code that catches an interrupt and raises something else on the way out (tensordict's module hooks
+    do) must not turn a stopped run into a failed row of the results file.
+    """
+    seen: set[int] = set()
+    current: BaseException | None = error
+    while current is not None and id(current) not in seen:
+        if isinstance(current, KeyboardInterrupt):
+            return current
+        seen.add(id(current))
+        current = current.__context__ or current.__cause__
+    return None
 
 
 def _init_worker(threads: int) -> None:
