@@ -17,6 +17,7 @@ import sys
 import numpy as np
 
 from sb3_modt.data import load_dataset
+from sb3_modt.data.collect.cards import actions_on_bounds_fraction
 from sb3_modt.data.registry import EMBEDDED_DIR
 from sb3_modt.data.scores import normalized_score
 
@@ -72,8 +73,7 @@ def main(envs: list[str]) -> None:
         for level in LEVELS:
             card = json.loads((EMBEDDED_DIR / f"{env}-{level}-mini.json").read_text())
             actions = load_dataset(f"{env}-{level}-mini").actions
-            low, high = np.asarray(card["action_low"]), np.asarray(card["action_high"])
-            bounds.append(float(((actions <= low) | (actions >= high)).mean()))
+            bounds.append(actions_on_bounds_fraction(actions, card["action_low"], card["action_high"]))
         print(f"| {env} | {medium:.1f} | {both[len(both) // 2 :].mean():.1f} | {replay:.1f} | {max(bounds):.2%} |")
 
 

@@ -19,18 +19,19 @@ import sys
 import tempfile
 from pathlib import Path
 
+import pandas as pd
+
 from sb3_modt.benchmark.report import _status, render_suite
-from sb3_modt.benchmark.suite import load_suite
+from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import label_runs, load_results
 from sb3_modt.common.files import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _seeds(suite_name: str, results: Path) -> str:
+def _seeds(suite: Suite, frame: pd.DataFrame) -> str:
     """``dataset: n seeds`` for every dataset, counting the seeds every algorithm has finished there."""
-    suite = load_suite(suite_name)
-    main = label_runs(load_results(results / "results.jsonl"), suite.main_runs())
+    main = label_runs(frame, suite.main_runs())
     parts = []
     for dataset in suite.datasets:
         rows = main[main["dataset"] == dataset.name] if not main.empty else main
@@ -39,17 +40,17 @@ def _seeds(suite_name: str, results: Path) -> str:
     return "Seeds every algorithm has finished, per dataset: " + ", ".join(parts) + "."
 
 
-def block(suite_name: str, results: Path, relative: str) -> str:
-    """The README block for ``suite_name`` from the rendered files in ``results``, which the README
-    names ``relative`` (the committed folder, relative to the repository)."""
-    suite = load_suite(suite_name)
+def block(suite: Suite, results: Path, relative: str) -> str:
+    """The README block for ``suite`` from the rendered files in ``results``, which the README names
+    ``relative`` (the committed folder, relative to the repository)."""
+    suite_name = suite.name
     frame = load_results(results / "results.jsonl")
     lines = [
         f"<!-- study:{suite_name} -->",
         f"<!-- written by `python benchmarks/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
         _status(frame, suite).strip(),
         "",
-        _seeds(suite_name, results),
+        _seeds(suite, frame),
         "",
     ]
     if suite.budgets:
@@ -84,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
     parser.add_argument("--check", action="store_true", help="compare only; render into a temporary copy")
     args = parser.parse_args(argv)
-    results = (args.results or ROOT / "benchmarks" / "results" / args.suite).resolve()
     suite = load_suite(args.suite)
+    results = (args.results or ROOT / "benchmarks" / "results" / suite.name).resolve()
     readme = args.readme.read_text()
     shown = str(results.relative_to(ROOT)) if results.is_relative_to(ROOT) else str(results)
     if args.check:
@@ -93,14 +94,14 @@ def main(argv: list[str] | None = None) -> int:
             copy = Path(folder) / "results"
             shutil.copytree(results, copy)
             render_suite(suite, copy)
-            expected = replace_block(readme, args.suite, block(args.suite, copy, shown))
+            expected = replace_block(readme, suite.name, block(suite, copy, shown))
         if expected != readme:
-            print(f"{args.readme}: the {args.suite} block differs from its results; run without --check")
+            print(f"{args.readme}: the {suite.name} block differs from its results; run without --check")
             return 1
         return 0
     render_suite(suite, results)
-    atomic_write_text(args.readme, replace_block(readme, args.suite, block(args.suite, results, shown)))
-    print(f"{args.readme}: {args.suite} block written from {results}/results.jsonl")
+    atomic_write_text(args.readme, replace_block(readme, suite.name, block(suite, results, shown)))
+    print(f"{args.readme}: {suite.name} block written from {results}/results.jsonl")
     return 0
 
 

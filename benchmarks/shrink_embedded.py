@@ -60,9 +60,13 @@ def shrink(stem: Path, steps: int, command: str) -> None:
         collection_steps=steps,
         collection_options=options,
         command=_with_steps(card["command"], steps),
-        derived={"from_data_sha256": card["data_sha256"], "from_transitions": len(arrays["rewards"]), "how": how},
+        derived={
+            "from_data_sha256": card["data_sha256"],
+            "from_transitions": len(arrays["rewards"]),
+            "how": how,
+            "by": command,
+        },
     )
-    new_card["derived"]["by"] = command
     new_card.update(_data_fields(card["env_id"], small, new_card))
     save_dataset(stem, small, new_card)
     print(f"{stem.name}: {len(arrays['rewards'])} -> {len(small['rewards'])} transitions ({how})")
