@@ -19,14 +19,12 @@ import numpy as np
 from sb3_modt.data import load_dataset
 from sb3_modt.data.collect.cards import actions_on_bounds_fraction
 from sb3_modt.data.registry import EMBEDDED_DIR
-from sb3_modt.data.scores import normalized_score
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 
 
 def normalized(name: str) -> np.ndarray:
-    dataset = load_dataset(name)
-    return np.asarray(normalized_score(dataset, dataset.episode_returns.astype(np.float64)))
+    return load_dataset(name).normalized_episode_returns()
 
 
 def _steps(value: int) -> str:

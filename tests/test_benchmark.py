@@ -17,7 +17,13 @@ import yaml
 from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
 from sb3_modt.benchmark.cli import attention_report
 from sb3_modt.benchmark.reported import reported_scores
-from sb3_modt.benchmark.statistics import aggregate_scores, interquartile_mean, iqm_difference
+from sb3_modt.benchmark.statistics import (
+    SINGLE_RUN_NOTE,
+    aggregate_scores,
+    fewest_runs,
+    interquartile_mean,
+    iqm_difference,
+)
 from sb3_modt.benchmark.suite import SUITES_DIR, SuiteError, load_suite
 from sb3_modt.benchmark.tables import TOTAL, load_results, render_latex, render_markdown, score_table, table_csv
 
@@ -456,6 +462,23 @@ def test_a_wheel_ships_the_benchmark_suites_and_finds_them_installed(tmp_path: P
         suite_module.find_suite("no-such-suite")
 
 
+def test_fewest_runs_counts_finished_runs_of_every_algorithm_on_every_dataset() -> None:
+    """The single-run note of aggregates.md and budgets.md rests on this count: one dataset with one run of
+    one algorithm is enough to print it, and a failed run (no score) is no run."""
+    frame = pd.DataFrame(
+        {
+            "dataset": ["a", "a", "a", "a", "b", "b", "b"],
+            "algorithm": ["DT", "DT", "MO-DT", "MO-DT", "DT", "DT", "MO-DT"],
+            "normalized_mean": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0],
+        }
+    )
+    assert fewest_runs(frame, ["a"], ["DT", "MO-DT"]) == 2
+    assert fewest_runs(frame, ["a", "b"], ["DT", "MO-DT"]) == 1
+    assert fewest_runs(frame, ["a", "b"], ["DT", "BC"]) == 0
+    failed = frame.assign(normalized_mean=[1.0, np.nan, 3.0, 4.0, 5.0, 6.0, 7.0])
+    assert fewest_runs(failed, ["a"], ["DT", "MO-DT"]) == 1
+
+
 def test_aggregates_fall_back_in_one_line_when_rliable_fails_after_import(
     hand_written: pd.DataFrame, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -566,7 +589,7 @@ def test_budgets_evaluate_one_training_at_each_budget_without_changing_it(tiny_d
     report = (tmp_path / "b" / "report.md").read_text()
     assert "2 updates" in report and "IQM - IQM(DT)" in report
     budgets = (tmp_path / "b" / "budgets.md").read_text()
-    assert "| datasets | 1 | 1 |" in budgets and "single run per dataset" in budgets  # one seed: no spread
+    assert "| datasets | 1 | 1 |" in budgets and SINGLE_RUN_NOTE in budgets  # one seed: no spread
 
 
 def test_at_budget_takes_each_rows_score_at_that_budget() -> None:

@@ -15,15 +15,13 @@ import pytest
 
 from sb3_modt.data import load_dataset
 from sb3_modt.data.registry import EMBEDDED_DIR
-from sb3_modt.data.scores import normalized_score
 
 ENVS = ("hopper", "walker2d", "halfcheetah")
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 
 
 def normalized_returns(name: str) -> np.ndarray:
-    dataset = load_dataset(name)
-    return np.asarray(normalized_score(dataset, dataset.episode_returns.astype(np.float64)))
+    return load_dataset(name).normalized_episode_returns()
 
 
 @pytest.mark.parametrize("env", ENVS)

@@ -101,6 +101,16 @@ def test_describe_summarizes_episodes_returns_and_lengths():
     assert row["length_std"] == pytest.approx(np.std([2, 4, 6]))
 
 
+def test_normalized_episode_returns_score_each_episode_in_episode_order():
+    low, high = reference_scores("hopper")
+    dataset = episodes_dataset([high, low, (low + high) / 2], lengths=[2, 3, 4], env_id="Hopper-v5")
+    scores = dataset.normalized_episode_returns()
+    assert scores.dtype == np.float64
+    np.testing.assert_allclose(scores, [100.0, 0.0, 50.0], atol=1e-3)
+    with pytest.raises(ValueError, match="Pendulum"):
+        episodes_dataset([1.0], env_id="Pendulum-v1").normalized_episode_returns()
+
+
 def test_describe_without_reference_scores_reports_nan():
     row = episodes_dataset([1.0], env_id="Pendulum-v1").describe().iloc[0]
     assert math.isnan(row["normalized_mean"])

@@ -18,7 +18,13 @@ import numpy as np
 import pandas as pd
 
 from sb3_modt.benchmark.plots import plot_budget_curve
-from sb3_modt.benchmark.statistics import aggregate_scores, complete_datasets, iqm_difference
+from sb3_modt.benchmark.statistics import (
+    SINGLE_RUN_NOTE,
+    aggregate_scores,
+    complete_datasets,
+    fewest_runs,
+    iqm_difference,
+)
 from sb3_modt.benchmark.tables import render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
 
@@ -75,6 +81,7 @@ def budget_summary(
         table = aggregate_scores(rows, algorithms, complete, reps=reps, backend="numpy").reset_index()
         table.insert(1, "updates", updates)
         table["datasets"] = len(complete)
+        table["fewest_runs"] = fewest_runs(rows, complete, algorithms)
         aggregates.append(table)
         if baseline is not None and baseline in algorithms:
             diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
@@ -109,11 +116,8 @@ def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, 
     covered = aggregates.groupby("updates")["datasets"].first()
     lines.append("| datasets | " + " | ".join(str(int(covered.get(b, 0))) for b in budgets) + " |")
     text = "\n".join(lines) + "\n"
-    if (aggregates["runs"] <= aggregates["datasets"]).any():
-        text += (
-            "\nSome algorithms have a single run per dataset at a budget: the stratified bootstrap has nothing to "
-            "resample there, so those intervals collapse to the point and say nothing about the spread over seeds.\n"
-        )
+    if (aggregates["fewest_runs"] < 2).any():
+        text += f"\n{SINGLE_RUN_NOTE}\n"
     if baseline and not differences.empty:
         lines = [f"\n| IQM - IQM({baseline}) [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
         lines.append("|---|" + "---:|" * len(budgets))

@@ -14,7 +14,13 @@ from sb3_modt.benchmark.budgets import render_budgets
 from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
 from sb3_modt.benchmark.reported import reported_scores
 from sb3_modt.benchmark.runner import RESULTS_FILE
-from sb3_modt.benchmark.statistics import aggregate_scores, complete_datasets, iqm_difference
+from sb3_modt.benchmark.statistics import (
+    SINGLE_RUN_NOTE,
+    aggregate_scores,
+    complete_datasets,
+    fewest_runs,
+    iqm_difference,
+)
 from sb3_modt.benchmark.suite import Ablation, Suite
 from sb3_modt.benchmark.tables import (
     ScoreTable,
@@ -124,11 +130,8 @@ def render_suite(
         text = render_aggregates_markdown(aggregates, differences, baseline)
         if len(complete) < len(datasets):
             text += f"\nOver the datasets every algorithm has finished so far: {', '.join(complete)}.\n"
-        if int(table.count.loc[complete, algorithms].to_numpy().min()) < 2:
-            text += (
-                "\nSome datasets have a single run per algorithm: the stratified bootstrap has nothing to resample "
-                "there, so these intervals understate the uncertainty (they collapse to the point with one seed).\n"
-            )
+        if fewest_runs(main_complete, complete, algorithms) < 2:
+            text += f"\n{SINGLE_RUN_NOTE}\n"
         write("aggregates.md", text)
         write("aggregates.csv", aggregates.to_csv(float_format="%.4f"))
         written["performance_profile.png"] = plot_performance_profile(

@@ -43,6 +43,26 @@ def complete_datasets(rows: pd.DataFrame, datasets: Sequence[str], algorithms: S
     return [d for d in datasets if all((d, a) in done for a in algorithms)]
 
 
+SINGLE_RUN_NOTE = (
+    "Some algorithms have a single run on some dataset: the stratified bootstrap has nothing to resample "
+    "there, so these intervals understate the spread over seeds (with one run per dataset they collapse "
+    "to the point)."
+)
+
+
+def fewest_runs(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> int:
+    """The fewest finished runs that any of ``algorithms`` has on any of ``datasets`` (0 when one is missing).
+
+    Tables and budget summaries print :data:`SINGLE_RUN_NOTE` below their intervals when this is 1.
+    """
+    if "normalized_mean" in rows:
+        rows = rows[rows["normalized_mean"].notna()]
+    if rows.empty or not datasets or not algorithms:
+        return 0
+    counts = rows.groupby(["dataset", "algorithm"]).size()
+    return min(int(counts.get((d, a), 0)) for d in datasets for a in algorithms)
+
+
 def stratified_bootstrap(groups: Sequence[np.ndarray], reps: int, rng: np.random.Generator) -> np.ndarray:
     """``(reps, N)`` resamples of all runs, each dataset's runs resampled with replacement on their own."""
     samples = [group[rng.integers(0, len(group), size=(reps, len(group)))] for group in groups if len(group)]

@@ -306,6 +306,15 @@ class TrajectoryDataset:
     def episode_returns(self) -> np.ndarray:
         return self.returns_to_go[self.episode_starts]
 
+    def normalized_episode_returns(self) -> np.ndarray:
+        """Each episode's D4RL-normalized return (0: random policy, 100: expert), in float64.
+
+        :raises ValueError: when no reference scores are known for the dataset's env
+        """
+        from sb3_modt.data.scores import normalized_score
+
+        return np.asarray(normalized_score(self, self.episode_returns.astype(np.float64)), dtype=np.float64)
+
     def episode(self, index: int) -> Episode:
         start, end = int(self.episode_starts[index]), int(self.episode_ends[index])
         return Episode(
@@ -376,11 +385,9 @@ class TrajectoryDataset:
         """A one-row pandas DataFrame summarizing the dataset."""
         import pandas as pd
 
-        from sb3_modt.data.scores import normalized_score
-
         returns = self.episode_returns.astype(np.float64)
         try:
-            normalized = float(np.mean(normalized_score(self, returns)))
+            normalized = float(np.mean(self.normalized_episode_returns()))
         except ValueError:
             normalized = float("nan")
         return pd.DataFrame(
