@@ -21,12 +21,17 @@ from pathlib import Path
 
 import pandas as pd
 
+from sb3_modt.benchmark.budgets import at_budget
 from sb3_modt.benchmark.report import _status, render_suite
 from sb3_modt.benchmark.suite import Suite, load_suite
-from sb3_modt.benchmark.tables import label_runs, load_results
+from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# A suite whose columns belong beside another study's: its datasets' rows of that budgeted suite at one
+# budget (same data, evaluation and machine) join its table, so that one table compares them all.
+BESIDE = {"mini_baselines": ("mini9", 5000)}
 
 
 def _seeds(suite: Suite, frame: pd.DataFrame) -> str:
@@ -38,6 +43,21 @@ def _seeds(suite: Suite, frame: pd.DataFrame) -> str:
         counts = [int((rows["algorithm"] == algorithm).sum()) for algorithm in suite.algorithms] if len(rows) else [0]
         parts.append(f"{dataset.name.removesuffix('-mini')} {min(counts)}")
     return "Seeds every algorithm has finished, per dataset: " + ", ".join(parts) + "."
+
+
+def beside_table(suite: Suite, frame: pd.DataFrame, other_name: str, updates: int) -> str:
+    """``suite``'s main runs and ``other_name``'s after ``updates`` updates, on ``suite``'s datasets, in one
+    paper-layout table (the other suite's committed rows, ``benchmarks/results/<other_name>``)."""
+    other = load_suite(other_name)
+    other_rows = label_runs(
+        load_results(ROOT / "benchmarks" / "results" / other.name / "results.jsonl"), other.main_runs()
+    )
+    datasets = [d.name for d in suite.datasets]
+    joined = pd.concat(
+        [at_budget(other_rows, updates), label_runs(frame, suite.main_runs())], ignore_index=True, join="inner"
+    )
+    table = score_table(joined, datasets, [*other.algorithms, *suite.algorithms])
+    return render_markdown(table)
 
 
 def block(suite: Suite, results: Path, relative: str) -> str:
@@ -66,6 +86,15 @@ def block(suite: Suite, results: Path, relative: str) -> str:
         ]
     else:
         lines.append((results / "table.md").read_text().strip())
+    if suite.name in BESIDE:
+        other_name, updates = BESIDE[suite.name]
+        lines += [
+            "",
+            f"Beside `{other_name}`'s runs on the same datasets after {updates:,} updates (the same data, "
+            "evaluation and machine; mean ± std over seeds, best of each row in bold):",
+            "",
+            beside_table(suite, frame, other_name, updates).strip(),
+        ]
     lines.append(f"<!-- /study:{suite_name} -->")
     return "\n".join(lines)
 

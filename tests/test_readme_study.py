@@ -30,3 +30,23 @@ def test_the_block_goes_between_the_markers_and_nowhere_else() -> None:
     )
     with pytest.raises(SystemExit, match=r"no <!-- study:other --> \.\.\. <!-- /study:other --> markers"):
         script.replace_block(readme, "other", "x")
+
+
+def test_the_baselines_table_takes_the_studys_rows_at_its_budget() -> None:
+    """IQL and CQL beside mini9 after 5,000 updates: mini9's cells there are its own table's at that budget."""
+    script = _script()
+    from sb3_modt.benchmark.suite import load_suite
+    from sb3_modt.benchmark.tables import load_results
+
+    suite = load_suite("mini_baselines")
+    frame = load_results(script.ROOT / "benchmarks" / "results" / "mini_baselines" / "results.jsonl")
+    other, updates = script.BESIDE["mini_baselines"]
+    lines = script.beside_table(suite, frame, other, updates).splitlines()
+    assert lines[0] == "| dataset | BC | 10%BC | DT | ODT-O | MO-DT | MO-TRDT | CQL | IQL |"
+    study = (script.ROOT / "benchmarks" / "results" / other / f"table_{updates}.md").read_text().splitlines()
+    for dataset in (d.name for d in suite.datasets):
+        row = next(line for line in lines if line.startswith(f"| {dataset} |")).split(" | ")
+        study_row = next(line for line in study if line.startswith(f"| {dataset} |")).split(" | ")
+        # bold marks the best of the row, which the two extra columns can move
+        assert [c.strip("* |") for c in row[1:7]] == [c.strip("* |") for c in study_row[1:7]]
+        assert row[7].strip("* ") and row[8].strip("* |")  # CQL and IQL have run there
