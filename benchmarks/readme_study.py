@@ -23,6 +23,7 @@ import pandas as pd
 
 from sb3_modt.benchmark.budgets import at_budget
 from sb3_modt.benchmark.report import _status, render_suite
+from sb3_modt.benchmark.statistics import fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
@@ -37,11 +38,9 @@ BESIDE = {"mini_baselines": ("mini9", 5000)}
 def _seeds(suite: Suite, frame: pd.DataFrame) -> str:
     """``dataset: n seeds`` for every dataset, counting the seeds every algorithm has finished there."""
     main = label_runs(frame, suite.main_runs())
-    parts = []
-    for dataset in suite.datasets:
-        rows = main[main["dataset"] == dataset.name] if not main.empty else main
-        counts = [int((rows["algorithm"] == algorithm).sum()) for algorithm in suite.algorithms] if len(rows) else [0]
-        parts.append(f"{dataset.name.removesuffix('-mini')} {min(counts)}")
+    parts = [
+        f"{d.name.removesuffix('-mini')} {fewest_runs(main, [d.name], list(suite.algorithms))}" for d in suite.datasets
+    ]
     return "Seeds every algorithm has finished, per dataset: " + ", ".join(parts) + "."
 
 

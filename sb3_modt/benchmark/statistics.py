@@ -32,22 +32,13 @@ def _per_dataset(
     return [runs.loc[runs["dataset"] == d, value].to_numpy(dtype=float) for d in datasets]
 
 
-def complete_datasets(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> list[str]:
-    """The datasets on which every algorithm has at least one run in ``rows``: aggregates over them compare
-    like with like while a suite is still running."""
+def _finished_runs(rows: pd.DataFrame) -> pd.Series:
+    """Runs with a score per ``(dataset, algorithm)``; a failed run (no score) is no run."""
     if "normalized_mean" in rows:
         rows = rows[rows["normalized_mean"].notna()]
     if rows.empty:
-        return []
-    done = set(zip(rows["dataset"], rows["algorithm"], strict=True))
-    return [d for d in datasets if all((d, a) in done for a in algorithms)]
-
-
-SINGLE_RUN_NOTE = (
-    "Some algorithms have a single run on some dataset: the stratified bootstrap has nothing to resample "
-    "there, so these intervals understate the spread over seeds (with one run per dataset they collapse "
-    "to the point)."
-)
+        return pd.Series(dtype=int)
+    return rows.groupby(["dataset", "algorithm"]).size()
 
 
 def fewest_runs(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> int:
@@ -55,12 +46,22 @@ def fewest_runs(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequenc
 
     Tables and budget summaries print :data:`SINGLE_RUN_NOTE` below their intervals when this is 1.
     """
-    if "normalized_mean" in rows:
-        rows = rows[rows["normalized_mean"].notna()]
-    if rows.empty or not datasets or not algorithms:
-        return 0
-    counts = rows.groupby(["dataset", "algorithm"]).size()
-    return min(int(counts.get((d, a), 0)) for d in datasets for a in algorithms)
+    counts = _finished_runs(rows)
+    return min((int(counts.get((d, a), 0)) for d in datasets for a in algorithms), default=0)
+
+
+def complete_datasets(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> list[str]:
+    """The datasets on which every algorithm has at least one run in ``rows``: aggregates over them compare
+    like with like while a suite is still running."""
+    counts = _finished_runs(rows)
+    return [d for d in datasets if all(counts.get((d, a), 0) > 0 for a in algorithms)]
+
+
+SINGLE_RUN_NOTE = (
+    "Some algorithms have a single run on some dataset: the stratified bootstrap has nothing to resample "
+    "there, so these intervals understate the spread over seeds (with one run per dataset they collapse "
+    "to the point)."
+)
 
 
 def stratified_bootstrap(groups: Sequence[np.ndarray], reps: int, rng: np.random.Generator) -> np.ndarray:
