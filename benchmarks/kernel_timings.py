@@ -10,7 +10,10 @@
 4. with ``--compile``: the transformer's forward + backward at the paper's size in bf16, eager vs
    ``torch.compile`` (compiling takes a minute on 2 cores).
 
-    python benchmarks/kernel_timings.py [--compile]
+    python benchmarks/kernel_timings.py [--compile] [--quick]
+
+``--quick`` times each kernel a few times at a batch of 16 instead of 256: a check that every section
+runs (the tests use it), not figures to write down.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def _explicit(q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> None
     th.bmm(scores.softmax(-1), v3).sum().backward()
 
 
-def linear_rows() -> list[str]:
+def linear_rows(quick: bool = False) -> list[str]:
     from sb3_modt.common.inference import _pack_for_onednn
 
     lines = ["| rows | fp32 (µs) | bf16 (µs) | bf16, packed weights (µs) | fp32 weights, bf16 in/out (µs) |",
@@ -65,7 +68,7 @@ def linear_rows() -> list[str]:
     for rows in (1, 2, 4, 8, 16, 60, 960):
         x = th.randn(rows, 256)
         x16 = x.bfloat16()
-        repeats = 300 if rows < 100 else 50
+        repeats = 3 if quick else 300 if rows < 100 else 50
         fp32 = median_us(functools.partial(F.linear, x, weight, bias), repeats)
         bf16 = median_us(functools.partial(F.linear, x16, weight16, bias16), repeats)
         mixed = median_us(functools.partial(_fp32_product, x16, weight, bias), repeats)
@@ -76,33 +79,35 @@ def linear_rows() -> list[str]:
     return lines
 
 
-def attention_paths() -> list[str]:
+def attention_paths(quick: bool = False) -> list[str]:
     lines = ["| dtype | SDPA causal (ms) | explicit baddbmm (ms) |", "|---|---|---|"]
+    batch, repeats = (16, 2) if quick else (256, 7)
     for dtype in (th.float32, th.bfloat16):
-        q, k, v = (th.randn(256, 4, 60, 64, dtype=dtype, requires_grad=True) for _ in range(3))
+        q, k, v = (th.randn(batch, 4, 60, 64, dtype=dtype, requires_grad=True) for _ in range(3))
         bias = th.full((60, 60), float("-inf"), dtype=dtype).triu(1)
 
         tensors = (q, k, v, bias)
-        sdpa, explicit = (median_us(functools.partial(path, *tensors), 7) / 1e3 for path in (_sdpa, _explicit))
+        sdpa, explicit = (median_us(functools.partial(path, *tensors), repeats) / 1e3 for path in (_sdpa, _explicit))
         lines.append(f"| {str(dtype)[6:]} | {sdpa:,.1f} | {explicit:,.1f} |")
     return lines
 
 
-def dropout_masks() -> list[str]:
-    like = th.empty(256, 60, 256, dtype=th.bfloat16)
+def dropout_masks(quick: bool = False) -> list[str]:
+    like = th.empty(16 if quick else 256, 60, 256, dtype=th.bfloat16)
     lanes = th.empty(like.numel() // 4, dtype=th.int64).random_(-(2**63), None).view(th.int16).view(like.shape)
     threshold = round(0.1 * 65536) - 32768
-    converted = median_us(lambda: (lanes >= threshold).to(th.bfloat16), 30)
-    direct = median_us(lambda: th.ge(lanes, threshold, out=th.empty_like(like)), 30)
+    repeats = 3 if quick else 30
+    converted = median_us(lambda: (lanes >= threshold).to(th.bfloat16), repeats)
+    direct = median_us(lambda: th.ge(lanes, threshold, out=th.empty_like(like)), repeats)
     return ["| bool mask, then .to(bf16) (ms) | th.ge(..., out=bf16) (ms) |", "|---|---|",
             f"| {converted / 1e3:.2f} | {direct / 1e3:.2f} |"]  # fmt: skip
 
 
-def compiled_transformer() -> list[str]:
+def compiled_transformer(quick: bool = False) -> list[str]:
     from sb3_modt.common.transformer import CausalTransformer, TransformerConfig
 
     model = CausalTransformer(TransformerConfig()).train()
-    tokens = th.randn(256, 60, 256).bfloat16().requires_grad_()
+    tokens = th.randn(16 if quick else 256, 60, 256).bfloat16().requires_grad_()
 
     def step(net: Callable[..., tuple[th.Tensor, object]]) -> None:
         with th.autocast("cpu", dtype=th.bfloat16):
@@ -122,6 +127,7 @@ def compiled_transformer() -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--compile", action="store_true", help="also time torch.compile (slow to compile)")
+    parser.add_argument("--quick", action="store_true", help="a few repeats at batch 16: checks that it runs")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     th.manual_seed(0)
@@ -132,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"torch {th.__version__}, 1 thread, CPU capability {th.backends.cpu.get_cpu_capability()}")
     for title, section in sections:
         print(f"\n### {title}\n")
-        print("\n".join(section()), flush=True)
+        print("\n".join(section(args.quick)), flush=True)
 
 
 if __name__ == "__main__":

@@ -161,8 +161,8 @@ def test_a_file_whose_settings_declare_larger_networks_is_refused(toy_dataset, t
 # ---------------------------------------------------------------------------------------------- what IQL learns
 def bandit(n: int = 512, seed: int = 0) -> TrajectoryDataset:
     """One-step episodes: s in {-1, +1}; the behaviour plays a = +-0.5 with equal odds; reward 1 when
-    sign(a) == sign(s), else 0. So Q(s, a) = r, V_tau(s) is the tau-expectile of Bernoulli(1/2), which is tau,
-    and the advantage-weighted policy plays sign(s) * 0.5."""
+    sign(a) == sign(s), else 0. So Q(s, a) = r and V_tau(s) is the tau-expectile of the rewards seen in s
+    (see :func:`bandit_expectations`)."""
     rng = np.random.default_rng(seed)
     s = rng.choice([-1.0, 1.0], size=n)
     a = rng.choice([-0.5, 0.5], size=n)
@@ -176,24 +176,36 @@ def bandit(n: int = 512, seed: int = 0) -> TrajectoryDataset:
     )
 
 
+def bandit_expectations(data: TrajectoryDataset, expectile: float, temperature: float) -> tuple[np.ndarray, ...]:
+    """V_tau and the advantage-weighted action in s = -1 and s = +1, exactly, for the data's own share p of
+    rewarded actions in each state (about 1/2): the tau-expectile of Bernoulli(p) is
+    tau p / (tau p + (1 - tau)(1 - p)), and the policy's mean weighs the better action's +-0.5 by
+    p exp(T (1 - V)) against the other's (1 - p) exp(-T V)."""
+    s, r = data.observations[:, 0], data.rewards
+    p = np.array([r[s == -1].mean(), r[s == 1].mean()])
+    value = expectile * p / (expectile * p + (1 - expectile) * (1 - p))
+    good, bad = p * np.exp(temperature * (1 - value)), (1 - p) * np.exp(-temperature * value)
+    return value, 0.5 * (good - bad) / (good + bad) * np.array([-1.0, 1.0])
+
+
 @pytest.mark.parametrize("expectile", [0.5, 0.7, 0.9])
 def test_iql_learns_the_expectile_value_and_the_better_action(expectile) -> None:
+    data = bandit()
     model = make(
-        IQL, bandit(), expectile=expectile, learning_rate=3e-3, actor_learning_rate=3e-3, actor_lr_schedule="constant",
-        reward_normalization=None, tau=0.05, batch_size=128, policy_kwargs={"net_arch": [32, 32]},
+        IQL, data, expectile=expectile, learning_rate=3e-3, actor_learning_rate=3e-3, actor_lr_schedule="constant",
+        reward_normalization=None, tau=0.05, batch_size=512, policy_kwargs={"net_arch": [32, 32]},
     )  # fmt: skip
-    model.learn(1500)
+    model.learn(400)
+    value, action = bandit_expectations(data, expectile, temperature=3.0)
     states = np.array([[-1.0], [1.0]], dtype=np.float32)
-    np.testing.assert_allclose(model.state_value(states), [expectile, expectile], atol=0.08)
+    # Seeds 0-3 here: within 0.031 of the exact values after 400 updates (the other expectiles are >= 0.1 away).
+    np.testing.assert_allclose(model.state_value(states), value, atol=0.05)
     q_good = model.q_value(states, np.array([[-0.5], [0.5]]))
     q_bad = model.q_value(states, np.array([[0.5], [-0.5]]))
-    np.testing.assert_allclose(q_good, [1.0, 1.0], atol=0.1)
-    np.testing.assert_allclose(q_bad, [0.0, 0.0], atol=0.1)
+    np.testing.assert_allclose(q_good, [1.0, 1.0], atol=0.05)
+    np.testing.assert_allclose(q_bad, [0.0, 0.0], atol=0.05)
     actions, _ = model.predict(states)
-    # The advantage-weighted mean of +-0.5 with weights exp(3 (1 - tau)) and exp(-3 tau).
-    good, bad = np.exp(3.0 * (1 - expectile)), np.exp(-3.0 * expectile)
-    expected = 0.5 * (good - bad) / (good + bad)
-    np.testing.assert_allclose(actions[:, 0], [-expected, expected], atol=0.1)
+    np.testing.assert_allclose(actions[:, 0], action, atol=0.05)
 
 
 def test_iql_bootstraps_the_next_states_value_with_the_discount() -> None:
@@ -211,8 +223,9 @@ def test_iql_bootstraps_the_next_states_value_with_the_discount() -> None:
         IQL, data, gamma=0.9, learning_rate=3e-3, actor_learning_rate=3e-3, reward_normalization=None, tau=0.05,
         batch_size=128, policy_kwargs={"net_arch": [32, 32]},
     )  # fmt: skip
-    model.learn(1500)
-    np.testing.assert_allclose(model.state_value(np.array([[0.0], [1.0]], dtype=np.float32)), [0.9, 1.0], atol=0.08)
+    model.learn(250)
+    # Seeds 0-3: within 1e-4 after 250 updates; gamma = 0.99 or none would give V(s0) 0.99 or 1.0.
+    np.testing.assert_allclose(model.state_value(np.array([[0.0], [1.0]], dtype=np.float32)), [0.9, 1.0], atol=0.02)
 
 
 def test_cql_learns_the_shape_of_q_and_moves_its_policy_toward_the_better_actions() -> None:

@@ -62,7 +62,7 @@ def test_kernel_measurements_print_every_section(capsys) -> None:
     spec = importlib.util.spec_from_file_location("kernel_timings", SCRIPT.parent / "kernel_timings.py")
     kernels = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(kernels)
-    kernels.main([])
+    kernels.main(["--quick"])
     out = capsys.readouterr().out
     for title in ("1. Linear 256 -> 1024", "2. Training attention", "3. Dropout mask"):
         assert title in out

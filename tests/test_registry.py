@@ -100,6 +100,21 @@ def test_every_source_is_listed_with_its_size_and_loads_by_its_listed_name(place
         assert load_dataset(name).num_transitions == (3 if name.startswith("minari:") else 6), name
 
 
+def test_a_card_saved_again_is_listed_with_its_new_contents(places):
+    """Cards are parsed once per version of the file: a dataset saved again under its name, or its card
+    removed, is listed as it is now."""
+    storage = pytest.importorskip("sb3_modt.data.storage")
+    arrays = flat_arrays()
+    arrays["next_observations"] = np.roll(arrays["observations"], -1, axis=0)
+    storage.save_dataset(places["cache"] / "again", arrays, {"name": "again"})
+    assert {i.name: i.transitions for i in list_datasets(("cache",))} == {"again": 6}
+    longer = {key: np.concatenate([value, value]) for key, value in arrays.items()}
+    storage.save_dataset(places["cache"] / "again", longer, {"name": "again"})
+    assert {i.name: i.transitions for i in list_datasets(("cache",))} == {"again": 12}
+    (places["cache"] / "again.json").write_text("{}")  # no longer a card: its data file is listed instead
+    assert {i.name: i.transitions for i in list_datasets(("cache",))} == {"again": None}
+
+
 def test_bare_names_resolve_to_d4rl_and_minari(places):
     write_hdf5(places["d4rl"] / "walker2d_medium-v2.hdf5")
     write_minari("test/toy/small-v0")

@@ -175,7 +175,14 @@ class DatasetSpec:
 
     def identity(self) -> dict[str, Any]:
         """What names this dataset in a run's key: its name, source, options and a fingerprint of its files
-        (so a dataset collected again under the same name gives new keys; absent when no local file is found)."""
+        (so a dataset collected again under the same name gives new keys; absent when no local file is found).
+
+        Read from the files once per spec: a loaded suite names each dataset the same way in all its runs,
+        and listing a suite's keys does not search the dataset folders once per run."""
+        return copy.deepcopy(self._identity)
+
+    @functools.cached_property
+    def _identity(self) -> dict[str, Any]:
         identity = {"name": self.name, "source": self.source or self.name, "options": self.options}
         fingerprint = data_fingerprint(self.source or self.name)
         if fingerprint is not None:
@@ -232,13 +239,14 @@ class Run:
             **({"budgets": list(self.budgets)} if self.budgets else {}),
         }
 
-    @property
+    @functools.cached_property
     def key(self) -> str:
         """Hash of everything that determines the result (not the labels, not ``eval_envs``).
 
         The keywords are resolved against the class's current defaults: ``n_bins: 3`` and no ``n_bins``
         are the same run, an ablation setting equal to the main configuration shares its row, and a
         release that changes a default gives new keys, so a resumed suite never reuses stale rows.
+        Computed once per run object (it reads the dataset's files); :meth:`Suite.runs` makes new ones.
         """
         identity = {
             "dataset": self.dataset.identity(),

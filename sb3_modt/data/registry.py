@@ -17,6 +17,7 @@ Listing reads directory entries, the small JSON cards and HDF5 headers only; not
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -168,8 +169,19 @@ def _card_size(path: Path, card: dict) -> int:
 
 
 def _card(path: Path) -> dict | None:
+    """The card ``path`` holds, or None; parsed once per version of the file (callers must not change it:
+    a suite resolves its datasets once per run key, which read every card of the folder each time)."""
     try:
-        card = json.loads(path.read_text())
+        stat = path.stat()
+    except OSError:
+        return None
+    return _parsed_card(str(path), stat.st_ino, stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=1024)
+def _parsed_card(path: str, inode: int, size: int, mtime_ns: int) -> dict | None:
+    try:
+        card = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
     return card if isinstance(card, dict) and card.get("format") == CARD_FORMAT else None
