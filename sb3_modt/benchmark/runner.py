@@ -154,19 +154,68 @@ def _evaluation_fields(result: Any) -> dict[str, Any]:
     }
 
 
-def _evaluate_at_budgets(run: Run, evaluate_model: Callable[[Any], dict[str, Any]]) -> Any:
+class BudgetCheckpoint:
+    """Where a budgeted run keeps its state between budgets, so that a stopped suite resumes a run at its
+    last evaluated budget instead of from scratch: the model with its optimizer, random streams and
+    sampler (``save(include_optimizer=True)``, which continues exactly) and a JSON of the scores and
+    times so far, in ``<out_dir>/runs/checkpoints/``; both written atomically, the JSON last.
+
+    :param out_dir: the suite's output folder
+    :param run: the run
+    """
+
+    def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
+        stem = Path(out_dir) / MODELS_DIR / "checkpoints" / model_path(out_dir, run).stem
+        self.model_file, self.state_file = stem.with_suffix(".zip"), stem.with_suffix(".json")
+
+    def save(self, model: Any, state: dict[str, Any]) -> None:
+        from sb3_modt.common.files import atomic_write_json
+
+        self.state_file.unlink(missing_ok=True)  # a model newer than its JSON is never read with it
+        model.save(self.model_file, include_optimizer=True)
+        atomic_write_json(self.state_file, {**state, "updates": model.num_timesteps}, indent=None)
+
+    def load(self, cls: Any, dataset: Any, device: str) -> tuple[Any, dict[str, Any]] | None:
+        """The model and state saved last, or None (nothing saved, or unreadable: the run starts over)."""
+        if not (self.state_file.is_file() and self.model_file.is_file()):
+            return None
+        try:
+            state = json.loads(self.state_file.read_text())
+            model = cls.load(self.model_file, dataset=dataset, device=device)
+        except (OSError, ValueError) as error:
+            logger.warning("%s: not resumable (%s); the run starts over", self.model_file, error)
+            return None
+        if model.num_timesteps != state.get("updates"):
+            logger.warning("%s: saved at another update than its state file; the run starts over", self.model_file)
+            return None
+        return model, state
+
+    def remove(self) -> None:
+        for path in (self.state_file, self.model_file):
+            path.unlink(missing_ok=True)
+
+
+def _evaluate_at_budgets(
+    run: Run,
+    evaluate_model: Callable[[Any], dict[str, Any]],
+    checkpoint: BudgetCheckpoint | None = None,
+    resumed: dict[str, Any] | None = None,
+    spent: Callable[[], dict[str, float]] | None = None,
+) -> Any:
     """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``.
 
     Training draws its dropout from the model's own random state and the evaluation envs are seeded,
-    so the scores at the last budget are those of a run without the earlier evaluations.
+    so the scores at the last budget are those of a run without the earlier evaluations. With a
+    ``checkpoint``, the model and the scores so far are saved after each budget but the last
+    (``spent()`` adds this part's wall and CPU seconds to the state); ``resumed`` is such a state.
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
     class EvaluateAtBudgets(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.scores: list[dict[str, Any]] = []
-            self.train_time_s = 0.0
+            self.scores: list[dict[str, Any]] = list((resumed or {}).get("scores", []))
+            self.train_time_s = float((resumed or {}).get("train_time_s", 0.0))
             self._since = time.perf_counter()
 
         def _on_step(self) -> bool:
@@ -175,6 +224,9 @@ def _evaluate_at_budgets(run: Run, evaluate_model: Callable[[Any], dict[str, Any
                 self.train_time_s += time.perf_counter() - self._since
                 scores = evaluate_model(self.model)
                 self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
+                if checkpoint is not None and updates < run.updates:
+                    state = {"scores": self.scores, "train_time_s": self.train_time_s, **(spent() if spent else {})}
+                    checkpoint.save(self.model, state)
                 self._since = time.perf_counter()
             return True
 
@@ -189,6 +241,10 @@ def run_one(
 
     A run with ``budgets`` is also evaluated after each of them, in the same training: the row's
     ``budget_scores`` lists one evaluation per budget, and its top-level scores are the last one's.
+    With an ``out_dir`` it is saved after each budget but the last (:class:`BudgetCheckpoint`), and a
+    run stopped after a budget continues from there when the suite is run again (exactly: the row is
+    the one an uninterrupted run gives, but for its times, which add up the parts, and
+    ``resumed_at``, the updates each part started from).
 
     :param run: the run
     :param out_dir: the suite's output folder (models of ``save_model`` runs go to ``<out_dir>/runs/``)
@@ -205,6 +261,17 @@ def run_one(
         "started_at": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(device, threads),
     }
+    checkpoint: BudgetCheckpoint | None = None
+    before = {"wall_time_s": 0.0, "cpu_time_s": 0.0}  # spent by the earlier parts of a resumed run
+
+    def spent() -> dict[str, Any]:
+        return {
+            "started_at": row["started_at"],
+            "resumed_at": row.get("resumed_at", []),
+            "wall_time_s": before["wall_time_s"] + time.time() - started,
+            "cpu_time_s": before["cpu_time_s"] + time.process_time() - cpu_started,
+        }
+
     try:
         from sb3_modt import __version__
         from sb3_modt.evaluation import evaluate
@@ -219,10 +286,22 @@ def run_one(
         row["sb3_modt_version"] = __version__
         dataset = _load_dataset(run)
         cls = algorithm_classes()[run.class_name]
-        model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
-        callback = _evaluate_at_budgets(run, evaluate_model) if run.budgets else None
+        checkpoint = BudgetCheckpoint(out_dir, run) if run.budgets and out_dir is not None else None
+        saved = checkpoint.load(cls, dataset, device) if checkpoint is not None else None
+        resumed: dict[str, Any] | None = None
+        if saved is not None:
+            model, resumed = saved
+            row["started_at"] = resumed.get("started_at", row["started_at"])
+            row["resumed_at"] = [*resumed.get("resumed_at", []), model.num_timesteps]
+            before.update({name: float(resumed.get(name, 0.0)) for name in before})
+        else:
+            model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
+        callback = _evaluate_at_budgets(run, evaluate_model, checkpoint, resumed, spent) if run.budgets else None
         train_start = time.perf_counter()
-        model.learn(run.updates, callback=callback)
+        if resumed is None:
+            model.learn(run.updates, callback=callback)
+        else:
+            model.learn(run.updates - model.num_timesteps, callback=callback, reset_num_timesteps=False)
         if callback is not None:
             row["budget_scores"] = callback.scores
             final = dict(callback.scores[-1])
@@ -242,9 +321,12 @@ def run_one(
         if interrupt is not None:  # a library's cleanup raised while a stop was under way: a stop, not a result
             raise interrupt from error
         row.update(status="failed", error=f"{type(error).__name__}: {error}", traceback=traceback.format_exc(limit=8))
-    row["wall_time_s"] = time.time() - started
-    # CPU seconds of this process (all its threads): what the run costs on a machine shared with other jobs.
-    row["cpu_time_s"] = time.process_time() - cpu_started
+    if checkpoint is not None:
+        checkpoint.remove()  # finished or failed: the next attempt starts over
+    # CPU seconds of this process (all its threads), and of the earlier parts of a resumed run: what the run
+    # costs on a machine shared with other jobs.
+    totals = spent()
+    row["wall_time_s"], row["cpu_time_s"] = totals["wall_time_s"], totals["cpu_time_s"]
     row["finished_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     return row
 
