@@ -592,50 +592,54 @@ def test_budgets_evaluate_one_training_at_each_budget_without_changing_it(tiny_d
     assert "| datasets | 1 | 1 |" in budgets and SINGLE_RUN_NOTE in budgets  # one seed: no spread
 
 
-def test_a_run_stopped_after_a_budget_resumes_there_and_gives_the_uninterrupted_row(
-    tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("budgets", [[3, 6], None], ids=["budgets", "plain"])
+def test_a_stopped_run_resumes_at_its_last_save_and_gives_the_uninterrupted_row(
+    budgets: list[int] | None, tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from sb3_modt.benchmark import runner
 
-    data = {**tiny_data, "seeds": 1, "updates": 6, "budgets": [2, 4, 6], "ablations": {}, "attention": None}
+    monkeypatch.setattr(runner, "CHECKPOINT_EVERY", 2)  # saves after 2, 3 (a budget) and 4 updates
+    data = {**tiny_data, "seeds": 1, "updates": 6, "budgets": budgets, "ablations": {}, "attention": None}
     suite = parse_suite({**data, "datasets": tiny_data["datasets"][:1]})
     run_suite(suite, tmp_path / "whole", workers=1, threads=1, progress=False)
     whole = {r["algorithm"]: r for r in ResultsFile(tmp_path / "whole" / "results.jsonl").rows()}
 
-    saved_at, save = [], runner.BudgetCheckpoint.save
+    saved_at, save = [], runner.RunCheckpoint.save
 
     def save_then_stop_at_4(self, model, state) -> None:
         save(self, model, state)
         saved_at.append(model.num_timesteps)
         if model.num_timesteps == 4:
-            raise KeyboardInterrupt  # the harness stopped right after the second budget's checkpoint
+            raise KeyboardInterrupt  # the harness stopped right after a save between two budgets
 
-    monkeypatch.setattr(runner.BudgetCheckpoint, "save", save_then_stop_at_4)
+    monkeypatch.setattr(runner.RunCheckpoint, "save", save_then_stop_at_4)
     with pytest.raises(KeyboardInterrupt):
         run_suite(suite, tmp_path / "parts", workers=1, threads=1, progress=False)
-    assert saved_at == [2, 4] and not (tmp_path / "parts" / "results.jsonl").exists()
+    assert saved_at == ([2, 3, 4] if budgets else [2, 4]) and not (tmp_path / "parts" / "results.jsonl").exists()
     folder = tmp_path / "parts" / "runs" / "checkpoints"
     assert len(list(folder.glob("*.zip"))) == len(list(folder.glob("*.json"))) == 1
-    monkeypatch.setattr(runner.BudgetCheckpoint, "save", save)
+    monkeypatch.setattr(runner.RunCheckpoint, "save", save)
     run_suite(suite, tmp_path / "parts", workers=1, threads=1, progress=False)
     parts = {r["algorithm"]: r for r in ResultsFile(tmp_path / "parts" / "results.jsonl").rows()}
     assert not any(folder.iterdir())  # finished runs leave no checkpoint
     assert parts["DT"]["resumed_at"] == [4] and "resumed_at" not in parts["MO-TRDT"]  # DT ran first
     for algorithm, row in parts.items():
         assert row["status"] == "ok", row.get("error")
-        for ours, theirs in zip(row["budget_scores"], whole[algorithm]["budget_scores"], strict=True):
+        assert row["return_mean"] == whole[algorithm]["return_mean"]
+        assert row.get("grad_norms") == whole[algorithm].get("grad_norms")
+        for ours, theirs in zip(row.get("budget_scores", []), whole[algorithm].get("budget_scores", []), strict=True):
             assert (ours["updates"], ours["return_mean"]) == (theirs["updates"], theirs["return_mean"])
             assert ours.get("grad_norms") == theirs.get("grad_norms")
-        assert row["cpu_time_s"] > row["budget_scores"][-1]["train_time_s"] > row["budget_scores"][0]["train_time_s"]
+        assert row["cpu_time_s"] > row["train_time_s"] > 0
 
 
 def test_an_unreadable_checkpoint_makes_the_run_start_over(tiny_data: dict, tmp_path: Path) -> None:
-    from sb3_modt.benchmark.runner import BudgetCheckpoint, run_one
+    from sb3_modt.benchmark.runner import RunCheckpoint, run_one
 
     data = {**tiny_data, "seeds": 1, "updates": 4, "budgets": [2, 4], "ablations": {}, "attention": None}
     (run, *_) = parse_suite({**data, "datasets": tiny_data["datasets"][:1]}).main_runs()
     clean = run_one(run)
-    checkpoint = BudgetCheckpoint(tmp_path, run)
+    checkpoint = RunCheckpoint(tmp_path, run)
     checkpoint.model_file.parent.mkdir(parents=True)
     checkpoint.model_file.write_bytes(b"not a zip")
     checkpoint.state_file.write_text(json.dumps({"updates": 2, "scores": []}))

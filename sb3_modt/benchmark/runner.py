@@ -36,6 +36,9 @@ logger = logging.getLogger(__name__)
 BACKENDS = ("local", "ray")
 RESULTS_FILE = "results.jsonl"
 MODELS_DIR = "runs"  # ignored by git (benchmarks/results/**/runs/)
+# Updates between two saves of a run in progress: MO-TRDT at mini9's size saves in 114 ms, 0.12% of the
+# time of 500 updates (2-core AMD EPYC, shared with two benchmark jobs).
+CHECKPOINT_EVERY = 500
 
 # Datasets already loaded in this process, by identity: a worker serves many runs of the same dataset.
 _DATASETS: dict[str, Any] = {}
@@ -154,11 +157,11 @@ def _evaluation_fields(result: Any) -> dict[str, Any]:
     }
 
 
-class BudgetCheckpoint:
-    """Where a budgeted run keeps its state between budgets, so that a stopped suite resumes a run at its
-    last evaluated budget instead of from scratch: the model with its optimizer, random streams and
-    sampler (``save(include_optimizer=True)``, which continues exactly) and a JSON of the scores and
-    times so far, in ``<out_dir>/runs/checkpoints/``; both written atomically, the JSON last.
+class RunCheckpoint:
+    """Where a run in progress keeps its state, so that a stopped suite resumes the run where it was saved
+    last instead of from scratch: the model with its optimizer, random streams and sampler
+    (``save(include_optimizer=True)``, which continues exactly) and a JSON of the scores and times so
+    far, in ``<out_dir>/runs/checkpoints/``; both written atomically, the JSON last.
 
     :param out_dir: the suite's output folder
     :param run: the run
@@ -195,23 +198,24 @@ class BudgetCheckpoint:
             path.unlink(missing_ok=True)
 
 
-def _evaluate_at_budgets(
+def _training_callback(
     run: Run,
     evaluate_model: Callable[[Any], dict[str, Any]],
-    checkpoint: BudgetCheckpoint | None = None,
+    checkpoint: RunCheckpoint | None = None,
     resumed: dict[str, Any] | None = None,
-    spent: Callable[[], dict[str, float]] | None = None,
+    spent: Callable[[], dict[str, Any]] | None = None,
 ) -> Any:
-    """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``.
+    """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``,
+    saves it to ``checkpoint`` every :data:`CHECKPOINT_EVERY` updates and at each budget but the last, and
+    counts the training time without those pauses.
 
     Training draws its dropout from the model's own random state and the evaluation envs are seeded,
-    so the scores at the last budget are those of a run without the earlier evaluations. With a
-    ``checkpoint``, the model and the scores so far are saved after each budget but the last
-    (``spent()`` adds this part's wall and CPU seconds to the state); ``resumed`` is such a state.
+    so the scores at the last budget are those of a run without the earlier evaluations. ``spent()``
+    adds the run's wall and CPU seconds so far to a checkpoint's state; ``resumed`` is such a state.
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class EvaluateAtBudgets(BaseCallback):
+    class TrainingCallback(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
             self.scores: list[dict[str, Any]] = list((resumed or {}).get("scores", []))
@@ -220,17 +224,23 @@ def _evaluate_at_budgets(
 
         def _on_step(self) -> bool:
             updates = self.model.num_timesteps
-            if updates in run.budgets:
+            evaluate = updates in run.budgets
+            save = checkpoint is not None and updates < run.updates and (evaluate or updates % CHECKPOINT_EVERY == 0)
+            if evaluate or save:
                 self.train_time_s += time.perf_counter() - self._since
-                scores = evaluate_model(self.model)
-                self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
-                if checkpoint is not None and updates < run.updates:
+                if evaluate:
+                    scores = evaluate_model(self.model)
+                    self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
+                if checkpoint is not None and save:
                     state = {"scores": self.scores, "train_time_s": self.train_time_s, **(spent() if spent else {})}
                     checkpoint.save(self.model, state)
                 self._since = time.perf_counter()
             return True
 
-    return EvaluateAtBudgets()
+        def _on_training_end(self) -> None:
+            self.train_time_s += time.perf_counter() - self._since
+
+    return TrainingCallback()
 
 
 def run_one(
@@ -241,10 +251,10 @@ def run_one(
 
     A run with ``budgets`` is also evaluated after each of them, in the same training: the row's
     ``budget_scores`` lists one evaluation per budget, and its top-level scores are the last one's.
-    With an ``out_dir`` it is saved after each budget but the last (:class:`BudgetCheckpoint`), and a
-    run stopped after a budget continues from there when the suite is run again (exactly: the row is
-    the one an uninterrupted run gives, but for its times, which add up the parts, and
-    ``resumed_at``, the updates each part started from).
+    With an ``out_dir`` the run is saved as it trains (:class:`RunCheckpoint`), and a stopped run
+    continues from its last save when the suite is run again (exactly: the row is the one an
+    uninterrupted run gives, but for its times, which add up the parts, and ``resumed_at``, the
+    updates each part started from).
 
     :param run: the run
     :param out_dir: the suite's output folder (models of ``save_model`` runs go to ``<out_dir>/runs/``)
@@ -261,7 +271,7 @@ def run_one(
         "started_at": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info(device, threads),
     }
-    checkpoint: BudgetCheckpoint | None = None
+    checkpoint: RunCheckpoint | None = None
     before = {"wall_time_s": 0.0, "cpu_time_s": 0.0}  # spent by the earlier parts of a resumed run
 
     def spent() -> dict[str, Any]:
@@ -286,7 +296,7 @@ def run_one(
         row["sb3_modt_version"] = __version__
         dataset = _load_dataset(run)
         cls = algorithm_classes()[run.class_name]
-        checkpoint = BudgetCheckpoint(out_dir, run) if run.budgets and out_dir is not None else None
+        checkpoint = RunCheckpoint(out_dir, run) if out_dir is not None else None
         saved = checkpoint.load(cls, dataset, device) if checkpoint is not None else None
         resumed: dict[str, Any] | None = None
         if saved is not None:
@@ -296,19 +306,18 @@ def run_one(
             before.update({name: float(resumed.get(name, 0.0)) for name in before})
         else:
             model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
-        callback = _evaluate_at_budgets(run, evaluate_model, checkpoint, resumed, spent) if run.budgets else None
-        train_start = time.perf_counter()
+        callback = _training_callback(run, evaluate_model, checkpoint, resumed, spent)
         if resumed is None:
             model.learn(run.updates, callback=callback)
         else:
             model.learn(run.updates - model.num_timesteps, callback=callback, reset_num_timesteps=False)
-        if callback is not None:
+        if run.budgets:
             row["budget_scores"] = callback.scores
             final = dict(callback.scores[-1])
             row["train_time_s"] = final.pop("train_time_s")
             final.pop("updates")
         else:
-            row["train_time_s"] = time.perf_counter() - train_start
+            row["train_time_s"] = callback.train_time_s
             final = evaluate_model(model)
         row["updates_per_s"] = run.updates / max(row["train_time_s"], 1e-9)
         if run.save_model and out_dir is not None:
