@@ -1,4 +1,5 @@
-"""The benchmark scripts keep running: miniature runs of perf.py, return_probe.py, kernel_timings.py."""
+"""The benchmark scripts keep running: miniature runs of perf.py, return_probe.py, kernel_timings.py,
+precision_speed.py."""
 
 from __future__ import annotations
 
@@ -96,3 +97,16 @@ def test_flop_count_drops_when_the_loss_reads_fewer_tokens(perf) -> None:
     full, one = perf.update_flops(args, 3, 3), perf.update_flops(args, 3, 3, read_per_step=1)
     assert perf.update_flops(args, 3, 3, read_per_step=3) == full
     assert 0.85 < one / full < 0.9  # DT: the last of 4 blocks runs its query side on 1 token of 3
+
+
+def test_precision_speed_times_both_precisions_at_a_suites_settings(capsys) -> None:
+    spec = importlib.util.spec_from_file_location("precision_speed", SCRIPT.parent / "precision_speed.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    script.main(["tiny", "--algorithm", "MO-TRDT", "--updates", "2", "--blocks", "1"])
+    out = capsys.readouterr().out
+    assert out.startswith("hopper-medium-mini/MO-TRDT/default/seed0 at tiny's settings")
+    fp32, bf16 = (float(out.split(f"{p} ")[1].split(" ms")[0]) for p in ("fp32", "bf16"))
+    assert fp32 > 0 and bf16 > 0
+    with pytest.raises(SystemExit, match="no run of 'MO-DT'"):
+        script.main(["tiny", "--algorithm", "MO-DT"])
