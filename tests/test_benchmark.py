@@ -250,7 +250,8 @@ def test_a_changed_class_default_changes_the_run_keys(tiny_data: dict, monkeypat
 
 
 def test_ablation_aggregates_give_each_setting_its_iqm_and_action_gradient_share(tiny_data: dict) -> None:
-    from sb3_modt.benchmark.report import action_gradient_share, render_ablation_aggregates
+    from sb3_modt.benchmark.report import render_ablation_aggregates
+    from sb3_modt.benchmark.statistics import action_gradient_share
     from sb3_modt.benchmark.tables import label_runs
 
     suite = parse_suite(tiny_data)
@@ -663,6 +664,27 @@ def test_at_budget_takes_each_rows_score_at_that_budget() -> None:
     assert at_budget(frame, 1).set_index("key")["normalized_mean"].to_dict() == {"a": 1.0, "b": 3.0}
     assert at_budget(frame, 5).set_index("key")["normalized_mean"].to_dict() == {"a": 9.0, "c": 4.0}
     assert at_budget(frame, 2).empty
+
+
+def test_the_gradient_balance_is_read_at_each_budget() -> None:
+    from sb3_modt.benchmark.budgets import at_budget, render_gradient_shares
+
+    def entry(updates: int, action: float) -> dict:
+        return {"updates": updates, "normalized_mean": 1.0, "grad_norms": {"action_nll": action, "state_nll": 1.0}}
+
+    rows = [
+        {"key": "a", "algorithm": "MO-DT", "updates": 5, "budget_scores": [entry(1, 1.0), entry(5, 3.0)]},
+        {"key": "b", "algorithm": "MO-DT", "updates": 5, "budget_scores": [entry(1, 1 / 3), entry(5, 1.0)]},
+        {"key": "c", "algorithm": "DT", "updates": 5, "budget_scores": [{"updates": 1}, {"updates": 5}]},
+    ]
+    for row in rows:  # as load_results flattens them: the final evaluation's norms at the top level
+        row.update({f"grad_norms.{k}": v for k, v in row["budget_scores"][-1].get("grad_norms", {}).items()})
+    frame = pd.DataFrame(rows)
+    assert at_budget(frame, 1).set_index("key")["grad_norms.action_nll"].round(3).to_dict()["a"] == 1.0
+    text = render_gradient_shares(frame, [1, 5], ["DT", "MO-DT"])
+    assert text.splitlines()[2] == "| MO-DT | 38% (25%-50%), 2 | 62% (50%-75%), 2 |"
+    assert "DT |" not in text.replace("MO-DT |", "")  # DT measures none: no row
+    assert render_gradient_shares(frame[frame["algorithm"] == "DT"], [1, 5], ["DT"]) == ""
 
 
 def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:

@@ -20,6 +20,7 @@ import pandas as pd
 from sb3_modt.benchmark.plots import plot_budget_curve
 from sb3_modt.benchmark.statistics import (
     SINGLE_RUN_NOTE,
+    action_gradient_share,
     aggregate_scores,
     complete_datasets,
     fewest_runs,
@@ -49,6 +50,9 @@ def at_budget(frame: pd.DataFrame, updates: int) -> pd.DataFrame:
             row = row.copy()
             for name in SCORE_FIELDS:
                 row[name] = match.get(name, np.nan)
+            norms = match.get("grad_norms") or {}  # the balance measured at this budget, not at the end
+            for name in row.index[row.index.str.startswith("grad_norms.")]:
+                row[name] = norms.get(name.removeprefix("grad_norms."), np.nan)
             row["updates"] = updates
             rows.append(row)
         elif "updates" in row and int(row["updates"]) == updates:
@@ -92,6 +96,31 @@ def budget_summary(
         pd.concat(aggregates, ignore_index=True) if aggregates else empty,
         pd.concat(differences, ignore_index=True) if differences else empty,
     )
+
+
+def render_gradient_shares(frame: pd.DataFrame, budgets: Sequence[int], algorithms: Sequence[str]) -> str:
+    """Per algorithm that measures it and per budget, the action objective's share of the shared-layer
+    gradient over the runs finished there (every dataset): median (smallest-largest), runs. Empty when
+    no run has measured it."""
+    shares = {updates: at_budget(frame, updates) for updates in budgets}
+    shares = {u: rows.assign(share=action_gradient_share(rows)) for u, rows in shares.items() if not rows.empty}
+    lines = []
+    for algorithm in algorithms:
+        cells = []
+        for updates in budgets:
+            rows = shares.get(updates)
+            values = rows.loc[rows["algorithm"] == algorithm, "share"].dropna() if rows is not None else pd.Series()
+            cells.append(
+                f"{values.median():.0%} ({values.min():.0%}-{values.max():.0%}), {len(values)}" if len(values) else ""
+            )
+        if any(cells):
+            lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    head = "| action share of the shared-layer gradient: median (range), runs | " + " | ".join(
+        f"{b:,}" for b in budgets
+    )
+    return "\n".join([head + " |", "|---|" + "---:|" * len(budgets), *lines]) + "\n"
 
 
 def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, baseline: str | None) -> str:
@@ -150,7 +179,9 @@ def render_budgets(
         written[name] = atomic_write_text(out / name, render_markdown(table))
     base = baseline if baseline in algorithms else None
     aggregates, differences = budget_summary(frame, suite.budgets, algorithms, datasets, base, reps)
-    written["budgets.md"] = atomic_write_text(out / "budgets.md", render_budget_markdown(aggregates, differences, base))
+    text = render_budget_markdown(aggregates, differences, base)
+    shares = render_gradient_shares(frame, suite.budgets, algorithms)
+    written["budgets.md"] = atomic_write_text(out / "budgets.md", text + (f"\n{shares}" if shares else ""))
     both = aggregates.merge(
         differences.rename(columns={"difference": "iqm_minus_baseline", "low": "diff_low", "high": "diff_high"}),
         on=["algorithm", "updates"],

@@ -16,6 +16,7 @@ from sb3_modt.benchmark.reported import reported_scores
 from sb3_modt.benchmark.runner import RESULTS_FILE
 from sb3_modt.benchmark.statistics import (
     SINGLE_RUN_NOTE,
+    action_gradient_share,
     aggregate_scores,
     complete_datasets,
     fewest_runs,
@@ -49,18 +50,6 @@ def ablation_table(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> 
     """The ablation's table: datasets as rows, ``<algorithm> / <setting>`` as columns."""
     rows, columns, datasets = _ablation_rows(labelled, suite, ablation)
     return score_table(rows, datasets, columns, column="column")
-
-
-def action_gradient_share(rows: pd.DataFrame) -> pd.Series:
-    """Per run, the action objective's share of the shared-layer gradient the run ended with (its
-    ``grad_norms``: each weighted objective's gradient norm); NaN where the run recorded none."""
-
-    # load_results flattens each run's ``grad_norms`` into ``grad_norms.<objective>`` columns.
-    norms = rows[[c for c in rows.columns if c.startswith("grad_norms.")]]
-    total = norms.sum(axis=1, min_count=2)
-    if "grad_norms.action_nll" not in norms:
-        return pd.Series(float("nan"), index=rows.index)
-    return norms["grad_norms.action_nll"] / total.where(total > 0)
 
 
 def render_ablation_aggregates(labelled: pd.DataFrame, suite: Suite, ablation: Ablation, reps: int = 5000) -> str:

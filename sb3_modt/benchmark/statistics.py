@@ -227,3 +227,15 @@ def _rliable_estimates(rliable: tuple[Any, Any], algorithm: str, grid: np.ndarra
         random_state=np.random.RandomState(seed),  # rliable takes a RandomState, not a Generator
     )
     return np.asarray(points[algorithm]), np.asarray(intervals[algorithm])
+
+
+def action_gradient_share(rows: pd.DataFrame) -> pd.Series:
+    """Per run, the action objective's share of the shared-layer gradient the run ended with (its
+    ``grad_norms``: each weighted objective's gradient norm); NaN where the run recorded none."""
+
+    # load_results flattens each run's ``grad_norms`` into ``grad_norms.<objective>`` columns.
+    norms = rows[[c for c in rows.columns if c.startswith("grad_norms.")]]
+    total = norms.sum(axis=1, min_count=2)
+    if "grad_norms.action_nll" not in norms:
+        return pd.Series(float("nan"), index=rows.index)
+    return norms["grad_norms.action_nll"] / total.where(total > 0)
