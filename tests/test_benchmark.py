@@ -595,7 +595,11 @@ def test_budgets_evaluate_one_training_at_each_budget_without_changing_it(tiny_d
 
 @pytest.mark.parametrize("budgets", [[3, 6], None], ids=["budgets", "plain"])
 def test_a_stopped_run_resumes_at_its_last_save_and_gives_the_uninterrupted_row(
-    budgets: list[int] | None, tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    budgets: list[int] | None,
+    tiny_data: dict,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
 ) -> None:
     from sb3_modt.benchmark import runner
 
@@ -620,7 +624,9 @@ def test_a_stopped_run_resumes_at_its_last_save_and_gives_the_uninterrupted_row(
     folder = tmp_path / "parts" / "runs" / "checkpoints"
     assert len(list(folder.glob("*.zip"))) == len(list(folder.glob("*.json"))) == 1
     monkeypatch.setattr(runner.RunCheckpoint, "save", save)
-    run_suite(suite, tmp_path / "parts", workers=1, threads=1, progress=False)
+    with caplog.at_level("INFO", logger=runner.__name__):
+        run_suite(suite, tmp_path / "parts", workers=1, threads=1, progress=False)
+    assert "syn-0/DT/default/seed0: resuming at update 4 of 6" in caplog.messages
     parts = {r["algorithm"]: r for r in ResultsFile(tmp_path / "parts" / "results.jsonl").rows()}
     assert not any(folder.iterdir())  # finished runs leave no checkpoint
     assert parts["DT"]["resumed_at"] == [4] and "resumed_at" not in parts["MO-TRDT"]  # DT ran first

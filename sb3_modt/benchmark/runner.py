@@ -301,6 +301,7 @@ def run_one(
         resumed: dict[str, Any] | None = None
         if saved is not None:
             model, resumed = saved
+            logger.info("%s: resuming at update %d of %d", run.run_id, model.num_timesteps, run.updates)
             row["started_at"] = resumed.get("started_at", row["started_at"])
             row["resumed_at"] = [*resumed.get("resumed_at", []), model.num_timesteps]
             before.update({name: float(resumed.get(name, 0.0)) for name in before})
