@@ -201,9 +201,9 @@ class RunCheckpoint:
 def _training_callback(
     run: Run,
     evaluate_model: Callable[[Any], dict[str, Any]],
-    checkpoint: RunCheckpoint | None = None,
-    resumed: dict[str, Any] | None = None,
-    spent: Callable[[], dict[str, Any]] | None = None,
+    checkpoint: RunCheckpoint | None,
+    resumed: dict[str, Any] | None,
+    spent: Callable[[], dict[str, Any]],
 ) -> Any:
     """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``,
     saves it to ``checkpoint`` every :data:`CHECKPOINT_EVERY` updates and at each budget but the last, and
@@ -232,8 +232,7 @@ def _training_callback(
                     scores = evaluate_model(self.model)
                     self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
                 if checkpoint is not None and save:
-                    state = {"scores": self.scores, "train_time_s": self.train_time_s, **(spent() if spent else {})}
-                    checkpoint.save(self.model, state)
+                    checkpoint.save(self.model, {"scores": self.scores, "train_time_s": self.train_time_s, **spent()})
                 self._since = time.perf_counter()
             return True
 
