@@ -673,7 +673,7 @@ def test_at_budget_takes_each_rows_score_at_that_budget() -> None:
 
 
 def test_the_gradient_balance_is_read_at_each_budget() -> None:
-    from sb3_modt.benchmark.budgets import at_budget, render_gradient_shares
+    from sb3_modt.benchmark.budgets import at_budget, by_budget, render_gradient_shares
 
     def entry(updates: int, action: float) -> dict:
         return {"updates": updates, "normalized_mean": 1.0, "grad_norms": {"action_nll": action, "state_nll": 1.0}}
@@ -687,10 +687,10 @@ def test_the_gradient_balance_is_read_at_each_budget() -> None:
         row.update({f"grad_norms.{k}": v for k, v in row["budget_scores"][-1].get("grad_norms", {}).items()})
     frame = pd.DataFrame(rows)
     assert at_budget(frame, 1).set_index("key")["grad_norms.action_nll"].round(3).to_dict()["a"] == 1.0
-    text = render_gradient_shares(frame, [1, 5], ["DT", "MO-DT"])
+    text = render_gradient_shares(by_budget(frame, [1, 5]), ["DT", "MO-DT"])
     assert text.splitlines()[2] == "| MO-DT | 38% (25%-50%), 2 | 62% (50%-75%), 2 |"
     assert "DT |" not in text.replace("MO-DT |", "")  # DT measures none: no row
-    assert render_gradient_shares(frame[frame["algorithm"] == "DT"], [1, 5], ["DT"]) == ""
+    assert render_gradient_shares(by_budget(frame[frame["algorithm"] == "DT"], [1, 5]), ["DT"]) == ""
 
 
 def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:

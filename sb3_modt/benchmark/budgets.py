@@ -10,7 +10,7 @@ it after each (:func:`sb3_modt.benchmark.runner.run_one` stores them in the row'
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,9 +60,13 @@ def at_budget(frame: pd.DataFrame, updates: int) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=frame.columns).reset_index(drop=True)
 
 
+def by_budget(frame: pd.DataFrame, budgets: Sequence[int]) -> dict[int, pd.DataFrame]:
+    """:func:`at_budget` for each of ``budgets``, in their order: the one pass every per-budget table reads."""
+    return {updates: at_budget(frame, updates) for updates in budgets}
+
+
 def budget_summary(
-    frame: pd.DataFrame,
-    budgets: Sequence[int],
+    rows_by_budget: Mapping[int, pd.DataFrame],
     algorithms: Sequence[str],
     datasets: Sequence[str],
     baseline: str | None = "DT",
@@ -71,11 +75,11 @@ def budget_summary(
     """Per budget, each algorithm's IQM and mean with 95% CIs, and ``IQM - IQM(baseline)`` with its CI.
 
     Only the datasets on which every algorithm has a run at that budget count (like with like).
+    :param rows_by_budget: the rows at each budget, from :func:`by_budget`
     :return: ``(aggregates, differences)``, both with an ``updates`` column
     """
     aggregates, differences = [], []
-    for updates in budgets:
-        rows = at_budget(frame, updates)
+    for updates, rows in rows_by_budget.items():
         if rows.empty:
             continue
         complete = complete_datasets(rows, datasets, algorithms)
@@ -98,12 +102,12 @@ def budget_summary(
     )
 
 
-def render_gradient_shares(frame: pd.DataFrame, budgets: Sequence[int], algorithms: Sequence[str]) -> str:
-    """Per algorithm that measures it and per budget, the action objective's share of the shared-layer
-    gradient over the runs finished there (every dataset): median (smallest-largest), runs. Empty when
-    no run has measured it."""
-    shares = {updates: at_budget(frame, updates) for updates in budgets}
-    shares = {u: rows.assign(share=action_gradient_share(rows)) for u, rows in shares.items() if not rows.empty}
+def render_gradient_shares(rows_by_budget: Mapping[int, pd.DataFrame], algorithms: Sequence[str]) -> str:
+    """Per algorithm that measures it and per budget (the rows of :func:`by_budget`), the action
+    objective's share of the shared-layer gradient over the runs finished there (every dataset): median
+    (smallest-largest), runs. Empty when no run has measured it."""
+    budgets = list(rows_by_budget)
+    shares = {u: rows.assign(share=action_gradient_share(rows)) for u, rows in rows_by_budget.items() if not rows.empty}
     lines = []
     for algorithm in algorithms:
         cells = []
@@ -173,14 +177,14 @@ def render_budgets(
     datasets = [d.name for d in suite.datasets]
     algorithms = list(suite.algorithms)
     written: dict[str, Path] = {}
-    for updates in suite.budgets:
-        table = score_table(at_budget(frame, updates), datasets, algorithms)
+    rows_by_budget = by_budget(frame, suite.budgets)
+    for updates, rows in rows_by_budget.items():
         name = f"table_{updates}.md"
-        written[name] = atomic_write_text(out / name, render_markdown(table))
+        written[name] = atomic_write_text(out / name, render_markdown(score_table(rows, datasets, algorithms)))
     base = baseline if baseline in algorithms else None
-    aggregates, differences = budget_summary(frame, suite.budgets, algorithms, datasets, base, reps)
+    aggregates, differences = budget_summary(rows_by_budget, algorithms, datasets, base, reps)
     text = render_budget_markdown(aggregates, differences, base)
-    shares = render_gradient_shares(frame, suite.budgets, algorithms)
+    shares = render_gradient_shares(rows_by_budget, algorithms)
     written["budgets.md"] = atomic_write_text(out / "budgets.md", text + (f"\n{shares}" if shares else ""))
     both = aggregates.merge(
         differences.rename(columns={"difference": "iqm_minus_baseline", "low": "diff_low", "high": "diff_high"}),
