@@ -640,6 +640,60 @@ def test_a_stopped_run_resumes_at_its_last_save_and_gives_the_uninterrupted_row(
         assert row["cpu_time_s"] > row["train_time_s"] > 0
 
 
+def _ended_process() -> int:
+    """The id of a process that has exited."""
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(child.stdout)
+
+
+def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(tiny_data: dict, tmp_path: Path) -> None:
+    import socket
+
+    from sb3_modt.benchmark.runner import RunClaim, _process_started
+
+    data = {**tiny_data, "seeds": 1, "updates": 2, "ablations": {}, "attention": None}
+    suite = parse_suite({**data, "datasets": tiny_data["datasets"][:1]})
+    held, other = suite.main_runs()
+    claim = RunClaim(tmp_path, held)
+    parent = os.getppid()  # a live process on this host: another harness, as far as the runner can tell
+    claim.owner = {"host": socket.gethostname(), "pid": parent, "process_started": _process_started(parent)}
+    assert claim.acquire() is None
+    counts = run_suite(suite, tmp_path, workers=1, threads=1, progress=False)
+    assert counts == {"total": 2, "skipped": 1, "ok": 1, "failed": 0}
+    assert [row["key"] for row in ResultsFile(tmp_path / "results.jsonl").rows()] == [other.key]
+    assert json.loads(claim.path.read_text())["pid"] == parent  # the holder's claim is left alone
+
+    claim.path.write_text(json.dumps({"host": socket.gethostname(), "pid": _ended_process()}))
+    assert run_suite(suite, tmp_path, workers=1, threads=1, progress=False)["ok"] == 1  # its holder died
+    assert sorted(r["key"] for r in ResultsFile(tmp_path / "results.jsonl").rows()) == sorted([held.key, other.key])
+    assert not claim.path.exists()  # released when the run ended
+
+
+def test_a_claim_stands_while_its_process_may_live() -> None:
+    import socket
+
+    from sb3_modt.benchmark.runner import _process_started, holder_alive
+
+    here, me = socket.gethostname(), os.getpid()
+    assert holder_alive({"host": here, "pid": me, "process_started": _process_started(me)})
+    assert holder_alive({"host": here + "-elsewhere", "pid": _ended_process()})  # cannot be checked from here
+    assert not holder_alive({"host": here, "pid": _ended_process()})
+    if _process_started(me) is not None:  # Linux: a reused process id is not the claim's process
+        assert not holder_alive({"host": here, "pid": me, "process_started": _process_started(me) - 1})
+    assert not holder_alive({"host": here, "pid": "?"})
+
+
+def test_a_run_finished_by_another_harness_since_the_plan_is_not_trained_again(tiny_data: dict, tmp_path: Path) -> None:
+    from sb3_modt.benchmark.runner import RunClaim, run_one
+
+    data = {**tiny_data, "seeds": 1, "updates": 2, "ablations": {}, "attention": None}
+    (run, *_) = parse_suite({**data, "datasets": tiny_data["datasets"][:1]}).main_runs()
+    ResultsFile(tmp_path / "results.jsonl").append({"key": run.key, "status": "ok", "normalized_mean": 1.0})
+    row = run_one(run, tmp_path)
+    assert row["status"] == "skipped" and row["holder"] == {"finished": True} and "train_time_s" not in row
+    assert not RunClaim(tmp_path, run).path.exists()
+
+
 def test_an_unreadable_checkpoint_makes_the_run_start_over(tiny_data: dict, tmp_path: Path) -> None:
     from sb3_modt.benchmark.runner import RunCheckpoint, run_one
 

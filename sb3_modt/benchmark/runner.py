@@ -21,7 +21,7 @@ import platform
 import socket
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
 from multiprocessing import get_context
@@ -198,6 +198,99 @@ class RunCheckpoint:
             path.unlink(missing_ok=True)
 
 
+class RunClaim:
+    """The mark of the process training a run, so that two harnesses on one output folder (two terminals,
+    or machines sharing the folder) never train the same run: the second one skips it and goes on with
+    the next. ``<out_dir>/runs/claims/<run>.json`` holds the host, process id and process start time of
+    the holder; it is read and written under a lock on ``claims/.lock``. A claim whose process is gone
+    (same host, no such process, or another one under a reused id) is taken over, and the run resumes
+    from its checkpoint; a claim from another host stands until that host releases it (delete the file
+    if that machine is gone for good).
+
+    :param out_dir: the suite's output folder
+    :param run: the run
+    """
+
+    def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
+        folder = Path(out_dir) / MODELS_DIR / "claims"
+        self.path, self.lock_path = folder / f"{model_path(out_dir, run).stem}.json", folder / ".lock"
+        pid = os.getpid()
+        self.owner = {"host": socket.gethostname(), "pid": pid, "process_started": _process_started(pid)}
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.lock_path, "a") as handle:
+            try:
+                import fcntl
+            except ImportError:  # no POSIX locks (Windows): claims still hold, their race window is open
+                yield
+                return
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+    def _holder(self) -> dict[str, Any] | None:
+        try:
+            holder = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            return None  # no claim, or not one (written only by atomic rename, so never half of one)
+        return holder if isinstance(holder, dict) else None
+
+    def acquire(self) -> dict[str, Any] | None:
+        """Claim the run: None when it is now this process's, else the record of the live process holding it."""
+        from sb3_modt.common.files import atomic_write_json
+
+        with self._locked():
+            holder = self._holder()
+            if holder is not None and holder_alive(holder) and not self._is_mine(holder):
+                return holder
+            stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+            atomic_write_json(self.path, {**self.owner, "claimed_at": stamp}, indent=None)
+            return None
+
+    def release(self) -> None:
+        """Remove the claim if this process holds it."""
+        with self._locked():
+            holder = self._holder()
+            if holder is not None and self._is_mine(holder):
+                self.path.unlink(missing_ok=True)
+
+    def _is_mine(self, holder: dict[str, Any]) -> bool:
+        return all(holder.get(name) == value for name, value in self.owner.items())
+
+
+def _process_started(pid: int) -> int | None:
+    """When process ``pid`` started, in clock ticks since boot (Linux's ``/proc``; None elsewhere or if gone):
+    with the pid it names one process even after the pid is reused."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return int(stat.rsplit(")", 1)[1].split()[19])  # field 22, counted after the command name
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def holder_alive(holder: Mapping[str, Any]) -> bool:
+    """Whether the process a claim names may still be running: on another host always (it cannot be
+    checked from here), on this one when a process with its id exists and, where both are known, it
+    started when the claim's did."""
+    if holder.get("host") != socket.gethostname():
+        return True
+    pid = holder.get("pid")
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # it exists, under another user
+    started, recorded = _process_started(pid), holder.get("process_started")
+    return started is None or recorded is None or started == recorded
+
+
 def _training_callback(
     run: Run,
     evaluate_model: Callable[[Any], dict[str, Any]],
@@ -253,13 +346,32 @@ def run_one(
     With an ``out_dir`` the run is saved as it trains (:class:`RunCheckpoint`), and a stopped run
     continues from its last save when the suite is run again (exactly: the row is the one an
     uninterrupted run gives, but for its times, which add up the parts, and ``resumed_at``, the
-    updates each part started from).
+    updates each part started from). It is also claimed first (:class:`RunClaim`): a run that another
+    live process holds, or that one finished since this suite was planned, is not trained; its row has
+    ``status: skipped`` and the ``holder``, and the harness does not record it.
 
     :param run: the run
     :param out_dir: the suite's output folder (models of ``save_model`` runs go to ``<out_dir>/runs/``)
     :param threads: torch threads for this run (None leaves torch's setting)
     :param device: torch device of the model
     """
+    if out_dir is None:
+        return _train_run(run, None, threads, device)
+    claim = RunClaim(out_dir, run)
+    holder = claim.acquire()
+    if holder is None and run.key in ResultsFile(Path(out_dir) / RESULTS_FILE).finished_keys():
+        claim.release()
+        holder = {"finished": True}
+    if holder is not None:
+        return {**run.labels(), "status": "skipped", "holder": holder}
+    try:
+        return _train_run(run, out_dir, threads, device)
+    finally:
+        claim.release()
+
+
+def _train_run(run: Run, out_dir: str | os.PathLike[str] | None, threads: int | None, device: str) -> dict[str, Any]:
+    """:func:`run_one` once the run is this process's."""
     import torch as th
 
     if threads is not None:
@@ -530,7 +642,8 @@ def run_suite(
     :param threads: torch threads per run (default: cores / workers)
     :param ray_address: address of a running Ray cluster (default: start a local one)
     :param progress: show a progress bar over runs
-    :return: counts of ``total``, ``skipped`` (already finished), ``ok`` and ``failed`` runs
+    :return: counts of ``total``, ``skipped`` (finished already, or held by another harness on
+        ``out_dir``), ``ok`` and ``failed`` runs
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
@@ -546,6 +659,11 @@ def run_suite(
     bar = tqdm(total=len(todo), desc=f"{suite.name} ({backend})", unit="run", disable=not progress)
 
     def on_row(row: dict[str, Any]) -> None:
+        if row["status"] == "skipped":  # another harness holds it or finished it: its row is that one's to write
+            logger.info("run %s skipped: held by %s", row["run_id"], row["holder"])
+            counts["skipped"] += 1
+            bar.update(1)
+            return
         results.append(row)
         counts[row["status"]] += 1
         if row["status"] == "ok":
