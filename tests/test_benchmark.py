@@ -747,6 +747,28 @@ def test_the_gradient_balance_is_read_at_each_budget() -> None:
     assert render_gradient_shares(by_budget(frame[frame["algorithm"] == "DT"], [1, 5]), ["DT"]) == ""
 
 
+def test_the_difference_to_dt_is_also_given_per_environment() -> None:
+    from sb3_modt.benchmark.budgets import by_budget, environment_of, render_environment_differences
+
+    names = ("hopper-medium-mini", "halfcheetah-medium-v2", "mujoco/walker2d/medium-v0")
+    assert [environment_of(n) for n in names] == ["hopper", "halfcheetah", "walker2d"]
+    rows = []
+    for dataset, lead in [("hopper-medium", 10.0), ("hopper-replay", 12.0), ("walker2d-medium", -20.0)]:
+        for seed in range(3):
+            for algorithm, score in [("DT", 50.0 + seed), ("MO-DT", 50.0 + seed + lead)]:
+                rows.append({"key": f"{dataset}{algorithm}{seed}", "dataset": dataset, "algorithm": algorithm,
+                             "seed": seed, "status": "ok", "updates": 5, "normalized_mean": score})  # fmt: skip
+    frame = pd.DataFrame(rows)
+    text = render_environment_differences(by_budget(frame, [1, 5]), ["DT", "MO-DT"], ["hopper-medium",
+                                          "hopper-replay", "walker2d-medium"], "DT", reps=200)  # fmt: skip
+    cells = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:] for line in text.splitlines()[2:]}
+    assert cells["hopper"][:2] == ["MO-DT", ""]  # no run at 1 update
+    assert cells["hopper"][2].startswith("+11.0 [+") and cells["hopper"][2].endswith("1.00 (2) |")  # CI above 0
+    assert cells["walker2d"][2].startswith("-20.0 [-") and cells["walker2d"][2].endswith("0.00 (1) |")
+    one_env = frame[frame["dataset"].str.startswith("hopper")]
+    assert render_environment_differences(by_budget(one_env, [5]), ["DT", "MO-DT"], ["hopper-medium"], "DT") == ""
+
+
 def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:
     with pytest.raises(SuiteError, match="budgets: expected distinct update counts in ascending order"):
         parse_suite({**tiny_data, "budgets": [5, 2]})

@@ -127,6 +127,52 @@ def render_gradient_shares(rows_by_budget: Mapping[int, pd.DataFrame], algorithm
     return "\n".join([head + " |", "|---|" + "---:|" * len(budgets), *lines]) + "\n"
 
 
+def environment_of(dataset: str) -> str:
+    """The environment a dataset's name starts with, as D4RL's and this package's names do
+    (``hopper-medium-replay-mini`` -> ``hopper``; Minari's ``mujoco/hopper/medium-v0`` -> ``hopper``)."""
+    parts = dataset.split("/")
+    return (parts[-2] if len(parts) > 2 else parts[-1]).split("-")[0]
+
+
+def render_environment_differences(
+    rows_by_budget: Mapping[int, pd.DataFrame],
+    algorithms: Sequence[str],
+    datasets: Sequence[str],
+    baseline: str,
+    reps: int = 5000,
+) -> str:
+    """``IQM - IQM(baseline)`` [95% CI], P(higher) per environment (rows: environment and algorithm) and
+    budget (columns), over each environment's datasets on which every algorithm has a run at that
+    budget. Empty for a suite of one environment (the overall table says it) or without the baseline."""
+    environments: dict[str, list[str]] = {}
+    for dataset in datasets:
+        environments.setdefault(environment_of(dataset), []).append(dataset)
+    if len(environments) < 2 or baseline not in algorithms:
+        return ""
+    budgets = list(rows_by_budget)
+    cells: dict[tuple[str, str], dict[int, str]] = {}
+    for environment, names in environments.items():
+        for updates, rows in rows_by_budget.items():
+            complete = complete_datasets(rows, names, algorithms) if not rows.empty else []
+            if not complete:
+                continue
+            diff = iqm_difference(rows[rows["dataset"].isin(complete)], baseline, algorithms, complete, reps=reps)
+            for algorithm, c in diff.iterrows():
+                text = f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}"
+                cells.setdefault((environment, str(algorithm)), {})[updates] = f"{text} ({len(complete)})"
+    if not cells:
+        return ""
+    lines = [
+        f"| IQM - IQM({baseline}) per environment [95% CI], P(higher) (datasets) | algorithm | "
+        + " | ".join(f"{b:,}" for b in budgets)
+        + " |",
+        "|---|---|" + "---:|" * len(budgets),
+    ]
+    for (environment, algorithm), by in cells.items():
+        lines.append(f"| {environment} | {algorithm} | " + " | ".join(by.get(b, "") for b in budgets) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, baseline: str | None) -> str:
     """IQM [95% CI] per algorithm (rows) and budget (columns), then ``IQM - IQM(baseline)`` the same way."""
     if aggregates.empty:
@@ -184,8 +230,12 @@ def render_budgets(
     base = baseline if baseline in algorithms else None
     aggregates, differences = budget_summary(rows_by_budget, algorithms, datasets, base, reps)
     text = render_budget_markdown(aggregates, differences, base)
-    shares = render_gradient_shares(rows_by_budget, algorithms)
-    written["budgets.md"] = atomic_write_text(out / "budgets.md", text + (f"\n{shares}" if shares else ""))
+    for extra in (
+        render_environment_differences(rows_by_budget, algorithms, datasets, base, reps) if base else "",
+        render_gradient_shares(rows_by_budget, algorithms),
+    ):
+        text += f"\n{extra}" if extra else ""
+    written["budgets.md"] = atomic_write_text(out / "budgets.md", text)
     both = aggregates.merge(
         differences.rename(columns={"difference": "iqm_minus_baseline", "low": "diff_low", "high": "diff_high"}),
         on=["algorithm", "updates"],
