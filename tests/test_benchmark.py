@@ -646,10 +646,13 @@ def _ended_process() -> int:
     return int(child.stdout)
 
 
-def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(tiny_data: dict, tmp_path: Path) -> None:
+def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(
+    tiny_data: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     import socket
 
     from sb3_modt.benchmark.runner import RunClaim, _process_started
+    from sb3_modt.cli import main as cli
 
     data = {**tiny_data, "seeds": 1, "updates": 2, "ablations": {}, "attention": None}
     suite = parse_suite({**data, "datasets": tiny_data["datasets"][:1]})
@@ -658,6 +661,11 @@ def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(tiny_da
     parent = os.getppid()  # a live process on this host: another harness, as far as the runner can tell
     claim.owner = {"host": socket.gethostname(), "pid": parent, "process_started": _process_started(parent)}
     assert claim.acquire() is None
+    suite_file = tmp_path / "suite.yml"
+    suite_file.write_text(yaml.safe_dump({**data, "datasets": tiny_data["datasets"][:1]}))
+    assert cli(["benchmark", str(suite_file), "--out", str(tmp_path), "--dry-run"]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert listed[0].endswith(f"(in progress: {socket.gethostname()} pid {parent})") and "progress" not in listed[1]
     counts = run_suite(suite, tmp_path, workers=1, threads=1, progress=False)
     assert counts == {"total": 2, "skipped": 1, "ok": 1, "failed": 0}
     assert [row["key"] for row in ResultsFile(tmp_path / "results.jsonl").rows()] == [other.key]

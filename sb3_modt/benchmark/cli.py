@@ -147,12 +147,14 @@ def reference_table(suite: Suite, out: Path, committed: Path | None = None) -> s
 
 
 def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace) -> int:
-    from sb3_modt.benchmark.runner import ResultsFile, pending_runs
+    from sb3_modt.benchmark.runner import ResultsFile, RunClaim, pending_runs
 
     runs = suite.runs(ablations)
     todo = pending_runs(runs, ResultsFile(out / RESULTS_FILE))
     for run in todo:
-        print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}")
+        holder = RunClaim(out, run).live_holder()
+        held = f"  (in progress: {holder.get('host')} pid {holder.get('pid')})" if holder else ""
+        print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}{held}")
     workers, threads = plan_local(len(todo), args.workers, args.threads)
     print(f"{len(todo)} of {len(runs)} run(s) pending; local backend: {workers} worker(s) x {threads} thread(s)")
     print(

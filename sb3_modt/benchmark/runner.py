@@ -239,6 +239,11 @@ class RunClaim:
             return None  # no claim, or not one (written only by atomic rename, so never half of one)
         return holder if isinstance(holder, dict) else None
 
+    def live_holder(self) -> dict[str, Any] | None:
+        """The record of the live process holding the run (this one included), or None."""
+        holder = self._holder()
+        return holder if holder is not None and holder_alive(holder) else None
+
     def acquire(self) -> dict[str, Any] | None:
         """Claim the run: None when it is now this process's, else the record of the live process holding it."""
         from sb3_modt.common.files import atomic_write_json
