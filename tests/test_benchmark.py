@@ -777,6 +777,37 @@ def test_the_difference_to_dt_is_also_given_per_environment() -> None:
     assert render_environment_differences(by_budget(one_env, [5]), ["DT", "MO-DT"], ["hopper-medium"], "DT") == ""
 
 
+def test_the_budget_report_also_compares_with_odt_o_when_the_suite_has_it(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from sb3_modt.benchmark.budgets import OTHER_BASELINES, render_budgets
+
+    lead = {"DT": 0.0, "ODT-O": 5.0, "MO-DT": 8.0}  # MO-DT 3 above ODT-O, 8 above DT, on every run
+    rows = [
+        {"key": f"{d}{a}{seed}", "dataset": d, "algorithm": a, "seed": seed, "status": "ok", "updates": 5,
+         "normalized_mean": 40.0 + 2 * seed + lead[a]}
+        for d in ("hopper-a", "walker2d-b") for a in lead for seed in range(3)
+    ]  # fmt: skip
+    frame = pd.DataFrame(rows)
+
+    def report(algorithms: list[str]) -> str:
+        suite = SimpleNamespace(
+            name="t",
+            budgets=[5],
+            algorithms=algorithms,
+            datasets=[SimpleNamespace(name=n) for n in ("hopper-a", "walker2d-b")],
+        )
+        render_budgets(suite, frame[frame["algorithm"].isin(algorithms)], tmp_path, reps=200)
+        return (tmp_path / "budgets.md").read_text()
+
+    text = report(list(lead))
+    assert OTHER_BASELINES["ODT-O"] in text
+    against = text.split("| IQM - IQM(ODT-O) [95% CI], P(higher) | 5 |")[1]
+    assert "| MO-DT | +3.0 [" in against and "| DT | -5.0 [" in against
+    assert "| MO-DT | +8.0 [" in text.split("| IQM - IQM(DT) [95% CI], P(higher) | 5 |")[1]
+    assert "IQM(ODT-O)" not in report(["DT", "MO-DT"])
+
+
 def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:
     with pytest.raises(SuiteError, match="budgets: expected distinct update counts in ascending order"):
         parse_suite({**tiny_data, "budgets": [5, 2]})

@@ -29,6 +29,13 @@ from sb3_modt.benchmark.statistics import (
 from sb3_modt.benchmark.tables import render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
 
+# Baselines compared against besides the main one, where a suite has them, and what the difference means.
+OTHER_BASELINES = {
+    "ODT-O": "ODT-O trains the tanh-Gaussian action objective of MO-DT and MO-TRDT and nothing else (with DT's "
+    "return prompts and reward subtraction): the difference to it is what their other objectives and "
+    "predicted returns add.",
+}
+
 SCORE_FIELDS = ("normalized_mean", "normalized_std", "return_mean", "return_std", "episode_length_mean")
 
 
@@ -65,6 +72,31 @@ def by_budget(frame: pd.DataFrame, budgets: Sequence[int]) -> dict[int, pd.DataF
     return {updates: at_budget(frame, updates) for updates in budgets}
 
 
+def _complete_rows(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> tuple[pd.DataFrame, list]:
+    """The rows on the datasets on which every algorithm has a run (like with like), and those datasets."""
+    complete = complete_datasets(rows, datasets, algorithms) if not rows.empty else []
+    return rows[rows["dataset"].isin(complete)] if complete else rows.iloc[:0], complete
+
+
+def budget_differences(
+    rows_by_budget: Mapping[int, pd.DataFrame],
+    algorithms: Sequence[str],
+    datasets: Sequence[str],
+    baseline: str,
+    reps: int = 5000,
+) -> pd.DataFrame:
+    """Per budget, ``IQM - IQM(baseline)`` of every other algorithm with its 95% CI and P(higher), over the
+    datasets on which every algorithm has a run at that budget; empty without the baseline."""
+    differences = []
+    for updates, rows in rows_by_budget.items():
+        rows, complete = _complete_rows(rows, datasets, algorithms)
+        if complete and baseline in algorithms:
+            diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
+            diff.insert(1, "updates", updates)
+            differences.append(diff)
+    return pd.concat(differences, ignore_index=True) if differences else pd.DataFrame(columns=["algorithm", "updates"])
+
+
 def budget_summary(
     rows_by_budget: Mapping[int, pd.DataFrame],
     algorithms: Sequence[str],
@@ -72,34 +104,26 @@ def budget_summary(
     baseline: str | None = "DT",
     reps: int = 5000,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Per budget, each algorithm's IQM and mean with 95% CIs, and ``IQM - IQM(baseline)`` with its CI.
+    """Per budget, each algorithm's IQM and mean with 95% CIs, and ``IQM - IQM(baseline)`` with its CI
+    (:func:`budget_differences`).
 
     Only the datasets on which every algorithm has a run at that budget count (like with like).
     :param rows_by_budget: the rows at each budget, from :func:`by_budget`
     :return: ``(aggregates, differences)``, both with an ``updates`` column
     """
-    aggregates, differences = [], []
+    aggregates = []
     for updates, rows in rows_by_budget.items():
-        if rows.empty:
-            continue
-        complete = complete_datasets(rows, datasets, algorithms)
+        rows, complete = _complete_rows(rows, datasets, algorithms)
         if not complete:
             continue
-        rows = rows[rows["dataset"].isin(complete)]
         table = aggregate_scores(rows, algorithms, complete, reps=reps, backend="numpy").reset_index()
         table.insert(1, "updates", updates)
         table["datasets"] = len(complete)
         table["fewest_runs"] = fewest_runs(rows, complete, algorithms)
         aggregates.append(table)
-        if baseline is not None and baseline in algorithms:
-            diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
-            diff.insert(1, "updates", updates)
-            differences.append(diff)
     empty = pd.DataFrame(columns=["algorithm", "updates"])
-    return (
-        pd.concat(aggregates, ignore_index=True) if aggregates else empty,
-        pd.concat(differences, ignore_index=True) if differences else empty,
-    )
+    differences = budget_differences(rows_by_budget, algorithms, datasets, baseline, reps) if baseline else empty
+    return pd.concat(aggregates, ignore_index=True) if aggregates else empty, differences
 
 
 def render_gradient_shares(rows_by_budget: Mapping[int, pd.DataFrame], algorithms: Sequence[str]) -> str:
@@ -153,10 +177,10 @@ def render_environment_differences(
     cells: dict[tuple[str, str], dict[int, str]] = {}
     for environment, names in environments.items():
         for updates, rows in rows_by_budget.items():
-            complete = complete_datasets(rows, names, algorithms) if not rows.empty else []
+            rows, complete = _complete_rows(rows, names, algorithms)
             if not complete:
                 continue
-            diff = iqm_difference(rows[rows["dataset"].isin(complete)], baseline, algorithms, complete, reps=reps)
+            diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps)
             for algorithm, c in diff.iterrows():
                 text = f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}"
                 cells.setdefault((environment, str(algorithm)), {})[updates] = f"{text} ({len(complete)})"
@@ -198,20 +222,27 @@ def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, 
     if (aggregates["fewest_runs"] < 2).any():
         text += f"\n{SINGLE_RUN_NOTE}\n"
     if baseline and not differences.empty:
-        lines = [f"\n| IQM - IQM({baseline}) [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
-        lines.append("|---|" + "---:|" * len(budgets))
-        for algorithm in dict.fromkeys(differences["algorithm"]):
-            cells = []
-            for budget in budgets:
-                cell = differences[(differences["algorithm"] == algorithm) & (differences["updates"] == budget)]
-                if cell.empty:
-                    cells.append("")
-                else:
-                    c = cell.iloc[0]
-                    cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}")
-            lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
-        text += "\n".join(lines) + "\n"
+        text += "\n" + render_differences(differences, baseline)
     return text
+
+
+def render_differences(differences: pd.DataFrame, baseline: str, note: str = "") -> str:
+    """``IQM - IQM(baseline)`` [95% CI], P(higher) per algorithm (rows) and budget (columns), from
+    :func:`budget_differences`; ``note`` follows the baseline's name in the header."""
+    budgets = sorted(differences["updates"].unique())
+    lines = [f"| IQM - IQM({baseline}){note} [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
+    lines.append("|---|" + "---:|" * len(budgets))
+    for algorithm in dict.fromkeys(differences["algorithm"]):
+        cells = []
+        for budget in budgets:
+            cell = differences[(differences["algorithm"] == algorithm) & (differences["updates"] == budget)]
+            if cell.empty:
+                cells.append("")
+            else:
+                c = cell.iloc[0]
+                cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}")
+        lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def render_budgets(
@@ -230,6 +261,10 @@ def render_budgets(
     base = baseline if baseline in algorithms else None
     aggregates, differences = budget_summary(rows_by_budget, algorithms, datasets, base, reps)
     text = render_budget_markdown(aggregates, differences, base)
+    for other, meaning in OTHER_BASELINES.items():
+        if other in algorithms and other != base:
+            against = budget_differences(rows_by_budget, algorithms, datasets, other, reps)
+            text += f"\n{meaning}\n\n{render_differences(against, other)}" if not against.empty else ""
     for extra in (
         render_environment_differences(rows_by_budget, algorithms, datasets, base, reps) if base else "",
         render_gradient_shares(rows_by_budget, algorithms),
