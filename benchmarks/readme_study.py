@@ -7,8 +7,11 @@ The block between ``<!-- study:<suite> -->`` and ``<!-- /study:<suite> -->`` hol
 (runs finished, machine, CPU time) and the seeds each dataset has so far; for a suite with budgets the
 IQM of every algorithm at each budget with 95% stratified-bootstrap intervals, ``IQM - IQM(DT)`` per
 budget, the paper-layout table at the largest budget and the budget curve; for another suite its
-table. Everything else in the README (the reading of the numbers) is prose written by people; this
-script only keeps the numbers true to ``results.jsonl``.
+table. Where the README also has ``<!-- glance:<suite> -->`` markers (its summary near the top), the
+script writes there the headline differences of a budgeted suite: MO-DT's and MO-TRDT's IQM minus DT's
+and ODT-O's at the smallest and the largest budget, the same figures as the block's. Everything else
+in the README (the reading of the numbers) is prose written by people; this script only keeps the
+numbers true to ``results.jsonl``.
 """
 
 from __future__ import annotations
@@ -21,9 +24,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from sb3_modt.benchmark.budgets import at_budget
+from sb3_modt.benchmark.budgets import at_budget, budget_differences, by_budget
 from sb3_modt.benchmark.report import _status, render_suite
-from sb3_modt.benchmark.statistics import fewest_runs
+from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
 from sb3_modt.common.files import atomic_write_text
@@ -98,12 +101,66 @@ def block(suite: Suite, results: Path, relative: str) -> str:
     return "\n".join(lines)
 
 
-def replace_block(readme: str, suite_name: str, text: str) -> str:
-    start, end = f"<!-- study:{suite_name} -->", f"<!-- /study:{suite_name} -->"
+# The glance table: these algorithms' differences to those baselines.
+GLANCE_ALGORITHMS, GLANCE_BASELINES = ("MO-DT", "MO-TRDT"), ("DT", "ODT-O")
+
+
+def glance(suite: Suite, frame: pd.DataFrame) -> str:
+    """The headline of a budgeted suite: ``IQM - IQM(baseline)`` [95% CI] of MO-DT and MO-TRDT against DT and
+    ODT-O, at the smallest and the largest budget, over the datasets every algorithm has run there (the
+    numbers of the study block's difference tables)."""
+    algorithms = list(suite.algorithms)
+    main = label_runs(frame, suite.main_runs())
+    budgets = sorted({min(suite.budgets), max(suite.budgets)})
+    rows_by_budget = by_budget(main, budgets)
+    datasets = [d.name for d in suite.datasets]
+    shown = [a for a in GLANCE_ALGORITHMS if a in algorithms]
+    lines = [
+        f"<!-- glance:{suite.name} -->",
+        f"<!-- written by `python benchmarks/readme_study.py {suite.name}` -->",
+        f"`{suite.name}`, {len(main)} of {len(suite.main_runs())} runs so far; IQM over the "
+        f"{len(complete_datasets(rows_by_budget[budgets[-1]], datasets, algorithms))} datasets [95% CI]:",
+        "",
+        "| IQM - IQM(baseline) [95% CI] | " + " | ".join(shown) + " |",
+        "|---|" + "---:|" * len(shown),
+    ]
+    for baseline in (b for b in GLANCE_BASELINES if b in algorithms):
+        differences = budget_differences(rows_by_budget, algorithms, datasets, baseline).set_index(
+            ["algorithm", "updates"]
+        )
+        for updates in budgets:
+            cells = []
+            for algorithm in shown:
+                if (algorithm, updates) in differences.index:
+                    c = differences.loc[(algorithm, updates)]
+                    cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}]")
+                else:
+                    cells.append("")
+            lines.append(f"| {baseline}, after {updates:,} updates | " + " | ".join(cells) + " |")
+    lines.append(f"<!-- /glance:{suite.name} -->")
+    return "\n".join(lines)
+
+
+def replace_marked(readme: str, marker: str, text: str) -> str:
+    """``readme`` with what lies between ``<!-- marker -->`` and ``<!-- /marker -->`` replaced by ``text``
+    (which carries the markers)."""
+    start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
     if start not in readme or end not in readme:
         raise SystemExit(f"README.md: no {start} ... {end} markers to write between")
     head, rest = readme.split(start, 1)
     return head + text + rest.split(end, 1)[1]
+
+
+def render_readme(readme: str, suite: Suite, results: Path, shown: str) -> str:
+    """``readme`` with ``suite``'s block, and its glance where the README has one, from ``results``."""
+    readme = replace_block(readme, suite.name, block(suite, results, shown))
+    if suite.budgets and f"<!-- glance:{suite.name} -->" in readme:
+        readme = replace_marked(readme, f"glance:{suite.name}", glance(suite, load_results(results / "results.jsonl")))
+    return readme
+
+
+def replace_block(readme: str, suite_name: str, text: str) -> str:
+    return replace_marked(readme, f"study:{suite_name}", text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,13 +179,13 @@ def main(argv: list[str] | None = None) -> int:
             copy = Path(folder) / "results"
             shutil.copytree(results, copy)
             render_suite(suite, copy)
-            expected = replace_block(readme, suite.name, block(suite, copy, shown))
+            expected = render_readme(readme, suite, copy, shown)
         if expected != readme:
             print(f"{args.readme}: the {suite.name} block differs from its results; run without --check")
             return 1
         return 0
     render_suite(suite, results)
-    atomic_write_text(args.readme, replace_block(readme, suite.name, block(suite, results, shown)))
+    atomic_write_text(args.readme, render_readme(readme, suite, results, shown))
     print(f"{args.readme}: {suite.name} block written from {results}/results.jsonl")
     return 0
 

@@ -50,3 +50,25 @@ def test_the_baselines_table_takes_the_studys_rows_at_its_budget() -> None:
         # bold marks the best of the row, which the two extra columns can move
         assert [c.strip("* |") for c in row[1:7]] == [c.strip("* |") for c in study_row[1:7]]
         assert row[7].strip("* ") and row[8].strip("* |")  # CQL and IQL have run there
+
+
+def test_the_glance_shows_the_study_blocks_differences() -> None:
+    """The README's summary near the top: MO-DT's and MO-TRDT's differences to DT and ODT-O are the cells of
+    the study's own difference tables (budgets.md) at the smallest and the largest budget."""
+    script = _script()
+    from sb3_modt.benchmark.suite import load_suite
+    from sb3_modt.benchmark.tables import load_results
+
+    suite = load_suite("mini9")
+    results = script.ROOT / "benchmarks" / "results" / "mini9"
+    lines = script.glance(suite, load_results(results / "results.jsonl")).splitlines()
+    assert lines[0] == "<!-- glance:mini9 -->" and lines[-1] == "<!-- /glance:mini9 -->"
+    budgets_md = (results / "budgets.md").read_text()
+    for baseline in ("DT", "ODT-O"):
+        table = budgets_md.split(f"| IQM - IQM({baseline}) [95% CI], P(higher) |")[1].split("\n\n")[0]
+        for column, updates in ((1, 1000), (3, 5000)):
+            row = next(line for line in lines if line.startswith(f"| {baseline}, after {updates:,} updates |"))
+            for position, algorithm in enumerate(("MO-DT", "MO-TRDT"), start=1):
+                study = next(line for line in table.splitlines() if line.startswith(f"| {algorithm} |"))
+                expected = study.split(" | ")[column].rsplit(",", 1)[0]  # without P(higher)
+                assert row.split(" | ")[position].strip(" |") == expected
