@@ -86,13 +86,15 @@ def budget_differences(
     reps: int = 5000,
 ) -> pd.DataFrame:
     """Per budget, ``IQM - IQM(baseline)`` of every other algorithm with its 95% CI and P(higher), over the
-    datasets on which every algorithm has a run at that budget; empty without the baseline."""
+    datasets on which every algorithm has a run at that budget (their number in ``datasets``); empty
+    without the baseline."""
     differences = []
     for updates, rows in rows_by_budget.items():
         rows, complete = _complete_rows(rows, datasets, algorithms)
         if complete and baseline in algorithms:
             diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps).reset_index()
             diff.insert(1, "updates", updates)
+            diff["datasets"] = len(complete)
             differences.append(diff)
     return pd.concat(differences, ignore_index=True) if differences else pd.DataFrame(columns=["algorithm", "updates"])
 
@@ -176,14 +178,9 @@ def render_environment_differences(
     budgets = list(rows_by_budget)
     cells: dict[tuple[str, str], dict[int, str]] = {}
     for environment, names in environments.items():
-        for updates, rows in rows_by_budget.items():
-            rows, complete = _complete_rows(rows, names, algorithms)
-            if not complete:
-                continue
-            diff = iqm_difference(rows, baseline, algorithms, complete, reps=reps)
-            for algorithm, c in diff.iterrows():
-                text = f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}"
-                cells.setdefault((environment, str(algorithm)), {})[updates] = f"{text} ({len(complete)})"
+        for _, c in budget_differences(rows_by_budget, algorithms, names, baseline, reps).iterrows():
+            text = f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}"
+            cells.setdefault((environment, str(c["algorithm"])), {})[int(c["updates"])] = f"{text} ({c['datasets']})"
     if not cells:
         return ""
     lines = [
