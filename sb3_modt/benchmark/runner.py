@@ -6,6 +6,8 @@
 - :class:`ResultsFile` is a JSON-lines file the harness appends one row to as each run finishes
   (one ``write`` of a whole line, flushed to disk); on resume the rows already there are skipped,
   and a line cut short by a killed harness is ignored and rewritten.
+- :class:`RunCheckpoint` saves a run in progress so that a stopped suite resumes it, and
+  :class:`RunClaim` marks the process training it, so that several harnesses can share one output folder.
 - :func:`run_suite` executes the pending runs with the ``local`` backend (a process pool sized to the
   cores, torch threads per run set accordingly) or the ``ray`` backend (one task per run with the
   suite's CPU/GPU resources).
