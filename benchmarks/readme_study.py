@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from sb3_modt.benchmark.budgets import at_budget, budget_differences, by_budget
+from sb3_modt.benchmark.budgets import at_budget, budget_differences, by_budget, difference_cell
 from sb3_modt.benchmark.report import _status, render_suite
 from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
@@ -132,8 +132,7 @@ def glance(suite: Suite, frame: pd.DataFrame) -> str:
             cells = []
             for algorithm in shown:
                 if (algorithm, updates) in differences.index:
-                    c = differences.loc[(algorithm, updates)]
-                    cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}]")
+                    cells.append(difference_cell(differences.loc[(algorithm, updates)], with_p=False))
                 else:
                     cells.append("")
             lines.append(f"| {baseline}, after {updates:,} updates | " + " | ".join(cells) + " |")

@@ -78,6 +78,12 @@ def _complete_rows(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequ
     return rows[rows["dataset"].isin(complete)] if complete else rows.iloc[:0], complete
 
 
+def difference_cell(row: Mapping[str, Any], with_p: bool = True) -> str:
+    """One difference as the tables write it: ``+1.2 [-0.3, +2.5], 0.91`` (the last part P(higher))."""
+    text = f"{row['difference']:+.1f} [{row['low']:+.1f}, {row['high']:+.1f}]"
+    return f"{text}, {row['p_higher']:.2f}" if with_p else text
+
+
 def budget_differences(
     rows_by_budget: Mapping[int, pd.DataFrame],
     algorithms: Sequence[str],
@@ -179,8 +185,8 @@ def render_environment_differences(
     cells: dict[tuple[str, str], dict[int, str]] = {}
     for environment, names in environments.items():
         for _, c in budget_differences(rows_by_budget, algorithms, names, baseline, reps).iterrows():
-            text = f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}"
-            cells.setdefault((environment, str(c["algorithm"])), {})[int(c["updates"])] = f"{text} ({c['datasets']})"
+            cell = f"{difference_cell(c)} ({c['datasets']})"
+            cells.setdefault((environment, str(c["algorithm"])), {})[int(c["updates"])] = cell
     if not cells:
         return ""
     lines = [
@@ -223,11 +229,11 @@ def render_budget_markdown(aggregates: pd.DataFrame, differences: pd.DataFrame, 
     return text
 
 
-def render_differences(differences: pd.DataFrame, baseline: str, note: str = "") -> str:
+def render_differences(differences: pd.DataFrame, baseline: str) -> str:
     """``IQM - IQM(baseline)`` [95% CI], P(higher) per algorithm (rows) and budget (columns), from
-    :func:`budget_differences`; ``note`` follows the baseline's name in the header."""
+    :func:`budget_differences`."""
     budgets = sorted(differences["updates"].unique())
-    lines = [f"| IQM - IQM({baseline}){note} [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
+    lines = [f"| IQM - IQM({baseline}) [95% CI], P(higher) | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
     lines.append("|---|" + "---:|" * len(budgets))
     for algorithm in dict.fromkeys(differences["algorithm"]):
         cells = []
@@ -236,8 +242,7 @@ def render_differences(differences: pd.DataFrame, baseline: str, note: str = "")
             if cell.empty:
                 cells.append("")
             else:
-                c = cell.iloc[0]
-                cells.append(f"{c['difference']:+.1f} [{c['low']:+.1f}, {c['high']:+.1f}], {c['p_higher']:.2f}")
+                cells.append(difference_cell(cell.iloc[0]))
         lines.append(f"| {algorithm} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -251,8 +251,8 @@ class RunClaim:
         from sb3_modt.common.files import atomic_write_json
 
         with self._locked():
-            holder = self._holder()
-            if holder is not None and holder_alive(holder) and not self._is_mine(holder):
+            holder = self.live_holder()
+            if holder is not None and not self._is_mine(holder):
                 return holder
             stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
             atomic_write_json(self.path, {**self.owner, "claimed_at": stamp}, indent=None)
