@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from sb3_modt.benchmark.budgets import at_budget, budget_differences, by_budget, difference_cell
+from sb3_modt.benchmark.budgets import at_budget, difference_cell
 from sb3_modt.benchmark.report import _status, render_suite
 from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
@@ -62,11 +62,10 @@ def beside_table(suite: Suite, frame: pd.DataFrame, other_name: str, updates: in
     return render_markdown(table)
 
 
-def block(suite: Suite, results: Path, relative: str) -> str:
-    """The README block for ``suite`` from the rendered files in ``results``, which the README names
-    ``relative`` (the committed folder, relative to the repository)."""
+def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> str:
+    """The README block for ``suite`` from its rows ``frame`` and the rendered files in ``results``, which the
+    README names ``relative`` (the committed folder, relative to the repository)."""
     suite_name = suite.name
-    frame = load_results(results / "results.jsonl")
     lines = [
         f"<!-- study:{suite_name} -->",
         f"<!-- written by `python benchmarks/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
@@ -105,36 +104,32 @@ def block(suite: Suite, results: Path, relative: str) -> str:
 GLANCE_ALGORITHMS, GLANCE_BASELINES = ("MO-DT", "MO-TRDT"), ("DT", "ODT-O")
 
 
-def glance(suite: Suite, frame: pd.DataFrame) -> str:
+def glance(suite: Suite, frame: pd.DataFrame, results: Path) -> str:
     """The headline of a budgeted suite: ``IQM - IQM(baseline)`` [95% CI] of MO-DT and MO-TRDT against DT and
-    ODT-O, at the smallest and the largest budget, over the datasets every algorithm has run there (the
-    numbers of the study block's difference tables)."""
+    ODT-O, at the smallest and the largest budget: the cells of the study block's difference tables, read
+    from the ``differences.csv`` written beside them in ``results``; ``frame`` (the suite's rows) gives the
+    runs and datasets counted."""
     algorithms = list(suite.algorithms)
     main = label_runs(frame, suite.main_runs())
     budgets = sorted({min(suite.budgets), max(suite.budgets)})
-    rows_by_budget = by_budget(main, budgets)
     datasets = [d.name for d in suite.datasets]
     shown = [a for a in GLANCE_ALGORITHMS if a in algorithms]
+    differences = pd.read_csv(results / "differences.csv").set_index(["baseline", "algorithm", "updates"])
     lines = [
         f"<!-- glance:{suite.name} -->",
         f"<!-- written by `python benchmarks/readme_study.py {suite.name}` -->",
         f"`{suite.name}`, {len(main)} of {len(suite.main_runs())} runs so far; IQM over the "
-        f"{len(complete_datasets(rows_by_budget[budgets[-1]], datasets, algorithms))} datasets [95% CI]:",
+        f"{len(complete_datasets(at_budget(main, budgets[-1]), datasets, algorithms))} datasets [95% CI]:",
         "",
         "| IQM - IQM(baseline) [95% CI] | " + " | ".join(shown) + " |",
         "|---|" + "---:|" * len(shown),
     ]
     for baseline in (b for b in GLANCE_BASELINES if b in algorithms):
-        differences = budget_differences(rows_by_budget, algorithms, datasets, baseline).set_index(
-            ["algorithm", "updates"]
-        )
         for updates in budgets:
-            cells = []
-            for algorithm in shown:
-                if (algorithm, updates) in differences.index:
-                    cells.append(difference_cell(differences.loc[(algorithm, updates)], with_p=False))
-                else:
-                    cells.append("")
+            cells = [
+                difference_cell(differences.loc[key], with_p=False) if key in differences.index else ""
+                for key in ((baseline, algorithm, updates) for algorithm in shown)
+            ]
             lines.append(f"| {baseline}, after {updates:,} updates | " + " | ".join(cells) + " |")
     lines.append(f"<!-- /glance:{suite.name} -->")
     return "\n".join(lines)
@@ -152,9 +147,10 @@ def replace_marked(readme: str, marker: str, text: str) -> str:
 
 def render_readme(readme: str, suite: Suite, results: Path, shown: str) -> str:
     """``readme`` with ``suite``'s block, and its glance where the README has one, from ``results``."""
-    readme = replace_block(readme, suite.name, block(suite, results, shown))
+    frame = load_results(results / "results.jsonl")
+    readme = replace_block(readme, suite.name, block(suite, frame, results, shown))
     if suite.budgets and f"<!-- glance:{suite.name} -->" in readme:
-        readme = replace_marked(readme, f"glance:{suite.name}", glance(suite, load_results(results / "results.jsonl")))
+        readme = replace_marked(readme, f"glance:{suite.name}", glance(suite, frame, results))
     return readme
 
 

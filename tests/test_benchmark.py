@@ -805,7 +805,14 @@ def test_the_budget_report_also_compares_with_odt_o_when_the_suite_has_it(tmp_pa
     against = text.split("| IQM - IQM(ODT-O) [95% CI], P(higher) | 5 |")[1]
     assert "| MO-DT | +3.0 [" in against and "| DT | -5.0 [" in against
     assert "| MO-DT | +8.0 [" in text.split("| IQM - IQM(DT) [95% CI], P(higher) | 5 |")[1]
+    # differences.csv holds both tables' differences, unrounded, for readers such as the README's summary
+    long = pd.read_csv(tmp_path / "differences.csv").set_index(["baseline", "algorithm"])
+    assert long.loc[("ODT-O", "MO-DT"), "difference"] == pytest.approx(3.0)
+    assert long.loc[("DT", "MO-DT"), "difference"] == pytest.approx(8.0)
+    assert long.loc[("ODT-O", "DT"), "difference"] == pytest.approx(-5.0)
+    assert (long["updates"] == 5).all() and (long["datasets"] == 2).all()
     assert "IQM(ODT-O)" not in report(["DT", "MO-DT"])
+    assert set(pd.read_csv(tmp_path / "differences.csv")["baseline"]) == {"DT"}
 
 
 def test_budgets_must_ascend_and_end_at_the_updates(tiny_data: dict) -> None:

@@ -61,7 +61,7 @@ def test_the_glance_shows_the_study_blocks_differences() -> None:
 
     suite = load_suite("mini9")
     results = script.ROOT / "benchmarks" / "results" / "mini9"
-    lines = script.glance(suite, load_results(results / "results.jsonl")).splitlines()
+    lines = script.glance(suite, load_results(results / "results.jsonl"), results).splitlines()
     assert lines[0] == "<!-- glance:mini9 -->" and lines[-1] == "<!-- /glance:mini9 -->"
     budgets_md = (results / "budgets.md").read_text()
     for baseline in ("DT", "ODT-O"):

@@ -36,6 +36,9 @@ OTHER_BASELINES = {
     "predicted returns add.",
 }
 
+# differences.csv: every difference the budget tables show, one row per baseline, algorithm and budget.
+DIFFERENCE_COLUMNS = ["baseline", "algorithm", "updates", "difference", "low", "high", "p_higher", "datasets"]
+
 SCORE_FIELDS = ("normalized_mean", "normalized_std", "return_mean", "return_std", "episode_length_mean")
 
 
@@ -250,8 +253,10 @@ def render_differences(differences: pd.DataFrame, baseline: str) -> str:
 def render_budgets(
     suite: Any, frame: pd.DataFrame, out_dir: str | os.PathLike[str], reps: int = 5000, baseline: str = "DT"
 ) -> dict[str, Path]:
-    """Write ``table_<updates>.md`` per budget (the paper's layout), ``budgets.{md,csv}`` and
-    ``budget_curve.png`` for a suite with budgets; ``frame`` holds its main runs, labelled."""
+    """Write ``table_<updates>.md`` per budget (the paper's layout), ``budgets.{md,csv}``, ``differences.csv``
+    (``IQM - IQM(baseline)`` of budgets.md's tables, against DT and :data:`OTHER_BASELINES`, at full precision
+    for readers such as the README's summary) and ``budget_curve.png`` for a suite with budgets; ``frame``
+    holds its main runs, labelled."""
     out = Path(out_dir)
     datasets = [d.name for d in suite.datasets]
     algorithms = list(suite.algorithms)
@@ -263,10 +268,13 @@ def render_budgets(
     base = baseline if baseline in algorithms else None
     aggregates, differences = budget_summary(rows_by_budget, algorithms, datasets, base, reps)
     text = render_budget_markdown(aggregates, differences, base)
+    every_difference = [differences.assign(baseline=base)] if base and not differences.empty else []
     for other, meaning in OTHER_BASELINES.items():
         if other in algorithms and other != base:
             against = budget_differences(rows_by_budget, algorithms, datasets, other, reps)
-            text += f"\n{meaning}\n\n{render_differences(against, other)}" if not against.empty else ""
+            if not against.empty:
+                text += f"\n{meaning}\n\n{render_differences(against, other)}"
+                every_difference.append(against.assign(baseline=other))
     for extra in (
         render_environment_differences(rows_by_budget, algorithms, datasets, base, reps) if base else "",
         render_gradient_shares(rows_by_budget, algorithms),
@@ -279,6 +287,10 @@ def render_budgets(
         how="left",
     )
     written["budgets.csv"] = atomic_write_text(out / "budgets.csv", both.to_csv(index=False, float_format="%.4f"))
+    long = pd.concat(every_difference, ignore_index=True) if every_difference else pd.DataFrame()
+    written["differences.csv"] = atomic_write_text(
+        out / "differences.csv", long.reindex(columns=DIFFERENCE_COLUMNS).to_csv(index=False)
+    )
     if not aggregates.empty:
         written["budget_curve.png"] = plot_budget_curve(
             aggregates, out / "budget_curve.png", f"{suite.name}: score against training budget"
