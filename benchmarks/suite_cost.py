@@ -8,6 +8,7 @@ an upper bound). Prints the total in core-hours and the wall time on the local b
 
     python benchmarks/suite_cost.py mini9
     python benchmarks/suite_cost.py mini9 --from benchmarks/results/mini --workers 2
+    python benchmarks/suite_cost.py mini --only balance --from benchmarks/results/mini9   # one ablation
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import gymnasium as gym
 
 from sb3_modt.benchmark import ResultsFile
 from sb3_modt.benchmark.runner import RESULTS_FILE, pending_runs
-from sb3_modt.benchmark.suite import load_suite
+from sb3_modt.benchmark.suite import SuiteError, load_suite
 
 
 def measured_costs(folders: list[Path]) -> dict[str, tuple[float, float]]:
@@ -43,10 +44,14 @@ def main() -> None:
     parser.add_argument("--from", dest="folders", nargs="+", default=["benchmarks/results/mini"])
     parser.add_argument("--out", default=None, help="the suite's results folder (default benchmarks/results/<suite>)")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--only", nargs="+", default=None, metavar="PART", help="main and/or ablation names")
     args = parser.parse_args()
     suite = load_suite(args.suite)
     out = Path(args.out or f"benchmarks/results/{suite.name}")
-    runs = pending_runs(suite.runs(), ResultsFile(out / RESULTS_FILE))
+    try:
+        runs = pending_runs(suite.runs(only=args.only), ResultsFile(out / RESULTS_FILE))
+    except SuiteError as error:
+        raise SystemExit(f"suite_cost.py: {error}") from None
     costs = measured_costs([Path(f) for f in args.folders])
     step_limits: dict[str, int] = {}  # per dataset name
     total, by_class = 0.0, collections.Counter[str]()

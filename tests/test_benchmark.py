@@ -865,3 +865,45 @@ def test_a_dataset_made_again_under_the_same_name_gets_new_run_keys(tiny_data: d
     assert before == {r.key for r in parse_suite(data).runs()}  # stable while the file is the same
     write_synthetic(path, seed=1)  # the same name and path, other data
     assert before.isdisjoint({r.key for r in parse_suite(data).runs()})
+
+
+def test_only_runs_the_named_parts_of_a_suite(
+    tiny_data: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--only n_bins`` adds one ablation to a results folder; the main table's runs it shares are not trained
+    twice, and a name that is not a part of the suite is an error that lists the parts."""
+    from sb3_modt.cli import main as cli
+
+    data = {**tiny_data, "seeds": 1, "attention": None}
+    suite = parse_suite(data)
+    assert suite.parts() == ["main", "n_bins"]
+    assert [r.key for r in suite.runs(only=["main"])] == [r.key for r in suite.runs(ablations=False)]
+    assert {r.key for r in suite.runs(only=["n_bins", "main"])} == {r.key for r in suite.runs()}
+    counts = run_suite(suite, tmp_path / "out", workers=1, threads=1, progress=False, only=["n_bins"])
+    assert counts == {"total": 4, "skipped": 0, "ok": 4, "failed": 0}
+    rows = ResultsFile(tmp_path / "out" / "results.jsonl").rows()
+    assert {(row["dataset"], row["setting"]) for row in rows} == {
+        (d["name"], f"n_bins/{b}") for d in tiny_data["datasets"] for b in ("b=3", "b=2")
+    }
+    # b=3 is MO-TRDT's default: the main table finds those two runs done and trains only the other two
+    counts = run_suite(suite, tmp_path / "out", workers=1, threads=1, progress=False, only=["main"])
+    assert counts == {"total": 4, "skipped": 2, "ok": 2, "failed": 0}
+    with pytest.raises(
+        SuiteError, match=r"--only: \['nope'\] are not parts of suite tiny; its parts are \['main', 'n_bins'\]"
+    ):
+        suite.runs(only=["nope"])
+    with pytest.raises(SuiteError, match=r"--only: \[\] selects nothing"):
+        suite.runs(only=[])
+    with pytest.raises(SuiteError, match="'main' names the main table"):
+        parse_suite({**data, "ablations": {"main": tiny_data["ablations"]["n_bins"]}})
+
+    suite_file = tmp_path / "tiny.yml"
+    suite_file.write_text(yaml.safe_dump(data))
+    dry = ["benchmark", str(suite_file), "--out", str(tmp_path / "fresh"), "--dry-run"]
+    assert cli([*dry, "--only", "n_bins"]) == 0
+    listed = capsys.readouterr().out
+    assert "4 of 4 run(s) pending" in listed and "/DT/" not in listed and "/default/" not in listed
+    assert cli([*dry, "--only", "main", "--no-ablations"]) == 2
+    assert "--only and --no-ablations: give one" in capsys.readouterr().err
+    assert cli([*dry, "--only", "nope"]) == 2
+    assert "its parts are ['main', 'n_bins']" in capsys.readouterr().err

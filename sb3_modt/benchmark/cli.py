@@ -62,6 +62,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads per run (default: cores / workers)")
     parser.add_argument("--no-ablations", action="store_true", help="run only the main table's runs")
     parser.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        metavar="PART",
+        help="run only these parts of the suite: main (the main table) and/or ablation names, e.g. --only balance",
+    )
+    parser.add_argument(
         "--tables-only", action="store_true", help="run nothing; render the tables from the results file"
     )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and exit")
@@ -84,19 +91,32 @@ def main(args: argparse.Namespace) -> int:
                 if not value >= 0:
                     raise SuiteError(f"--{key.replace('_', '-')}: must be >= 0, got {value:g}")
                 suite.resources = {**suite.resources, key: float(value)}
+        only = getattr(args, "only", None)
+        if only is not None:
+            if args.no_ablations:
+                raise SuiteError("--only and --no-ablations: give one (--only main is --no-ablations)")
+            suite.check_parts(only)
     except SuiteError as error:
         print(f"sb3-modt benchmark: {error}", file=sys.stderr)
         return 2
     out = Path(args.out or DEFAULT_OUT / suite.name)
     ablations = not args.no_ablations
     if args.dry_run:
-        return _dry_run(suite, out, ablations, args)
+        return _dry_run(suite, out, ablations, args, only)
     counts: dict[str, int] = {}
     if not args.tables_only:
         started = time.time()
         try:
             counts = run_suite(
-                suite, out, args.backend, ablations, args.workers, args.threads, args.ray_address, not args.no_progress
+                suite,
+                out,
+                args.backend,
+                ablations,
+                args.workers,
+                args.threads,
+                args.ray_address,
+                not args.no_progress,
+                only,
             )
         except KeyboardInterrupt:
             print("\nInterrupted: finished runs are kept; run the same command again to resume.", file=sys.stderr)
@@ -146,10 +166,10 @@ def reference_table(suite: Suite, out: Path, committed: Path | None = None) -> s
     )
 
 
-def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace) -> int:
+def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace, only: list[str] | None = None) -> int:
     from sb3_modt.benchmark.runner import ResultsFile, RunClaim, pending_runs
 
-    runs = suite.runs(ablations)
+    runs = suite.runs(ablations, only)
     todo = pending_runs(runs, ResultsFile(out / RESULTS_FILE))
     for run in todo:
         holder = RunClaim(out, run).live_holder()

@@ -23,7 +23,7 @@ import platform
 import socket
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
 from multiprocessing import get_context
@@ -638,6 +638,7 @@ def run_suite(
     threads: int | None = None,
     ray_address: str | None = None,
     progress: bool = True,
+    only: Collection[str] | None = None,
 ) -> dict[str, int]:
     """Run every pending run of ``suite`` and append its row to ``<out_dir>/results.jsonl``.
 
@@ -649,6 +650,7 @@ def run_suite(
     :param threads: torch threads per run (default: cores / workers)
     :param ray_address: address of a running Ray cluster (default: start a local one)
     :param progress: show a progress bar over runs
+    :param only: run just these parts of the suite (``"main"`` and/or ablation names; :meth:`Suite.parts`)
     :return: counts of ``total``, ``skipped`` (finished already, or held by another harness on
         ``out_dir``), ``ok`` and ``failed`` runs
     """
@@ -656,7 +658,7 @@ def run_suite(
         raise ValueError(f"backend: {backend!r} is not one of {BACKENDS}")
     out = Path(out_dir)
     results = ResultsFile(out / RESULTS_FILE)
-    runs = suite.runs(ablations=ablations)
+    runs = suite.runs(ablations=ablations, only=only)
     todo = pending_runs(runs, results)
     counts = {"total": len(runs), "skipped": len(runs) - len(todo), "ok": 0, "failed": 0}
     if not todo:

@@ -40,7 +40,7 @@ import json
 import os
 import site
 import sys
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,8 @@ from sb3_modt.algorithms import (
 from sb3_modt.algorithms import constructor_defaults as _class_defaults
 
 DEFAULT_SETTING = "default"
+# The main table's name among a suite's parts (`sb3-modt benchmark --only main balance`).
+MAIN = "main"
 # Suite folder of a source checkout; a bare suite name is looked up here and in ./benchmarks/suites.
 SUITES_DIR = Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
 
@@ -414,12 +416,35 @@ class Suite:
             for label, overrides in ablation.settings.items()
         ]
 
-    def runs(self, ablations: bool = True) -> list[Run]:
-        """Every run of the suite; a run whose key already appeared (same configuration) is listed once."""
-        expanded = self.main_runs()
+    def parts(self) -> list[str]:
+        """What :meth:`runs` can select: :data:`MAIN` (the main table) and the ablation groups' names."""
+        return [MAIN, *(ablation.name for ablation in self.ablations)]
+
+    def check_parts(self, names: Collection[str], where: str = "--only") -> list[str]:
+        """``names`` if they are all :meth:`parts` of this suite (and at least one), else a :class:`SuiteError`
+        that lists the parts there are."""
+        unknown = [name for name in names if name not in self.parts()]
+        if unknown or not names:
+            raise SuiteError(
+                f"{where}: {unknown or list(names)} {'are not parts' if unknown else 'selects nothing'} of suite "
+                f"{self.name}; its parts are {self.parts()}"
+            )
+        return list(names)
+
+    def runs(self, ablations: bool = True, only: Collection[str] | None = None) -> list[Run]:
+        """Every run of the suite; a run whose key already appeared (same configuration) is listed once.
+
+        :param ablations: also the ablation groups' runs
+        :param only: just these parts (:meth:`parts`: ``"main"`` and/or ablation names), for example
+            ``["balance"]`` to add one ablation to a finished main table
+        """
+        selected = set(self.parts() if only is None else self.check_parts(only))
+        expanded = self.main_runs() if MAIN in selected else []
         if ablations:
             # Seed by seed across all ablations, so that a partial result covers every ablation.
-            extra = [run for ablation in self.ablations for run in self.ablation_runs(ablation)]
+            extra = [
+                run for ablation in self.ablations if ablation.name in selected for run in self.ablation_runs(ablation)
+            ]
             expanded += sorted(extra, key=lambda run: run.seed)
         unique: dict[str, Run] = {}
         for run in expanded:
@@ -651,6 +676,8 @@ def _dataset(where: str, entry: Any) -> DatasetSpec:
 
 
 def _ablation(where: str, name: str, entry: Any, algorithms: Mapping[str, Any], datasets: list[str]) -> Ablation:
+    if name == MAIN:
+        raise SuiteError(f"{where}: {MAIN!r} names the main table (`--only {MAIN}`); give the ablation another name")
     if (
         not isinstance(entry, Mapping)
         or set(entry) - {"algorithms", "settings", "seeds", "datasets"}
