@@ -1,14 +1,19 @@
-"""How well MO-DT's return head tracks the return it is conditioned on, and what that does at inference.
+"""How well MO-DT's (or MO-TRDT's) return head tracks the return it is conditioned on, and what that does at
+inference.
 
 MO-DT replaces the return prompt by its own prediction after the first step (paper §4.3). This probe
-trains one MODT (the ``mini`` suite's settings by default), then reports
+trains one MODT or MOTRDT (the ``mini`` suite's settings by default), then reports
 
 - on training windows: the error of the predicted next return ``ĝ_{t+1}`` against the data's
   ``g_{t+1} = g_t - r_t``, and the slope of ``ĝ_{t+1}`` on ``g_t`` (1 means the head follows its input);
 - for each return prompt: the head's ``ĝ_2`` after the first step, and the episode's normalized score
-  and length with the predicted returns (the paper's inference) and with reward subtraction (DT's).
+  and length with the predicted returns (the paper's inference) and with reward subtraction (DT's);
+- for each prompt, the return the policy aims for along its episodes with predicted returns: ``ĝ_t`` plus
+  the rewards collected before ``t`` (with reward subtraction this is the prompt at every step; a fall
+  shows the predicted returns drifting away from the prompt), averaged over the episodes still running.
 
     python benchmarks/return_probe.py --dataset hopper-medium-expert-mini
+    python benchmarks/return_probe.py --algorithm MOTRDT --dataset halfcheetah-medium-expert-mini --updates 5000
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import argparse
 import numpy as np
 import torch as th
 
-from sb3_modt import MODT
+from sb3_modt import MODT, MOTRDT
 from sb3_modt.data import load_dataset
 from sb3_modt.evaluation import evaluate, make_vec_env
 
@@ -51,8 +56,35 @@ def first_prediction(model: MODT, env_id: str, prompt: float, seed: int) -> floa
     return float(state.next_return[0] / model.reward_scale)
 
 
+TRACE_STEPS = (1, 10, 100, 300, 600, 999)
+
+
+def aimed_returns(model: MODT, env_id: str, prompt: float, seed: int, n_envs: int) -> dict[int, float]:
+    """Step -> mean over the episodes still running of ``ĝ_t + sum of the rewards before t`` (return units),
+    with predicted returns, at the steps of :data:`TRACE_STEPS` the episodes reach."""
+    env = make_vec_env(env_id, n_envs, seed=seed)
+    model.target_return, model.return_mode = prompt, "predicted"
+    obs, state = env.reset(), None
+    start, running, collected = np.ones(n_envs, dtype=bool), np.ones(n_envs, dtype=bool), np.zeros(n_envs)
+    aimed: dict[int, float] = {}
+    for step in range(1, max(TRACE_STEPS) + 1):
+        action, state = model.predict(obs, state=state, episode_start=start)
+        obs, rewards, dones, _ = env.step(action)
+        collected += rewards * running
+        # after step t's action: ĝ_{t+1} conditions step t+1, and the rewards of steps 1..t are in
+        if step in TRACE_STEPS and running.any():
+            aimed[step] = float((state.next_return[running] / model.reward_scale + collected[running]).mean())
+        running &= ~dones
+        start = np.zeros(n_envs, dtype=bool)
+        if not running.any():
+            break
+    env.close()
+    return aimed
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algorithm", choices=("MODT", "MOTRDT"), default="MODT")
     parser.add_argument("--dataset", default="hopper-medium-expert-mini")
     parser.add_argument("--updates", type=int, default=1000)
     parser.add_argument("--prompts", default="", help="comma-separated return prompts (default: 1x and 2x the "
@@ -64,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(args.threads)
 
     dataset = load_dataset(args.dataset)
-    model = MODT(
+    model = {"MODT": MODT, "MOTRDT": MOTRDT}[args.algorithm](
         "TransformerPolicy", dataset=dataset, batch_size=64, context_len=20, learning_rate=1e-3, warmup_steps=200,
         seed=args.seed, policy_kwargs={"embed_dim": 64, "n_layer": 2, "n_head": 4, "dropout": 0.1},
     )  # fmt: skip
@@ -74,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
     prompts = [float(p) for p in args.prompts.split(",")] if args.prompts else [best, 2 * best, paper_prompt]
 
     error, baseline, slope = training_fit(model)
-    print(f"MODT, {args.dataset}, {args.updates} updates (mini settings), seed {args.seed}")
+    print(f"{args.algorithm}, {args.dataset}, {args.updates} updates (mini settings), seed {args.seed}")
     print(f"best episode return in the data: {best:,.0f}; paper's prompt: {paper_prompt:,.0f}\n")
     print("On training windows (2,048 windows): mean |ĝ_{t+1} - g_{t+1}| = "
           f"{error:,.1f} (a constant guess: {baseline:,.1f}); slope of ĝ_{{t+1}} on g_t = {slope:.2f}\n")  # fmt: skip
@@ -89,6 +121,12 @@ def main(argv: list[str] | None = None) -> None:
             result = evaluate(model, env_id, n_episodes=args.episodes, n_envs=args.episodes, seed=args.seed)
             cells += [f"{result.normalized.mean():.1f} ± {result.normalized.std():.1f}", f"{result.lengths.mean():.0f}"]
         print(f"| {prompt:,.0f} | {guess:,.0f} | " + " | ".join(cells) + " |", flush=True)
+    print("\nThe return aimed for with predicted returns (ĝ_t + the rewards before t; mean over running episodes):\n")
+    print("| prompt | " + " | ".join(f"step {t}" for t in TRACE_STEPS) + " |")
+    print("|---|" + "---:|" * len(TRACE_STEPS))
+    for prompt in prompts:
+        aimed = aimed_returns(model, env_id, prompt, args.seed, args.episodes)
+        print(f"| {prompt:,.0f} | " + " | ".join(f"{aimed[t]:,.0f}" if t in aimed else "" for t in TRACE_STEPS) + " |")
 
 
 if __name__ == "__main__":

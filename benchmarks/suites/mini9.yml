@@ -42,3 +42,11 @@ algorithms:
   ODT-O: {class: ODTO}
   MO-DT: {class: MODT}
   MO-TRDT: {class: MOTRDT}
+ablations:
+  prompt:  # the paper's HalfCheetah prompt is its D4RL expert's return (12000); its rule (2x the expert's
+           # return, 1x on HalfCheetah) gives 1x this data's expert, 5,948 (halfcheetah-expert-mini's best)
+    algorithms: [MO-DT, MO-TRDT]
+    settings:
+      paper's D4RL prompt 12000: {}
+      the paper's rule on this data 6000: {target_return: 6000}
+    datasets: [halfcheetah-medium-expert-mini]
