@@ -52,11 +52,20 @@ def test_return_probe_reports_the_fit_and_one_row_per_prompt(capsys) -> None:
     spec = importlib.util.spec_from_file_location("return_probe", SCRIPT.parent / "return_probe.py")
     probe = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(probe)
-    probe.main(["--dataset", "hopper-medium-mini", "--updates", "3", "--prompts", "100,3000", "--episodes", "1"])
-    out = capsys.readouterr().out
-    assert "slope of ĝ_{t+1} on g_t" in out
-    rows = [line for line in out.splitlines() if line.startswith("| 100 |") or line.startswith("| 3,000 |")]
-    assert len(rows) == 2 and all(line.count("|") == 7 for line in rows)
+    for algorithm in ("MODT", "MOTRDT"):
+        probe.main(["--algorithm", algorithm, "--dataset", "hopper-medium-mini", "--updates", "3", "--prompts",
+                    "100,3000", "--episodes", "2"])  # fmt: skip
+        out = capsys.readouterr().out
+        assert out.startswith(f"{algorithm}, hopper-medium-mini, 3 updates") and "slope of ĝ_{t+1} on g_t" in out
+        rows = [line for line in out.splitlines() if line.startswith("| 100 |") or line.startswith("| 3,000 |")]
+        scores, aimed = rows[:2], rows[2:]  # a row per prompt in each table: scores, then the aimed return
+        assert len(scores) == 2 and all(line.count("|") == 7 for line in scores)
+        assert len(aimed) == 2 and all(line.count("|") == 2 + len(probe.TRACE_STEPS) for line in aimed)
+        # after 3 updates Hopper falls within a few dozen steps: the trace starts at step 1 and stops for good
+        # once every episode has ended
+        for line in aimed:
+            filled = [bool(c.strip()) for c in line.strip("|").split("|")[1:]]
+            assert filled[0] and not filled[-1] and filled == sorted(filled, reverse=True)
 
 
 def test_kernel_measurements_print_every_section(capsys) -> None:
