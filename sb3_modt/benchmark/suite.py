@@ -420,13 +420,13 @@ class Suite:
         """What :meth:`runs` can select: :data:`MAIN` (the main table) and the ablation groups' names."""
         return [MAIN, *(ablation.name for ablation in self.ablations)]
 
-    def check_parts(self, names: Collection[str], where: str = "--only") -> list[str]:
+    def check_parts(self, names: Collection[str]) -> list[str]:
         """``names`` if they are all :meth:`parts` of this suite (and at least one), else a :class:`SuiteError`
         that lists the parts there are."""
         unknown = [name for name in names if name not in self.parts()]
         if unknown or not names:
             raise SuiteError(
-                f"{where}: {unknown or list(names)} {'are not parts' if unknown else 'selects nothing'} of suite "
+                f"--only: {unknown or list(names)} {'are not parts' if unknown else 'selects nothing'} of suite "
                 f"{self.name}; its parts are {self.parts()}"
             )
         return list(names)
