@@ -50,3 +50,11 @@ ablations:
       paper's D4RL prompt 12000: {}
       the paper's rule on this data 6000: {target_return: 6000}
     datasets: [halfcheetah-medium-expert-mini]
+  action_only:  # MO-DT's runs on hopper-medium-expert fall at some budgets where ODT-O's hold; with J_DT alone
+                # (the state and return objectives weighted 0; reward subtraction, as the untrained return
+                # head cannot give the next return) the code is MO-DT's and the objective ODT-O's
+    algorithms: [MO-DT]
+    settings:
+      MO-DT: {}
+      J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}
+    datasets: [hopper-medium-expert-mini]
