@@ -104,6 +104,12 @@ def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> st
 GLANCE_ALGORITHMS, GLANCE_BASELINES = ("MO-DT", "MO-TRDT"), ("DT", "ODT-O")
 
 
+def runs_phrase(finished: int, planned: int) -> str:
+    """How much of a study the glance counts: ``all 270 runs`` once every planned run is in, else
+    ``251 of 270 runs so far``."""
+    return f"all {planned:,} runs" if finished >= planned else f"{finished:,} of {planned:,} runs so far"
+
+
 def glance(suite: Suite, frame: pd.DataFrame, results: Path) -> str:
     """The headline of a budgeted suite: ``IQM - IQM(baseline)`` [95% CI] of MO-DT and MO-TRDT against DT and
     ODT-O, at the smallest and the largest budget: the cells of the study block's difference tables, read
@@ -118,7 +124,7 @@ def glance(suite: Suite, frame: pd.DataFrame, results: Path) -> str:
     lines = [
         f"<!-- glance:{suite.name} -->",
         f"<!-- written by `python benchmarks/readme_study.py {suite.name}` -->",
-        f"`{suite.name}`, {len(main)} of {len(suite.main_runs())} runs so far; IQM over the "
+        f"`{suite.name}`, {runs_phrase(len(main), len(suite.main_runs()))}; IQM over the "
         f"{len(complete_datasets(at_budget(main, budgets[-1]), datasets, algorithms))} datasets [95% CI]:",
         "",
         "| IQM - IQM(baseline) [95% CI] | " + " | ".join(shown) + " |",

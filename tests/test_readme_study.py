@@ -72,3 +72,10 @@ def test_the_glance_shows_the_study_blocks_differences() -> None:
                 study = next(line for line in table.splitlines() if line.startswith(f"| {algorithm} |"))
                 expected = study.split(" | ")[column].rsplit(",", 1)[0]  # without P(higher)
                 assert row.split(" | ")[position].strip(" |") == expected
+
+
+def test_the_glance_says_whether_the_study_is_complete() -> None:
+    script = _script()
+    assert script.runs_phrase(251, 270) == "251 of 270 runs so far"
+    assert script.runs_phrase(270, 270) == "all 270 runs"
+    assert script.runs_phrase(1234, 2000) == "1,234 of 2,000 runs so far"

@@ -58,3 +58,18 @@ ablations:
       MO-DT: {}
       J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}
     datasets: [hopper-medium-expert-mini]
+  return_mode:  # §4.3, on the dataset where the MO models gain most over DT: the next return from the return
+                # head (the paper's inference) vs DT's g - r; 3 seeds
+    algorithms: [MO-DT, MO-TRDT]
+    settings:
+      predicted: {}
+      subtract: {return_mode: subtract}
+    seeds: [0, 1, 2]
+    datasets: [walker2d-medium-replay-mini]
+  heads:  # Fig. 4a on the same dataset: Gaussian (the paper's) vs deterministic (MSE) state and return heads
+    algorithms: [MO-DT, MO-TRDT]
+    settings:
+      gaussian: {}
+      deterministic: {head: deterministic}
+    seeds: [0, 1, 2]
+    datasets: [walker2d-medium-replay-mini]
