@@ -1,8 +1,9 @@
 # The paper's grid on this package's own data: 3 envs (Gymnasium Hopper-v5, Walker2d-v5, HalfCheetah-v5)
 # x 3 levels, all six algorithms of Table 1, 5 seeds, each run evaluated after 1k, 2.5k and 5k updates
 # (one training, three scores). Sized for about ten hours of a 2-core CPU machine
-# (`python benchmarks/suite_cost.py mini9` prints the estimate); resumable: stop it at any time, the same
-# command continues.
+# (`python benchmarks/suite_cost.py mini9` prints the estimate, 18.5 core-hours); measured on a 2-core AMD
+# EPYC: 29.3 CPU-hours for the 270 main runs and the prompt and action_only ablations (README). Resumable:
+# stop it at any time, the same command continues.
 #   nice -n 10 sb3-modt benchmark mini9 --threads 1 --out benchmarks/results/mini9
 name: mini9
 description: >
