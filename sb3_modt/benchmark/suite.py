@@ -577,6 +577,16 @@ def constructor_defaults(class_name: str) -> dict[str, Any]:
 # Constructor keywords that do not change what a run computes (policy_kwargs are resolved on their own;
 # grad_norm_interval only sets how often a diagnostic is logged).
 NOT_RUN_SETTINGS = frozenset({*RUNTIME_ARGUMENTS, "policy_kwargs", "grad_norm_interval"})
+# Settings added after suites had committed rows, each with the value that computes what those rows computed:
+# a run at that value leaves the setting out of its key, so the committed rows stay reusable (a run at
+# another value, or at a new default that differs, gets a new key).
+KEY_NEUTRAL_SETTINGS: dict[str, Any] = {
+    "init": "chen", "aux_gradient": "linear", "aux_anneal_updates": 0, "grad_group_interval": 0,
+}  # fmt: skip
+
+
+def _without_neutral(settings: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in settings.items() if k not in KEY_NEUTRAL_SETTINGS or v != KEY_NEUTRAL_SETTINGS[k]}
 
 
 def resolved_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -591,8 +601,8 @@ def resolved_kwargs(class_name: str, kwargs: Mapping[str, Any]) -> dict[str, Any
     policy_kwargs = _class_defaults(cls.policy_aliases[default_policy(class_name)])
     policy_kwargs.update(getattr(cls, "default_policy_kwargs", {}))
     policy_kwargs.update(kwargs.get("policy_kwargs") or {})
-    settings["policy_kwargs"] = policy_kwargs
-    return json.loads(_stable_json(settings))  # tuples and lists alike
+    settings["policy_kwargs"] = _without_neutral(policy_kwargs)
+    return json.loads(_stable_json(_without_neutral(settings)))  # tuples and lists alike
 
 
 def check_kwargs(where: str, class_name: str, kwargs: Mapping[str, Any]) -> None:

@@ -343,9 +343,9 @@ class OfflineAlgorithm(BaseAlgorithm):
                     f"({ {k: float(v) for k, v in terms.items()} }); no weight was changed"
                 )
             if self.grad_norm_interval and (self._n_updates + 1) % self.grad_norm_interval == 0 and len(terms) > 1:
-                self._grad_norms = self.objective_grad_norms(terms)
+                self._grad_measures = self.gradient_measures(terms)
             self.policy.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            self._backward(loss, terms)
             self._clip_gradients()
             self.policy.optimizer.step()
             self._after_update()
@@ -464,19 +464,20 @@ class OfflineAlgorithm(BaseAlgorithm):
             return cast(VecEnv, _UpdateCounterEnv(self.env))  # a VecEnv to the callbacks
         return self.env
 
-    def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
-        """Each weighted objective's gradient norm on the shared layers (multi-objective algorithms)."""
+    def _backward(self, loss: th.Tensor, terms: dict[str, th.Tensor]) -> None:
+        """Fill the parameters' gradients for one update (multi-objective algorithms may combine the terms')."""
+        loss.backward()
+
+    def gradient_measures(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
+        """The gradient diagnostics logged below ``train/`` (multi-objective algorithms)."""
         raise NotImplementedError(f"{type(self).__name__} has a single objective")
 
     def _dump_logs(self, window: dict[str, float], updates: int, elapsed: float) -> None:
         for name, value in window.items():
             self.logger.record(f"train/{name}", value / max(updates, 1))
-        norms = self.__dict__.pop("_grad_norms", None)  # the last measure in this window, logged once
-        if norms:
-            total = sum(norms.values()) or 1.0
-            for name, value in norms.items():
-                self.logger.record(f"train/grad_norm/{name}", value)
-                self.logger.record(f"train/grad_share/{name}", value / total)
+        measures = self.__dict__.pop("_grad_measures", None)  # the last measure in this window, logged once
+        for name, value in (measures or {}).items():
+            self.logger.record(f"train/{name}", value)
         self.logger.record("train/n_updates", self._n_updates)
         self.logger.record("time/updates_per_s", updates / max(elapsed, 1e-9))
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")

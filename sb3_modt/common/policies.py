@@ -34,8 +34,12 @@ from torch import nn
 from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.heads import BernoulliHead, make_head
 from sb3_modt.common.inference import inference_copy, numpy_stats
-from sb3_modt.common.transformer import CausalTransformer, KVCache, TransformerConfig
+from sb3_modt.common.transformer import CausalTransformer, KVCache, TransformerConfig, gpt2_init
 
+# How the policy's weights start (the paper is silent). The transformer is GPT-2's either way.
+# "chen": the embeddings and heads keep PyTorch's defaults (Chen et al.'s code: nn.Embedding N(0, 1),
+# nn.Linear uniform); "gpt2": they too are N(0, 0.02) with zero biases (GPT-2, nanoGPT, CORL's DT).
+INITS = ("chen", "gpt2")
 # Bound on normalized observations and scaled returns fed to the network at inference.
 INPUT_LIMIT = 1e4
 
@@ -72,6 +76,9 @@ class TransformerPolicy(BasePolicy):
         deviation: that token also sees ``g_{t-1} - g_t = r_{t-1}``)
     :param timestep_embedding: add a learned embedding of the episode step to every token (off in the paper)
     :param max_timestep: largest episode step the timestep embedding distinguishes
+    :param init: ``"chen"`` (embeddings and heads at PyTorch's defaults, as Chen et al.'s code) or
+        ``"gpt2"`` (every linear and embedding layer N(0, 0.02), biases 0, as GPT-2 and CORL's DT);
+        the transformer's blocks are GPT-2's in both
     :param state_mean: dataset mean of the observations, for normalization
     :param state_std: dataset standard deviation of the observations
     :param reward_scale: factor applied to returns before embedding them
@@ -103,6 +110,7 @@ class TransformerPolicy(BasePolicy):
         state_from: str = "action",
         timestep_embedding: bool = False,
         max_timestep: int = 1000,
+        init: str = "chen",
         state_mean: np.ndarray | list[float] | None = None,
         state_std: np.ndarray | list[float] | None = None,
         reward_scale: float = 1e-3,
@@ -116,6 +124,8 @@ class TransformerPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
         )
+        if init not in INITS:
+            raise ValueError(f"init: {init!r} is not one of {INITS}")
         if state_from not in ("return", "action"):
             raise ValueError(f"state_from: {state_from!r} is not 'return' or 'action'")
         obs_dim = int(np.prod(observation_space.shape or ()))
@@ -134,7 +144,7 @@ class TransformerPolicy(BasePolicy):
             activation=activation, n_bins=n_bins, action_head=action_head, head=head,
             action_likelihood=action_likelihood, nll_reduction=nll_reduction, aux_log_std_min=aux_log_std_min,
             state_from=state_from,
-            timestep_embedding=timestep_embedding, max_timestep=max_timestep, reward_scale=reward_scale,
+            timestep_embedding=timestep_embedding, max_timestep=max_timestep, init=init, reward_scale=reward_scale,
         )  # fmt: skip
 
         mean = np.zeros(obs_dim) if state_mean is None else np.asarray(state_mean, dtype=np.float32)
@@ -158,6 +168,10 @@ class TransformerPolicy(BasePolicy):
         self.state_head = make_head(head, embed_dim, obs_dim, **aux)
         self.return_head = make_head(head, embed_dim, 1, **aux)
         self.region_head = BernoulliHead(embed_dim, self.region_dim, nll_reduction) if self.region_dim else None
+        if init == "gpt2":
+            for child in self.children():
+                if child is not self.transformer:  # already GPT-2's, with its scaled residual projections
+                    child.apply(gpt2_init)
 
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
@@ -183,9 +197,12 @@ class TransformerPolicy(BasePolicy):
 
     def shared_parameters(self) -> list[nn.Parameter]:
         """Every parameter but the prediction heads': the layers all objectives train together."""
-        heads = {id(p) for head in (self.action_head, self.state_head, self.return_head, self.region_head)
-                 if head is not None for p in head.parameters()}  # fmt: skip
-        return [p for p in self.parameters() if id(p) not in heads]
+        return [p for _, p in self.named_shared_parameters()]
+
+    def named_shared_parameters(self) -> list[tuple[str, nn.Parameter]]:
+        """:meth:`shared_parameters` with their names (``embed_return.weight``, ``transformer.blocks.0...``)."""
+        heads = ("action_head.", "state_head.", "return_head.", "region_head.")
+        return [(name, p) for name, p in self.named_parameters() if not name.startswith(heads)]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -46,6 +46,14 @@ class TransformerConfig:
             raise ValueError(f"activation: {self.activation!r} is not one of {sorted(ACTIVATIONS)}")
 
 
+def gpt2_init(module: nn.Module) -> None:
+    """GPT-2's initialisation of one module: linear and embedding weights N(0, 0.02), biases 0."""
+    if isinstance(module, (nn.Linear, nn.Embedding)):
+        nn.init.normal_(module.weight, mean=0.0, std=0.02)
+    if isinstance(module, nn.Linear) and module.bias is not None:
+        nn.init.zeros_(module.bias)
+
+
 class CausalSelfAttention(nn.Module):
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
@@ -161,18 +169,11 @@ class CausalTransformer(nn.Module):
         self.config = config
         self.blocks = nn.ModuleList([Block(config) for _ in range(config.n_layer)])
         self.ln_f = nn.LayerNorm(config.embed_dim)
-        self.apply(self._init_weights)
+        self.apply(gpt2_init)
         # GPT-2's scaled init of the residual projections keeps the residual stream's variance in check.
         for name, parameter in self.named_parameters():
             if name.endswith("proj.weight") or name.endswith("net.2.weight"):
                 nn.init.normal_(parameter, mean=0.0, std=0.02 / (2 * config.n_layer) ** 0.5)
-
-    @staticmethod
-    def _init_weights(module: nn.Module) -> None:
-        if isinstance(module, nn.Linear):
-            nn.init.normal_(module.weight, mean=0.0, std=0.02)
-            if module.bias is not None:
-                nn.init.zeros_(module.bias)
 
     def forward(
         self,

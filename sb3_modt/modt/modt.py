@@ -15,13 +15,24 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.aux_gradients import (
+    AUX_GRADIENTS,
+    SEPARATING,
+    anneal_weight,
+    combine,
+    group_agreement,
+    scale_gradient,
+)
 from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.heads import masked_mean
 from sb3_modt.common.objectives import Batch, Objective
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
 RETURN_MODES = ("predicted", "subtract")
+# The primary objective; every other row of the table is auxiliary (aux_gradient, aux_anneal_updates).
+ACTION_OBJECTIVE = "action_nll"
 # The policy's keywords that the algorithm sets from its own arguments of the same name.
 POLICY_SETTINGS = (
     "context_len", "n_bins", "action_head", "head", "state_from", "action_likelihood", "nll_reduction",
@@ -110,9 +121,18 @@ class MODT(OfflineAlgorithm):
     :param aux_log_std_min: lower bound of ``log sigma`` of the state and return heads (the paper gives none)
     :param state_from: ``"action"`` predicts ``s_{t+1}`` from the ``a_t`` token (the paper's J_1: ρ
         conditions on ``a_<=t``); ``"return"`` predicts ``s_t`` from the ``g_t`` token (a deviation)
+    :param aux_gradient: how the auxiliary objectives' gradients (``J_1``, ``J_2``, MO-TRDT's ``J_3``) meet
+        the action objective's on the shared layers: ``"linear"`` (the paper's linear scalarization),
+        ``"detached"``, ``"no_embeddings"``, ``"project"``, ``"gate"`` or ``"upgrad"``; the table and the
+        sources are in :mod:`sb3_modt.common.aux_gradients`
+    :param aux_anneal_updates: the auxiliary objectives' gradient into the shared layers falls in a straight
+        line from its full weight to 0 over this many updates, after which their heads learn on detached
+        features (so §4.3's predicted returns stay available); 0 never
     :param grad_norm_interval: every this many updates, log the norm of the gradient each weighted
         objective sends into the shared layers (``train/grad_norm/<objective>``, and its share of their
-        sum, ``train/grad_share/<objective>``); 0 never
+        sum, ``train/grad_share/<objective>``), and per parameter group the cosine of the action
+        objective's gradient with the auxiliary ones' (``train/grad_cos/<group>``) and its share of the
+        two (``train/grad_action_share/<group>``); 0 never
     :param eval_context_len: steps of context ``predict`` conditions on (at most ``context_len``; None:
         ``context_len``)
     :param target_return: the initial return prompt; by default the paper's (Hopper 7200, Walker2d
@@ -164,6 +184,8 @@ class MODT(OfflineAlgorithm):
         nll_reduction: str = "mean",
         aux_log_std_min: float = 0.0,
         state_from: str = "action",
+        aux_gradient: str = "linear",
+        aux_anneal_updates: int = 0,
         grad_norm_interval: int = 100,
         eval_context_len: int | None = None,
         target_return: float | None = None,
@@ -210,6 +232,15 @@ class MODT(OfflineAlgorithm):
             raise ValueError("return_mode: 'predicted' needs a trained return head, but loss_weights[2] (J_2) is 0")
         self.action_likelihood, self.nll_reduction = action_likelihood, nll_reduction
         self.aux_log_std_min = aux_log_std_min
+        if aux_gradient not in AUX_GRADIENTS:
+            raise ValueError(f"aux_gradient: {aux_gradient!r} is not one of {AUX_GRADIENTS}")
+        if aux_gradient != "linear" and self._weights()[ACTION_OBJECTIVE] == 0:
+            raise ValueError(
+                f"aux_gradient: {aux_gradient!r} puts the action objective first, but loss_weights[0] is 0"
+            )
+        if aux_anneal_updates < 0:
+            raise ValueError(f"aux_anneal_updates: expected a number of updates >= 0, got {aux_anneal_updates}")
+        self.aux_gradient, self.aux_anneal_updates = aux_gradient, aux_anneal_updates
         if grad_norm_interval < 0:
             raise ValueError(f"grad_norm_interval: expected a number of updates >= 0, got {grad_norm_interval}")
         self.grad_norm_interval = grad_norm_interval
@@ -272,9 +303,40 @@ class MODT(OfflineAlgorithm):
         """
         weighted = [(row, weight) for row, weight in self.objective_table() if weight > 0]
         hidden = self._hidden(batch)
-        terms = {row.name: row.loss(self.policy, hidden[row.name], batch) for row, _ in weighted}
+        # The auxiliary rows' gradient into the shared layers, as aux_gradient and aux_anneal_updates say.
+        aux_weight = 0.0 if self.aux_gradient == "detached" else anneal_weight(self._n_updates, self.aux_anneal_updates)
+        terms = {
+            row.name: row.loss(
+                self.policy,
+                hidden[row.name] if row.name == ACTION_OBJECTIVE else scale_gradient(hidden[row.name], aux_weight),
+                batch,
+            )
+            for row, _ in weighted
+        }
         total = sum(weight * terms[row.name] for row, weight in weighted)
         return total, terms  # type: ignore[return-value]
+
+    def _backward(self, loss: th.Tensor, terms: dict[str, th.Tensor]) -> None:
+        """``loss.backward()``, or for the rules that reconcile them (``aux_gradient``), the action objective's
+        and the auxiliary objectives' gradients computed apart and combined on each shared tensor."""
+        if self.aux_gradient not in SEPARATING or len(terms) < 2:
+            loss.backward()
+            return
+        main, aux = self._main_and_aux(terms)
+        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
+        aux.backward(retain_graph=True)  # the auxiliary heads' gradients stay; the shared ones are set aside
+        aux_grads = [p.grad for p in shared]
+        for p in shared:
+            p.grad = None
+        main.backward()
+        for p, grad in zip(shared, combine(self.aux_gradient, names, [p.grad for p in shared], aux_grads), strict=True):
+            p.grad = grad
+
+    def _main_and_aux(self, terms: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+        """The weighted action objective and the weighted sum of the auxiliary ones."""
+        weights = self._weights()
+        aux = sum(weights[name] * term for name, term in terms.items() if name != ACTION_OBJECTIVE)
+        return weights[ACTION_OBJECTIVE] * terms[ACTION_OBJECTIVE], aux  # type: ignore[return-value]
 
     def _hidden(self, batch: Batch) -> dict[str, th.Tensor]:
         """Hidden states (B, K, C) that each objective with a positive weight reads, by objective."""
@@ -308,8 +370,32 @@ class MODT(OfflineAlgorithm):
         norms = {}
         for name, term in terms.items():
             grads = th.autograd.grad(weights[name] * term, shared, retain_graph=True, allow_unused=True)
-            norms[name] = float(th.sqrt(sum(g.float().pow(2).sum() for g in grads if g is not None)))  # type: ignore[arg-type]
+            norms[name] = float(sum((g.float().pow(2).sum() for g in grads if g is not None), th.zeros(())).sqrt())
         return norms
+
+    def gradient_groups(self, terms: dict[str, th.Tensor]) -> dict[str, dict[str, float]]:
+        """Per parameter group of the shared layers (each embedding, each block's attention and MLP, the
+        final norm), the cosine of the action objective's gradient with the auxiliary objectives' and its
+        share of the two (:func:`~sb3_modt.common.aux_gradients.group_agreement`); ``terms`` as
+        :meth:`objective_grad_norms` takes them. Empty without an auxiliary objective."""
+        if ACTION_OBJECTIVE not in terms or len(terms) < 2:
+            return {}
+        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
+        main, aux = self._main_and_aux(terms)
+        g_a = th.autograd.grad(main, shared, retain_graph=True, allow_unused=True)
+        g_x = th.autograd.grad(aux, shared, retain_graph=True, allow_unused=True)
+        return group_agreement(names, g_a, g_x)
+
+    def gradient_measures(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
+        """What ``train()`` logs every ``grad_norm_interval`` updates, by logger key below ``train/``."""
+        norms = self.objective_grad_norms(terms)
+        total = sum(norms.values()) or 1.0
+        measures = {f"grad_norm/{name}": value for name, value in norms.items()}
+        measures.update({f"grad_share/{name}": value / total for name, value in norms.items()})
+        for group, values in self.gradient_groups(terms).items():
+            measures[f"grad_cos/{group}"] = values["cos"]
+            measures[f"grad_action_share/{group}"] = values["action_share"]
+        return measures
 
     def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
         """:meth:`objective_grad_norms` on ``batch_size`` windows drawn with ``seed``, without dropout.
@@ -317,16 +403,61 @@ class MODT(OfflineAlgorithm):
         Draws from a sampler of its own: the training sampler's and dropout's random streams are
         untouched, so measuring never changes a run.
         """
+        return self.objective_grad_norms(self._measured_terms(batch_size, seed))
+
+    def measure_grad_groups(self, batch_size: int = 256, seed: int = 0) -> dict[str, dict[str, float]]:
+        """:meth:`gradient_groups` on ``batch_size`` windows drawn with ``seed``, without dropout (as
+        :meth:`measure_grad_norms`, it never changes a run)."""
+        return self.gradient_groups(self._measured_terms(batch_size, seed))
+
+    @th.no_grad()
+    def measure_heads(self, batch_size: int = 256, seed: int = 0, raise_by: float = 0.1) -> dict[str, float]:
+        """How well the heads predict, and how much the action listens to the return prompt, on
+        ``batch_size`` windows drawn with ``seed``, without dropout (never changes a run).
+
+        :return: ``return_error`` (mean ``|ĝ_{t+1} - g_{t+1}|`` of the return head, in reward units) and
+            ``state_error`` (mean ``|ŝ - s|`` of the state head over dimensions, in the normalized units it
+            is trained on), where their objectives are weighted; ``action_rtg_sensitivity``: the mean
+            change of the action head's mode (scaled to ``[-1, 1]``, over dimensions) when every
+            return-to-go of the windows is raised by ``raise_by`` (10%)
+        """
+        batch = self._measured_batch(batch_size, seed)
+        policy, weights = self.policy, self._weights()
+        was_training = policy.training
+        policy.set_training_mode(False)
+        try:
+            hidden = self._hidden(batch)
+            measures: dict[str, float] = {}
+            errors = (("return_error", "return_nll", 1.0 / self.reward_scale), ("state_error", "state_nll", 1.0))
+            row_of = {row.name: row for row, _ in self.objective_table()}
+            for key, name, unit in errors:
+                if weights[name] > 0:
+                    row = row_of[name]
+                    target, mask = row.target(policy, batch)
+                    error = (getattr(policy, row.head).mode(hidden[name]) - target.float()).abs().mean(dim=-1)
+                    measures[key] = float(masked_mean(error, mask)) * unit
+            action = policy.action_head.mode(hidden[ACTION_OBJECTIVE])
+            raised = self._hidden({**batch, "returns_to_go": batch["returns_to_go"] * (1.0 + raise_by)})
+            change = (policy.action_head.mode(raised[ACTION_OBJECTIVE]) - action).abs().mean(dim=-1)
+            measures["action_rtg_sensitivity"] = float(masked_mean(change, batch["mask"]))
+            return measures
+        finally:
+            policy.set_training_mode(was_training)
+
+    def _measured_batch(self, batch_size: int, seed: int) -> Batch:
         if self.dataset is None:
-            raise ValueError("dataset: measuring gradient norms needs the training data; call set_dataset()")
+            raise ValueError("dataset: measuring the model on its data needs the training data; call set_dataset()")
         sampler = WindowSampler(self.dataset, context_len=self.context_len, n_bins=self.n_bins, seed=seed)
-        batch = self._batch_to_tensors(sampler.sample(batch_size))
+        return self._batch_to_tensors(sampler.sample(batch_size))
+
+    def _measured_terms(self, batch_size: int, seed: int) -> dict[str, th.Tensor]:
+        batch = self._measured_batch(batch_size, seed)
         was_training = self.policy.training
         self.policy.set_training_mode(False)
         try:
             with th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16"):
                 _, terms = self._loss_terms(batch)
-            return self.objective_grad_norms(terms)
+            return terms
         finally:
             self.policy.set_training_mode(was_training)
 

@@ -1,0 +1,43 @@
+# Issue 30's screening study: can MO-DT's state and return objectives be made to help rather than hurt?
+# mini9's settings and budgets on hopper-medium-expert-mini, the dataset where MO-DT and ODT-O differ most
+# (mini9, 5 seeds, 5,000 updates: MO-DT 58.1 +- 32.2, ODT-O 107.6 +- 0.8), 3 seeds.
+# Main table: the four transformers with GPT-2's initialisation of every layer (init: gpt2); mini9 holds
+# the same runs with Chen et al.'s (its keys are those of init: chen). Ablation `remedies`: MO-DT with
+# gpt2 and each way of keeping the action objective first (sb3_modt/common/aux_gradients.py).
+# Price it first:   python benchmarks/suite_cost.py screen30 --from benchmarks/results/mini9
+#   nice -n 10 sb3-modt benchmark screen30 --threads 1 --workers 1 --out benchmarks/results/screen30
+name: screen30
+description: >
+  DT, ODT-O, MO-DT and MO-TRDT with every linear and embedding layer initialised N(0, 0.02), and MO-DT's
+  remedies for the auxiliary objectives (aux_gradient, aux_anneal_updates, aux_log_std_min) on
+  hopper-medium-expert-mini, mini9's settings (embedding 64, 2 blocks, 4 heads, K=20, batch 64), 3 seeds,
+  each run evaluated over 20 episodes after 1,000, 2,500 and 5,000 updates of the same training.
+seeds: [0, 1, 2]
+budgets: [1000, 2500, 5000]
+eval_episodes: 20
+eval_envs: 10
+datasets:
+  - hopper-medium-expert-mini
+defaults:
+  transformer:
+    batch_size: 64
+    context_len: 20
+    learning_rate: 0.001
+    warmup_steps: 200
+    policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4, dropout: 0.1, init: gpt2}
+algorithms:
+  DT: {class: DT}
+  ODT-O: {class: ODTO}
+  MO-DT: {class: MODT}
+  MO-TRDT: {class: MOTRDT}
+ablations:
+  remedies:  # each is an option of MODT; `linear` is the paper's scalarization (the main table's MO-DT)
+    algorithms: [MO-DT]
+    settings:
+      linear: {}
+      no_embeddings: {aux_gradient: no_embeddings}
+      project: {aux_gradient: project}
+      anneal 2500: {aux_anneal_updates: 2500}
+      sigma floor -5: {aux_log_std_min: -5.0}
+      upgrad: {aux_gradient: upgrad}
+      detached: {aux_gradient: detached}
