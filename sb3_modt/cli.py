@@ -23,18 +23,32 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("sb3_modt.deploy.cli", "export a trained model to ONNX, to run without PyTorch"),
 }
 
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default in its help, where it has one and the help does not already say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 # Commands that train, and so set the process-wide allocator policy (sb3_modt.common.allocator).
 TRAINING_COMMANDS = ("train", "benchmark")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="sb3-modt", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="sb3-modt",
+        description="Multi-Objective Decision Transformers (MO-DT, MO-TRDT) and their baselines for "
+        "Stable-Baselines3: offline RL from trajectory datasets.",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = next((arg for arg in argv if not arg.startswith("-")), None)
     for name, (module_name, help_text) in COMMANDS.items():
-        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         if name == chosen:
             module = importlib.import_module(module_name)
             module.configure_parser(sub_parser)

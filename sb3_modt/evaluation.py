@@ -170,7 +170,8 @@ class OfflineEvalCallback(EvalCallback):
         self.logger.record("eval/mean_reward", result.mean_return)
         self.logger.record("eval/std_reward", result.std_return)
         self.logger.record("eval/mean_ep_length", float(np.mean(result.lengths)))
-        self.logger.record("eval/normalized_score", result.mean_normalized)
+        if np.isfinite(result.mean_normalized):  # envs without reference scores have none
+            self.logger.record("eval/normalized_score", result.mean_normalized)
         self.logger.dump(self.num_timesteps)
         continue_training = True
         if result.mean_return > self.best_mean_reward:

@@ -138,7 +138,7 @@ def test_resume_gives_the_parameters_of_one_uninterrupted_run(cls, tmp_path: Pat
     # Without the optimizers' moments and the random streams, the continuation differs.
     plain = make(cls, toy())
     plain.learn(6)
-    plain.save(tmp_path / "plain")
+    plain.save(tmp_path / "plain", include_optimizer=False)
     again = cls.load(tmp_path / "plain.zip", dataset=toy())
     again.learn(8, reset_num_timesteps=False)
     assert not all(th.equal(a, b) for a, b in zip(parameters(whole), parameters(again)))

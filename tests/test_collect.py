@@ -315,6 +315,39 @@ def test_cli_collects_a_level(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert load_package_dataset(tmp_path / "hopper-random-tiny.json").num_transitions == 200
 
 
+@pytest.mark.parametrize(
+    "env, message",
+    [("NoSuchEnv-v0", "--env: Environment `NoSuchEnv` doesn't exist"), ("CartPole-v1", "Discrete(2) action space")],
+)
+def test_cli_refuses_an_env_it_cannot_collect_with_one_error_line(
+    env: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from sb3_modt.cli import main
+
+    assert main(["collect", "--env", env, "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sb3-modt collect: error: ") and message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_cli_writes_to_the_folder_load_dataset_searches_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_modt.cli import main
+    from sb3_modt.data import load_dataset
+
+    monkeypatch.setenv("SB3_MODT_DATA", str(tmp_path / "cache"))
+    argv = ["collect", "--env", ENV, "--level", "random", "--steps", "50", "--suffix=-found", "--no-progress"]
+    assert main([*argv, "--work-dir", str(tmp_path / "work")]) == 0
+    assert load_dataset("hopper-random-found").num_transitions == 50
+
+
+def test_a_level_band_no_checkpoint_reaches_says_what_the_checkpoints_scored(tiny: dict[str, Path]) -> None:
+    with pytest.raises(ValueError, match=r"periodic evaluations score -?\d+\.\d to -?\d+\.\d.*--train-steps"):
+        collect(ENV, "medium", out=tiny["out"], work_dir=tiny["work"], **{**TINY, "medium_threshold": 1e6,
+                "medium_max_threshold": 2e6, "overwrite": True})  # fmt: skip
+
+
 def test_minari_export_holds_the_same_episodes(
     tiny: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -329,6 +362,10 @@ def test_minari_export_holds_the_same_episodes(
     np.testing.assert_allclose(first.observations[:-1], ours.episode(0).observations)
     np.testing.assert_allclose(first.observations[-1], ours.episode(0).next_observations[-1])
     assert bool(first.terminations[-1]) == bool(ours.terminated[0])
+    with pytest.raises(ValueError, match="already exists; pass --overwrite"):
+        collect_module.export_minari(tiny["expert"], dataset_id)
+    assert collect_module.export_minari(tiny["expert"], dataset_id, overwrite=True) == dataset_id
+    assert minari.load_dataset(dataset_id).total_steps == ours.num_transitions
 
 
 # ---------------------------------------------------------------------------------------------- storage

@@ -326,7 +326,7 @@ def test_resume_from_a_checkpoint_gives_the_parameters_of_one_uninterrupted_run(
     # without them (a plain save) the continuation differs.
     plain = make(cls, fresh_dataset(), learning_rate=1e-3)
     plain.learn(4)
-    plain.save(tmp_path / "plain")
+    plain.save(tmp_path / "plain", include_optimizer=False)
     again = cls.load(tmp_path / "plain.zip", dataset=fresh_dataset())
     again.learn(10, reset_num_timesteps=False)
     assert not all(th.equal(p, q) for p, q in zip(parameters(whole), parameters(again)))

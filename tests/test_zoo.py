@@ -293,6 +293,39 @@ def test_params_overrides_reach_the_model(trained_run: Path) -> None:
     assert model.target_return == 7200  # the paper's Hopper prompt, from the env
 
 
+@pytest.mark.parametrize("n", ["0", "-5", "many"])
+def test_a_number_of_updates_that_is_not_positive_is_refused(
+    n: str, data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exited:
+        cli(["train", "--algo", "modt", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", n])
+    assert exited.value.code == 2 and "-n/--n-timesteps: expected a number of updates" in capsys.readouterr().err
+
+
+def test_env_flag_sets_the_evaluation_env_as_rl_zoos(
+    data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["train", "--algo", "modt", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "1", "--seed", "0"]
+    argv += ["--eval-freq", "-1", "--verbose", "0", "--env", "Walker2d-v5", *TINY_PARAMS]
+    assert cli(argv) == 2  # the flag reached the run: hopper-toy's 11 dimensions are not Walker2d's 17
+    assert "env 'Walker2d-v5' has observation_space of shape (17,)" in capsys.readouterr().err
+    argv[argv.index("Walker2d-v5")] = "Hopper-v5"
+    assert cli(argv) == 0
+    config = yaml.safe_load(next((tmp_path / "modt").glob("hopper-toy_*/hopper-toy/config.yml")).read_text())
+    assert config["env"] == "Hopper-v5"
+
+
+def test_enjoy_takes_rl_zoos_no_render_flag() -> None:
+    import argparse
+
+    from sb3_modt.zoo import enjoy
+
+    parser = argparse.ArgumentParser()
+    enjoy.configure_parser(parser)
+    assert parser.parse_args(["--algo", "modt", "--dataset", "d", "--no-render"]).render is False
+    assert parser.parse_args(["--algo", "modt", "--dataset", "d", "--render"]).render is True
+
+
 def test_trained_agent_continues_from_the_saved_step_count(trained_run: Path) -> None:
     logs = trained_run.parents[1]
     argv = ["train", "--algo", "motrdt", "--dataset", "hopper-toy", "-f", str(logs), "-n", "3", "--seed", "1"]
@@ -524,7 +557,8 @@ def test_version_flag_collect_seed_help_and_the_tensorboard_run_name(
     model = BC("MlpPolicy", dataset=toy_dataset_for_tb, batch_size=4, tensorboard_log=str(tmp_path), seed=0)
     model.learn(1)
     model.learn(1, tb_log_name="mine")
-    assert names == ["BC", "mine"]
+    model.learn(1, tb_log_name="run")  # asked for by name, as any other: run_1
+    assert names == ["BC", "mine", "run"]
 
 
 @pytest.fixture

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, RayResourceError, machine_info, plan_local, run_suite
-from sb3_modt.benchmark.suite import SUITES_DIR, Suite, SuiteError, load_suite
+from sb3_modt.benchmark.suite import SUITES_DIR, Suite, SuiteError, known_suites, load_suite
 
 SESSIONS_FILE = "sessions.jsonl"
 DEFAULT_OUT = Path("results")
@@ -34,7 +34,9 @@ COMMITTED_RESULTS = SUITES_DIR.parent / "results"
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", help="a suite name (benchmarks/suites/<name>.yml) or a suite file")
+    parser.add_argument(
+        "suite", help=f"a suite file, or the name of a shipped one: {', '.join(known_suites()) or '(none found)'}"
+    )
     parser.add_argument("--seeds", type=int, default=None, help="use seeds 0..N-1 instead of the suite's")
     parser.add_argument("--updates", type=int, default=None, help="gradient updates per run instead of the suite's")
     parser.add_argument(

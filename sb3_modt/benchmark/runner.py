@@ -21,6 +21,7 @@ import logging
 import os
 import platform
 import socket
+import threading
 import time
 import traceback
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
@@ -477,7 +478,28 @@ def _interrupt_behind(error: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
-def _init_worker(threads: int) -> None:
+# How often a worker process checks that the harness that started it is still there.
+PARENT_CHECK_S = 1.0
+# How long an interrupted harness waits for its terminated workers before killing them.
+TERMINATE_WAIT_S = 5.0
+
+
+def _exit_with_parent(parent: int, every: float = PARENT_CHECK_S) -> None:
+    """End this worker process when its parent is gone (killed with SIGKILL, out of memory, a scheduler's
+    hard stop): its runs' rows can no longer be written, and an orphan would train on for hours. A daemon
+    thread polls the parent's id; the run resumes from its last checkpoint when the harness is rerun."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="sb3-modt-parent-watch", daemon=True).start()
+
+
+def _init_worker(threads: int, parent: int | None = None) -> None:
+    if parent is not None:
+        _exit_with_parent(parent)
     os.environ["OMP_NUM_THREADS"] = str(threads)
     os.environ["MKL_NUM_THREADS"] = str(threads)
     import torch as th
@@ -527,25 +549,43 @@ def _run_local(
             on_row(run_one(run, out_dir, threads))
         return
     # spawn: a forked child would inherit the parent's OpenMP thread pool, which can deadlock.
-    with ProcessPoolExecutor(
-        workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads,)
-    ) as pool:
-        pending: dict[Future, Run] = {pool.submit(run_one, run, out_dir, threads): run for run in runs}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    run = pending.pop(future)
-                    try:
-                        on_row(future.result())
-                    except Exception as error:  # the worker process died (killed, out of memory)
-                        on_row(_failed_row(run, error))
-        except BaseException:
-            # Interrupted: stop the runs in flight too (their rows are not written, so resume redoes them).
-            pool.shutdown(wait=False, cancel_futures=True)
-            for process in list((getattr(pool, "_processes", None) or {}).values()):
-                process.terminate()
-            raise
+    pool = ProcessPoolExecutor(
+        workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads, os.getpid())
+    )
+    pending: dict[Future, Run] = {}
+    try:
+        pending.update({pool.submit(run_one, run, out_dir, threads): run for run in runs})
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                run = pending.pop(future)
+                try:
+                    on_row(future.result())
+                except Exception as error:  # the worker process died (killed, out of memory)
+                    on_row(_failed_row(run, error))
+    except BaseException:
+        # Interrupted: stop the runs in flight too (their rows are not written, so resume redoes them).
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes, then kill those still alive after ``TERMINATE_WAIT_S``.
+
+    The processes are taken before ``shutdown()``, which forgets them."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError):
+            process.terminate()
+    deadline = time.monotonic() + TERMINATE_WAIT_S
+    for process in processes:
+        with contextlib.suppress(OSError, ValueError, AssertionError):
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join(1.0)
 
 
 class RayResourceError(RuntimeError):

@@ -464,6 +464,11 @@ def suite_dirs() -> list[Path]:
     return list(dict.fromkeys([Path("benchmarks/suites"), SUITES_DIR, *installed]))
 
 
+def known_suites() -> list[str]:
+    """The suite names :func:`find_suite` finds by name."""
+    return sorted({p.stem for folder in suite_dirs() if folder.is_dir() for p in folder.glob("*.yml")})
+
+
 def find_suite(name_or_path: str | os.PathLike[str]) -> Path:
     """A suite file by path, or by name in :func:`suite_dirs`."""
     path = Path(name_or_path)
@@ -474,9 +479,9 @@ def find_suite(name_or_path: str | os.PathLike[str]) -> Path:
     for candidate in candidates:
         if candidate.is_file():
             return candidate
-    known = sorted({p.stem for folder in folders if folder.is_dir() for p in folder.glob("*.yml")})
     raise SuiteError(
-        f"{name_or_path!r}: no such suite file; looked in {[str(c) for c in candidates]}; known suites: {known}"
+        f"{name_or_path!r}: no such suite file; looked in {[str(c) for c in candidates]}; "
+        f"known suites: {known_suites()}"
     )
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import json
 import pathlib
+import re
 import time
 import warnings
 from collections import defaultdict
@@ -104,6 +105,32 @@ def _refuse_episode_callbacks(callback: MaybeCallback) -> None:
             )
 
 
+def check_spaces(where: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """Refuse, naming the space, what sb3-modt cannot train on: it takes flat ``Box`` observations (1-D) and
+    ``Box`` actions with finite bounds."""
+    supported = "sb3-modt supports flat Box observations (shape (n,)) and Box actions with finite bounds"
+    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(f"{where}: observation space {observation_space} is not supported; {supported}")
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"{where}: action space {action_space} is not supported; {supported}")
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(f"{where}: action space {action_space} has infinite bounds; {supported}")
+
+
+def spaces_match(mine: spaces.Space, theirs: spaces.Space) -> bool:
+    """Whether two spaces are the same as a user means it: same kind, shape and (Box) bounds, whatever the
+    dtype (Gymnasium's MuJoCo envs declare float64 observations, datasets hold float32)."""
+    if type(mine) is not type(theirs) or mine.shape != theirs.shape:
+        return False
+    if isinstance(mine, spaces.Box):
+        assert isinstance(theirs, spaces.Box)
+        return all(
+            np.allclose(np.asarray(a, dtype=np.float64), b, rtol=1e-6, atol=0)
+            for a, b in ((mine.low, theirs.low), (mine.high, theirs.high))
+        )
+    return mine == theirs
+
+
 # ---------------------------------------------------------------------- the algorithm
 class OfflineAlgorithm(BaseAlgorithm):
     """Base of every sb3-modt algorithm: spaces from the data, an update loop, JSON-only model files.
@@ -157,6 +184,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if env is not None and not isinstance(env, str):  # before SB3 wraps it (image transpose, its asserts)
+            check_spaces("env", env.observation_space, env.action_space)
         super().__init__(
             policy=policy,  # type: ignore[arg-type]
             env=env,
@@ -169,6 +198,8 @@ class OfflineAlgorithm(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.Box,),
         )
+        if self.env is not None:  # an env id, made by SB3 above
+            check_spaces("env", self.env.observation_space, self.env.action_space)
         if precision not in PRECISIONS:
             raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")
         self.dataset = dataset
@@ -196,17 +227,23 @@ class OfflineAlgorithm(BaseAlgorithm):
         if not isinstance(dataset, TrajectoryDataset):
             raise ValueError(f"dataset: expected a TrajectoryDataset, got {type(dataset).__name__}")
         dataset = self._select_training_data(dataset)
-        if self.env is not None:
-            for what, env_space, data_space in (
-                ("observation", self.env.observation_space, dataset.observation_space),
-                ("action", self.env.action_space, dataset.action_space),
+        # The spaces the data must fit: the env's, or those of a model already built (loaded, or given data before).
+        holder = "the env's" if self.env is not None else "the model's"
+        fitted = self.env if self.env is not None else self if getattr(self, "observation_space", None) else None
+        if fitted is not None:
+            for what, space, data_space in (
+                ("observation", fitted.observation_space, dataset.observation_space),
+                ("action", fitted.action_space, dataset.action_space),
             ):
-                if env_space.shape != data_space.shape:
+                if space.shape != data_space.shape:
                     raise ValueError(
                         f"dataset: {what} shape {data_space.shape} of dataset {dataset.name!r} does not match "
-                        f"the env's {what} shape {env_space.shape}"
+                        f"{holder} {what} shape {space.shape}"
                     )
+        if self.env is not None:
             action_space = self.env.action_space
+        elif fitted is not None:
+            action_space = self.action_space
         else:
             action_space = dataset.action_space
             self.observation_space = dataset.observation_space
@@ -222,7 +259,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         if not (np.allclose(data_space.low, action_space.low) and np.allclose(data_space.high, action_space.high)):
             raise ValueError(
                 f"dataset: action bounds [{data_space.low.tolist()}, "
-                f"{data_space.high.tolist()}] of dataset {dataset.name!r} differ from the env's "
+                f"{data_space.high.tolist()}] of dataset {dataset.name!r} differ from {holder} "
                 f"[{action_space.low.tolist()}, {action_space.high.tolist()}]"
             )
         self.dataset = dataset
@@ -381,15 +418,15 @@ class OfflineAlgorithm(BaseAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
+        tb_log_name: str | None = None,
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         """SB3's set-up without the env reset: offline training never steps an env.
 
         The tensorboard run folder is ``<algorithm>_<n>`` (``MODT_1``) as SB3's algorithms name theirs, unless
-        ``learn`` is given another ``tb_log_name`` than its default ``"run"``.
+        ``learn`` is given a ``tb_log_name`` (``"run"`` gives ``run_1``).
         """
-        if tb_log_name in (None, "run"):
+        if tb_log_name is None:
             tb_log_name = type(self).__name__
         self.start_time = time.time_ns()
         if reset_num_timesteps:
@@ -414,7 +451,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int | None = 100,
-        tb_log_name: str = "run",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfOfflineAlgorithm:
@@ -423,7 +460,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param total_timesteps: number of gradient updates
         :param callback: SB3 callback(s), called once per update
         :param log_interval: updates between two logger dumps
-        :param tb_log_name: name of the tensorboard run
+        :param tb_log_name: name of the tensorboard run (default: the algorithm's, as SB3's ``MODT_1``)
         :param reset_num_timesteps: False continues the step count and the learning-rate schedule
         :param progress_bar: show a progress bar over updates
 
@@ -455,6 +492,20 @@ class OfflineAlgorithm(BaseAlgorithm):
         callback.on_training_end()
         self._learning = False
         return self
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Attach ``env`` (as SB3's ``set_env``), its spaces compared by kind, shape and bounds, not dtype; any
+        number of envs (``predict`` acts on any batch)."""
+        env = self._wrap_env(env, self.verbose)  # type: ignore[arg-type]
+        for what, mine, theirs in (
+            ("observation", self.observation_space, env.observation_space),
+            ("action", self.action_space, env.action_space),
+        ):
+            if not spaces_match(mine, theirs):
+                raise ValueError(f"env: {what} space {theirs} does not match the model's {mine}")
+        self.n_envs, self.env = env.num_envs, env
+        if force_reset:
+            self._last_obs = None  # type: ignore[assignment]
 
     def get_env(self) -> VecEnv | None:
         """The env; while ``learn`` runs, a stand-in with ``num_envs = 1`` (its other attributes are the env's)
@@ -547,13 +598,15 @@ class OfflineAlgorithm(BaseAlgorithm):
         return data
 
     def save(  # type: ignore[override]
-        self, path: str | pathlib.Path | io.BufferedIOBase, include_optimizer: bool = False
+        self, path: str | pathlib.Path | io.BufferedIOBase, include_optimizer: bool = True
     ) -> None:
         """Write the model as a zip of JSON and tensors (SB3's layout); atomically when ``path`` is a file.
 
         :param path: file path (``.zip`` is added when missing) or a writable binary file object
-        :param include_optimizer: also store the optimizer, the RNG states and the sampler state, so that
-            ``learn(..., reset_num_timesteps=False)`` after ``load`` continues exactly
+        :param include_optimizer: also store the optimizer and the RNG states (the sampler's state is always
+            stored), so that ``learn(..., reset_num_timesteps=False)`` after ``load`` continues exactly, as
+            after SB3's own files (which always hold the optimizer; SB3's ``CheckpointCallback`` calls
+            ``save(path)``); False writes a smaller file for acting only
         """
         entries = {
             "data": json.dumps(self._json_data(), indent=2).encode(),
@@ -574,6 +627,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         device: th.device | str = "auto",
         dataset: TrajectoryDataset | None = None,
         allow_pickle: bool = False,
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfOfflineAlgorithm:
         """Load a model saved by :meth:`save`; never unpickles unless ``allow_pickle=True``.
@@ -584,15 +640,30 @@ class OfflineAlgorithm(BaseAlgorithm):
         :param dataset: optional dataset to continue training on
         :param allow_pickle: accept a file whose ``data`` holds cloudpickled objects (made by plain SB3
             tools) and hand it to SB3's own loader; only for files you trust, loading them can run code
+        :param custom_objects: as SB3's: entries that replace the file's own, here its settings (and
+            ``policy_kwargs``); names the file does not hold are ignored, as SB3 ignores them
+        :param print_system_info: print the system the file was saved on and this one (SB3's)
+        :param force_reset: accepted for SB3's tools; offline training never resets an env
         :param kwargs: settings to override
         """
         file = read_model(path, cls.__name__, allow_pickle)
         if file.from_sb3:
-            return super().load(file.path, env=env, device=device, **kwargs)  # type: ignore[misc]
+            cls._check_sb3_policy(file.data, file.name)
+            return super().load(  # type: ignore[misc,no-any-return]
+                file.path, env=env, device=device, custom_objects=custom_objects,
+                print_system_info=print_system_info, force_reset=force_reset, **kwargs,
+            )  # fmt: skip
         name, data, stored = file.name, file.data, file.tensors
+        if print_system_info:
+            print("== CURRENT SYSTEM INFO ==")
+            get_system_info()
+            print(f"== SAVED MODEL SYSTEM INFO ==\n{file.system_info or '(not in the file)'}")
+        replaced = {key: value for key, value in (custom_objects or {}).items() if key in data["settings"]}
+        if custom_objects and "policy_kwargs" in custom_objects:
+            data = {**data, "policy_kwargs": custom_objects["policy_kwargs"]}
         try:
             # A file made before a setting existed was made with that setting's behaviour of the time.
-            settings = {**cls._settings_of_older_files, **data["settings"], **kwargs}
+            settings = {**cls._settings_of_older_files, **data["settings"], **replaced, **kwargs}
             model = cls(
                 policy=data["policy_class"],
                 env=env,
@@ -635,6 +706,54 @@ class OfflineAlgorithm(BaseAlgorithm):
         except (TypeError, ValueError, KeyError) as error:
             raise ValueError(f"{name}: the stored sampler state is not a NumPy generator state ({error!r})") from error
         return model
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | pathlib.Path | io.BufferedIOBase | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """Load the weights (and the optimizer's state, where the file holds it) of a file saved by :meth:`save`,
+        or of a dict ``{"policy": state_dict, "policy.optimizer": state_dict}`` (SB3's ``get_parameters``).
+
+        :param load_path_or_dict: the zip file, or the dict
+        :param exact_match: the policy's state dict must match key for key (``"policy"`` must be given)
+        :param device: unused: the weights go where the policy is
+        """
+        if isinstance(load_path_or_dict, dict):
+            params, name = load_path_or_dict, "load_path_or_dict"
+        else:
+            file = read_model(load_path_or_dict, type(self).__name__)
+            if file.from_sb3:
+                super().set_parameters(file.path, exact_match=exact_match, device=device)  # type: ignore[arg-type]
+                return
+            name = file.name
+            params = {entry.removesuffix(".pth"): tensors for entry, tensors in file.tensors.items()}
+            params.pop("pytorch_variables", None)
+        unknown = sorted(set(params) - {"policy", "policy.optimizer"})
+        if unknown or (exact_match and "policy" not in params):
+            raise ValueError(f"{name}: expected 'policy' and optionally 'policy.optimizer', got {sorted(params)}")
+        try:
+            if "policy" in params:
+                self.policy.load_state_dict(params["policy"], strict=exact_match)
+            if "policy.optimizer" in params:
+                self.policy.optimizer.load_state_dict(params["policy.optimizer"])
+        except (RuntimeError, KeyError, ValueError) as error:
+            raise ValueError(f"{name}: the weights do not fit this {type(self).__name__} ({error})") from error
+
+    @classmethod
+    def _check_sb3_policy(cls, data: dict[str, Any], name: str) -> None:
+        """Refuse a plain SB3 file whose policy is none of this algorithm's (a PPO or SAC model), by name."""
+        policy = data.get("policy_class")
+        if not isinstance(policy, dict):
+            return
+        found = re.search(r"<function (\w+)\.__init__", str(policy.get("__init__", "")))
+        ours = {alias.__name__ for alias in cls.policy_aliases.values()}
+        if found is not None and found.group(1) not in ours:
+            raise ValueError(
+                f"{name}: this file holds a model with the policy {policy.get('__module__')}.{found.group(1)} (made by "
+                f"another SB3 algorithm), not a {cls.__name__}, whose policies are {sorted(ours)}"
+            )
 
     def _restore_sampler_rng(self) -> None:
         pending = getattr(self, "_pending_sampler_rng", None)

@@ -17,8 +17,9 @@ rule               the shared layers' gradient (``g_a``: the action objective's,
                    they conflict (asymmetric PCGrad: Yu et al., 2020, https://arxiv.org/abs/2001.06782)
 ``gate``           ``g_a + g_x`` per tensor where ``cos(g_a, g_x) >= 0``, ``g_a`` elsewhere (Du et al.,
                    2018, "Adapting auxiliary losses using gradient similarity", https://arxiv.org/abs/1812.02224)
-``upgrad``         torchjd's UPGrad aggregation of the two gradients over all shared layers (Quinton and
-                   Rey, 2024, "Jacobian descent for multi-objective optimization", https://arxiv.org/abs/2406.16232)
+``upgrad``         torchjd's UPGrad aggregation of the two gradients over all shared layers, preferences
+                   (1, 1) so that agreeing gradients are summed (Quinton and Rey, 2024, "Jacobian descent
+                   for multi-objective optimization", https://arxiv.org/abs/2406.16232)
 =================  ====================================================================================
 
 Every rule but ``linear`` and ``detached`` needs ``g_a`` and ``g_x`` apart: two backward passes
@@ -116,7 +117,8 @@ def _upgrad(main: Grads, aux: Grads) -> list[th.Tensor | None]:
         parts = [grads[i] if grads[i] is not None else th.zeros_like(ref) for i, ref in zip(present, like, strict=True)]
         return th.cat([part.reshape(-1) for part in parts])  # type: ignore[union-attr]
 
-    aggregated = UPGrad()(th.stack([flat(main), flat(aux)]))  # (P,)
+    # Preferences (1, 1): where the two agree UPGrad gives their sum, the linear rule's step, not its mean.
+    aggregated = UPGrad(pref_vector=th.ones(2))(th.stack([flat(main), flat(aux)]))  # (P,)
     combined: list[th.Tensor | None] = [None] * len(main)
     offset = 0
     for i, ref in zip(present, like, strict=True):

@@ -122,6 +122,7 @@ class ModelFile:
     data: dict[str, Any]
     tensors: dict[str, Any] = field(default_factory=dict)
     from_sb3: bool = False
+    system_info: str = ""
 
 
 def _resolve(path: str | pathlib.Path | io.BufferedIOBase) -> tuple[str | pathlib.Path | io.BufferedIOBase, str]:
@@ -149,6 +150,9 @@ def _read_archive(
                 )
             data = json.loads(archive.read("data"))
             payloads = {key: archive.read(key) for key in TENSOR_ENTRIES if key in files}
+            info = files.get("system_info.txt")
+            if info is not None and info.file_size <= MAX_DATA_BYTES:
+                payloads["system_info.txt"] = archive.read(info)
     except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError, UnicodeDecodeError, zlib.error) as error:
         raise ValueError(f"{name}: truncated or corrupt model file ({type(error).__name__}: {error})") from error
     except NotImplementedError as error:  # zipfile, on a damaged compression-method field
@@ -161,6 +165,7 @@ def _load_tensors(payloads: dict[str, bytes], name: str) -> dict[str, Any]:
         return {
             key: th.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
             for key, payload in payloads.items()
+            if key in TENSOR_ENTRIES
         }
     except pickle.UnpicklingError as error:
         raise ValueError(
@@ -202,4 +207,5 @@ def read_model(path: str | pathlib.Path | io.BufferedIOBase, algorithm: str, all
     tensors = _load_tensors(payloads, name)
     if not isinstance(tensors["policy.pth"], dict):
         raise ValueError(f"{name}: policy.pth holds a {type(tensors['policy.pth']).__name__}, not a state dict")
-    return ModelFile(path, name, data, tensors)
+    system_info = payloads.get("system_info.txt", b"").decode("utf-8", errors="replace")
+    return ModelFile(path, name, data, tensors, system_info=system_info)

@@ -142,6 +142,13 @@ class TrajectoryDataset:
         n = len(observations)
         if n == 0:
             raise ValueError("observations: the dataset is empty (0 transitions)")
+        if action_space is not None and not isinstance(action_space, spaces.Box):
+            raise ValueError(f"action_space: {action_space} is not supported; sb3-modt trains on Box actions")
+        if np.issubdtype(np.asarray(actions).dtype, np.integer) or np.asarray(actions).dtype == bool:
+            raise ValueError(
+                f"actions: {np.asarray(actions).dtype} values look like discrete actions, which sb3-modt does not "
+                "support; it trains on Box (continuous) actions (pass float actions if they are continuous)"
+            )
         actions = _as_float_array("actions", actions)
         if actions.ndim == 1:
             actions = actions[:, None]
@@ -440,7 +447,8 @@ class TrajectoryDataset:
         if not finite.all():
             index = int(np.argwhere(~finite.reshape(len(array), -1).all(axis=1))[0, 0])
             raise ValueError(
-                f"{key}: non-finite value at transition {index} (episode {self._episode_of(index)}): {array[index]!r}"
+                f"{key}: non-finite value at transition {index} (episode {self._episode_of(index)}): "
+                f"{np.asarray(array[index]).reshape(-1).tolist()}"
             )
 
     def _episode_of(self, index: int) -> int:

@@ -263,12 +263,22 @@ class MODT(OfflineAlgorithm):
                 self.env_id or self.dataset_info.get("name"), self.default_target_returns
             )
             if self.target_return is None:
-                raise ValueError(
-                    "target_return: the paper gives no return prompt for "
-                    f"{self.env_id or self.dataset_info.get('name')!r}; "
-                    "pass target_return= (e.g. about twice the best return in the dataset)"
-                )
+                raise ValueError(self._no_target_return_message())
         super()._setup_model()
+
+    def _no_target_return_message(self) -> str:
+        source = self.env_id or self.dataset_info.get("name")
+        what = f"for {source!r}" if source else "for data without an env id"
+        advice = "a return above the data's best"
+        if self.dataset is not None:
+            best = float(self.dataset.episode_returns.max())
+            advice = f"about twice the data's best episode return, {best:.1f}" if best > 0 else (
+                f"about the data's best episode return, {best:.1f} (negative: twice it would ask for less)"
+            )  # fmt: skip
+        return (
+            f"target_return: the paper gives no return prompt {what}; pass target_return=... ({advice}); "
+            "with sb3-modt train: -params target_return:<value>"
+        )
 
     @property
     def n_bins(self) -> int | None:
@@ -491,15 +501,17 @@ class MODT(OfflineAlgorithm):
             )
             starts = np.ones(n_envs, dtype=bool)
         else:
-            if not isinstance(state, DecisionContext) or state.n_envs != n_envs:
+            if not isinstance(state, DecisionContext):
+                raise ValueError(f"state: expected the context returned by the previous predict(), got {state!r:.80}")
+            if state.n_envs != n_envs:
                 raise ValueError(
-                    f"state: expected the context returned by the previous predict() for {n_envs} env(s), "
-                    f"got {state!r:.80}"
+                    f"state: the context holds {state.n_envs} env(s), but observation holds {n_envs}; pass the "
+                    "state predict() returned for these envs (or None to start new episodes)"
                 )
             starts = (
                 np.zeros(n_envs, dtype=bool)
                 if episode_start is None
-                else np.asarray(episode_start, dtype=bool).reshape(n_envs)
+                else _per_env("episode_start", episode_start, n_envs, bool)
             )
         if self.return_mode == "subtract":
             self._subtract_rewards(state, starts, reward)
@@ -521,11 +533,21 @@ class MODT(OfflineAlgorithm):
                 "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= (the reward "
                 "of the previous step); sb3_modt.evaluation.evaluate passes it, or use return_mode='predicted'"
             )
-        rewards = np.broadcast_to(np.asarray(reward, dtype=np.float32).reshape(-1), (state.n_envs,))
+        rewards = _per_env("reward", reward, state.n_envs, np.float32)
         last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
         state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(
             np.float32
         )
+
+
+def _per_env(name: str, value: Any, n_envs: int, dtype: Any) -> np.ndarray:
+    """``value`` as one entry per env (a scalar serves them all), or an error naming ``name``."""
+    array = np.asarray(value, dtype=dtype).reshape(-1)
+    if array.size == 1:
+        return np.full(n_envs, array[0], dtype=dtype)
+    if array.size != n_envs:
+        raise ValueError(f"{name}: expected one value per env ({n_envs}), got shape {np.shape(value)}")
+    return array
 
 
 class DT(MODT):

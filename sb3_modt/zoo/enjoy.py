@@ -36,6 +36,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--env", default=None, help="env id (default: the run's config.yml, else the model's dataset env)"
     )
     parser.add_argument("--render", action="store_true", help="show the env (render_mode='human')")
+    parser.add_argument(
+        "--no-render", dest="render", action="store_false", help="do not show the env (rl-zoo's flag; the default here)"
+    )
     parser.add_argument("--video", default=None, metavar="FILE", help="record offscreen frames to FILE (.mp4 or .gif)")
     parser.add_argument("--load-best", action="store_true", help="load best_model.zip")
     parser.add_argument("--load-checkpoint", type=int, default=None, metavar="N", help="load rl_model_<N>_steps.zip")

@@ -108,15 +108,37 @@ class FinalEvalCallback(OfflineEvalCallback):
 
 
 # ---------------------------------------------------------------------------------------------- command line
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of updates, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number of updates > 0, got {value}")
+    return value
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algo", required=True, choices=sorted(ALGOS), help="algorithm (bc10 is 10%%BC)")
     parser.add_argument(
         "--dataset", required=True, help="dataset name or path (see `sb3-modt datasets`); also the config entry"
     )
     parser.add_argument(
+        "--env",
+        default=None,
+        metavar="ENV_ID",
+        help="Gymnasium id of the evaluation env (rl-zoo's --env), over the config entry's env; same as -params env:ID",
+    )
+    parser.add_argument(
         "-conf", "--conf-file", default=None, help="YAML hyperparameter file (default: zoo_configs/<algo>.yml)"
     )
-    parser.add_argument("-n", "--n-timesteps", type=int, default=-1, help="overwrite the number of gradient updates")
+    parser.add_argument(
+        "-n",
+        "--n-timesteps",
+        type=_positive_int,
+        default=None,
+        help="gradient updates, instead of the config's n_timesteps",
+    )
     parser.add_argument(
         "--seed", type=int, default=-1, help="random seed (negative: a random one, recorded in args.yml)"
     )
@@ -165,6 +187,8 @@ def train(args: argparse.Namespace) -> Path:
     if args.num_threads > 0:
         th.set_num_threads(args.num_threads)
     hyperparams = load_hyperparams(args.algo, args.dataset, args.conf_file, args.hyperparams)
+    if getattr(args, "env", None):
+        hyperparams = dataclasses.replace(hyperparams, env=args.env)
     if hyperparams.env is not None:
         _check_env_id(hyperparams, hyperparams.env)
     continue_training = bool(args.trained_agent)
@@ -199,7 +223,7 @@ def train(args: argparse.Namespace) -> Path:
     if args.verbose:
         print(f"Log path: {save_path}")
 
-    n_timesteps = args.n_timesteps if args.n_timesteps > 0 else hyperparams.n_timesteps
+    n_timesteps = args.n_timesteps if args.n_timesteps is not None else hyperparams.n_timesteps
     callbacks: list[BaseCallback] = []
     if args.save_freq > 0:
         callbacks.append(

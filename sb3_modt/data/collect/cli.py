@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 
 from sb3_modt.data.collect.behaviour import ALGOS
 from sb3_modt.data.collect.collection import collect, default_prefix
@@ -23,7 +24,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="seed of the behaviour-policy training, its evaluations and the collected episodes; one training "
         "run (<work dir>/<env>-<algo>-seed<seed>) serves every level of a seed",
     )
-    parser.add_argument("--out", default="datasets", help="folder of the datasets")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="folder of the datasets (default: $SB3_MODT_DATA or ~/.cache/sb3-modt/datasets, where `sb3-modt "
+        "datasets` and load_dataset(name) find them)",
+    )
     parser.add_argument("--algo", default="sac", choices=ALGOS, help="behaviour algorithm (D4RL used SAC)")
     parser.add_argument("--train-steps", type=int, default=1_000_000, help="behaviour-policy training steps")
     parser.add_argument(
@@ -52,22 +58,53 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _check_env(env_id: str) -> None:
+    """Refuse, before anything is trained, an env id Gymnasium does not know or an env without Box actions."""
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    try:
+        env = gym.make(env_id)
+    except gym.error.Error as error:
+        raise ValueError(f"--env: {error}") from None
+    try:
+        if not isinstance(env.action_space, spaces.Box):
+            raise ValueError(
+                f"--env: {env_id} has a {env.action_space} action space; collect needs Box (continuous) actions"
+            )
+    finally:
+        env.close()
+
+
 def main(args: argparse.Namespace) -> int:
     """Collect the chosen levels. The command runs PyTorch on one thread: the behaviour policies are small
     MLPs that gain nothing from more, collections share a machine side by side, and the thread count is part
-    of what makes a run reproducible (it changes the order of floating-point sums)."""
+    of what makes a run reproducible (it changes the order of floating-point sums). An expected error (a
+    bad env id, a level band no checkpoint reaches) ends it with one ``sb3-modt collect: error:`` line."""
+    try:
+        return _collect(args)
+    except (ValueError, OSError) as error:
+        print(f"sb3-modt collect: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _collect(args: argparse.Namespace) -> int:
     import torch
 
+    from sb3_modt.data.registry import cache_dir
+
+    _check_env(args.env)
     torch.set_num_threads(1)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     levels = LEVELS if args.level == "all" else (args.level,)
+    out = args.out if args.out is not None else cache_dir()
     for level in levels:
         path = collect(
             args.env,
             level,
             steps=args.steps,
             seed=args.seed,
-            out=args.out,
+            out=out,
             algo=args.algo,
             train_steps=args.train_steps,
             medium_threshold=args.medium_threshold,
@@ -94,5 +131,6 @@ def main(args: argparse.Namespace) -> int:
         )
         if args.minari:
             prefix = args.prefix or default_prefix(args.env)
-            print(f"minari: {export_minari(path, f'sb3-modt/{prefix}/{level}{args.suffix}-v0')}")
+            minari_id = f"sb3-modt/{prefix}/{level}{args.suffix}-v0"
+            print(f"minari: {export_minari(path, minari_id, overwrite=args.overwrite)}")
     return 0

@@ -98,10 +98,14 @@ def select_checkpoints(
         if score(confirm["mean"]) > medium_max_threshold:
             break
     if medium is None:
+        seen = [score(c["eval_mean"]) for c in checkpoints]
+        below_random = " (every one below the random policy's 0)" if max(seen) < 0 else ""
         raise ValueError(
             f"{run.dir}: no checkpoint's confirmed evaluation lies in the medium band "
-            f"[{medium_threshold:.1f}, {medium_max_threshold:.1f}] ({scale} scores): evaluate more often "
-            "(--eval-freq) or widen the band (--medium-threshold, --medium-max-threshold)"
+            f"[{medium_threshold:.1f}, {medium_max_threshold:.1f}] ({scale} scores); the {len(seen)} checkpoints' "
+            f"periodic evaluations score {min(seen):.1f} to {max(seen):.1f}{below_random}: train longer "
+            "(--train-steps), evaluate more often (--eval-freq) or move the band (--medium-threshold, "
+            "--medium-max-threshold)"
         )
     chosen = {"medium": medium, "expert": (expert, expert_confirm)}
     return {

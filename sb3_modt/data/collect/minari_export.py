@@ -10,18 +10,24 @@ from sb3_modt.data.collect.replay import episode_ends_of
 from sb3_modt.data.storage import load_arrays
 
 
-def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str) -> str:
+def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwrite: bool = False) -> str:
     """Write a package-format dataset as a Minari dataset (``minari.create_dataset_from_buffers``,
     no jax needed) under ``$MINARI_DATASETS_PATH`` so that Minari tools can read it; returns its id.
 
     :param path_or_card: the dataset's card, data file or stem
     :param dataset_id: a Minari id such as ``"sb3-modt/hopper/medium-mini-v0"``
+    :param overwrite: replace a local Minari dataset of that id (Minari itself never overrides one)
+    :raises ValueError: the id exists and ``overwrite`` is False
     """
     try:
         import minari
         from minari.data_collector import EpisodeBuffer
     except ImportError as error:
         raise ImportError("Minari export needs the optional packages: pip install 'sb3-modt[minari]'") from error
+    if dataset_id in minari.list_local_datasets():
+        if not overwrite:
+            raise ValueError(f"minari: dataset {dataset_id!r} already exists; pass --overwrite to replace it")
+        minari.delete_dataset(dataset_id)
     arrays, card = load_arrays(path_or_card)
     ends = episode_ends_of(arrays)
     starts = np.concatenate([[0], ends[:-1]])

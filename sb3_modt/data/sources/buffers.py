@@ -65,6 +65,11 @@ def from_replay_buffer(buffer: Any, scaled_actions: bool = True, **options: Any)
         raise DatasetError(f"{where}: observations of shape {observations.shape[1:]} are not flat vectors")
     for attr in ("observation_space", "action_space"):
         space = getattr(buffer, attr, None)
+        if space is not None and not isinstance(space, spaces.Box):
+            raise DatasetError(
+                f"{where}: its {attr} {space} is not supported; sb3-modt trains on flat Box observations and "
+                "Box (continuous) actions"
+            )
         if isinstance(space, spaces.Box) and options.get(attr) is None:
             options[attr] = space
     actions = columns(buffer.actions).reshape(n_envs * size, -1)
