@@ -345,6 +345,14 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, DatasetError, FileNotFoundError) as error:
         print(f"sb3-modt attention: {error}", file=sys.stderr)
         return 1
+    for what in ("observation", "action"):
+        mine, theirs = getattr(model, f"{what}_space").shape, getattr(dataset, f"{what}_space").shape
+        if mine != theirs:
+            print(
+                f"sb3-modt attention: --dataset {args.dataset}: {what} shape {theirs} is not the model's {mine}",
+                file=sys.stderr,
+            )
+            return 1
     label = args.name or type(model).__name__
     table = compare_attention({label: model}, dataset, args.out, args.contexts, args.steps, args.seed)
     print(render_metrics_markdown(table))

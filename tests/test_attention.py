@@ -92,7 +92,7 @@ def test_uniform_attention_has_entropy_one_and_one_hot_attention_zero() -> None:
     assert metrics.loc["block 1", "mass_s"] == pytest.approx(1.0)  # each s_t query looks at itself
 
 
-def test_figure_and_cli(dataset: TrajectoryDataset, tmp_path: Path) -> None:
+def test_figure_and_cli(dataset: TrajectoryDataset, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     model = trained(DT, dataset)
     assert plot_attention(record_attention(model, dataset, n_contexts=2), tmp_path / "map.png").stat().st_size > 1000
     model.save(tmp_path / "dt.zip")
@@ -117,3 +117,16 @@ def test_figure_and_cli(dataset: TrajectoryDataset, tmp_path: Path) -> None:
     assert (tmp_path / "out" / "attention_DT.png").is_file() and "block 2" in (
         tmp_path / "out" / "attention.md"
     ).read_text()
+    np.savez(
+        tmp_path / "wide.npz",
+        observations=np.zeros((50, dataset.observations.shape[1] + 2), dtype=np.float32),
+        actions=dataset.actions[:50],
+        rewards=dataset.rewards[:50],
+        terminals=np.arange(50) == 49,
+        timeouts=np.zeros(50, dtype=bool),
+    )
+    args.dataset = str(tmp_path / "wide.npz")
+    capsys.readouterr()
+    assert main(args) == 1  # one line naming the mismatch, not a traceback from inside the model
+    shape = dataset.observations.shape[1]
+    assert f"observation shape ({shape + 2},) is not the model's ({shape},)" in capsys.readouterr().err

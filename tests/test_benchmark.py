@@ -459,7 +459,7 @@ def test_a_wheel_ships_the_benchmark_suites_and_finds_them_installed(tmp_path: P
     found = suite_module.find_suite("quick")
     assert found == prefix / "share" / "sb3-modt" / "suites" / "quick.yml"
     assert suite_module.load_suite("quick").name == "quick"
-    with pytest.raises(suite_module.SuiteError, match=r"known suites: \['d4rl', 'mini'"):
+    with pytest.raises(suite_module.SuiteError, match=r"known suites: \['d4rl', .*'mini'"):
         suite_module.find_suite("no-such-suite")
 
 
@@ -529,8 +529,13 @@ def test_the_ray_backend_refuses_a_gpu_request_on_a_cluster_without_gpus(
     suite_file = tmp_path / "gpu.yml"
     suite_file.write_text(yaml.safe_dump(dict(tiny_data, resources={"cpus_per_run": 1, "gpus_per_run": 0.25})))
     out = ["--out", str(tmp_path / "out"), "--dry-run"]
-    assert cli(["benchmark", str(suite_file), *out, "--gpus-per-run", "0", "--cpus-per-run", "2"]) == 0
-    assert "ray backend: 2 CPU(s) and 0 GPU(s) per run" in capsys.readouterr().out
+    ray_plan = [*out, "--backend", "ray", "--gpus-per-run", "0", "--cpus-per-run", "2"]
+    assert cli(["benchmark", str(suite_file), *ray_plan]) == 0
+    printed = capsys.readouterr().out
+    assert "ray backend: one task per run, 2 CPU(s) and 0 GPU(s) each, 2 torch thread(s)" in printed
+    assert "local backend" not in printed  # the plan of the backend asked for
+    assert cli(["benchmark", str(suite_file), *ray_plan, "--threads", "1"]) == 0
+    assert "0 GPU(s) each, 1 torch thread(s)" in capsys.readouterr().out
     assert cli(["benchmark", str(suite_file), *out, "--gpus-per-run", "-1"]) == 2
     assert "--gpus-per-run: must be >= 0, got -1" in capsys.readouterr().err
 
@@ -907,3 +912,19 @@ def test_only_runs_the_named_parts_of_a_suite(
     assert "--only and --no-ablations: give one" in capsys.readouterr().err
     assert cli([*dry, "--only", "nope"]) == 2
     assert "its parts are ['main', 'n_bins']" in capsys.readouterr().err
+
+
+def test_a_main_table_run_alone_renders_no_empty_ablation_and_says_what_is_missing(
+    tiny_data: dict, tmp_path: Path
+) -> None:
+    ablation = {"algorithms": ["MO-TRDT"], "settings": {"b=2": {"n_bins": 2}, "b=4": {"n_bins": 4}}}  # none is main
+    data = {**tiny_data, "seeds": 1, "attention": None, "datasets": tiny_data["datasets"][:1]}
+    data["ablations"] = {"n_bins": ablation}
+    suite = parse_suite(data)
+    run_suite(suite, tmp_path, ablations=False, workers=1, threads=1, progress=False)
+    written = render_suite(suite, tmp_path, reps=50)
+    assert not any(name.startswith("ablation_") for name in written)
+    report = (tmp_path / "report.md").read_text()
+    assert "## Ablation" not in report
+    n_ablation = len(suite.ablation_runs(suite.ablations[0]))
+    assert f"(main table 2 of 2; ablation n_bins 0 of {n_ablation})" in report

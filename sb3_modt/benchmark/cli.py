@@ -177,12 +177,16 @@ def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace,
         holder = RunClaim(out, run).live_holder()
         held = f"  (in progress: {holder.get('host')} pid {holder.get('pid')})" if holder else ""
         print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}{held}")
+    if args.backend == "ray":
+        cpus, gpus = suite.resources["cpus_per_run"], suite.resources["gpus_per_run"]
+        threads = args.threads or max(1, int(cpus))
+        print(
+            f"{len(todo)} of {len(runs)} run(s) pending; ray backend: one task per run, {cpus:g} CPU(s) and "
+            f"{gpus:g} GPU(s) each, {threads} torch thread(s)"
+        )
+        return 0
     workers, threads = plan_local(len(todo), args.workers, args.threads)
     print(f"{len(todo)} of {len(runs)} run(s) pending; local backend: {workers} worker(s) x {threads} thread(s)")
-    print(
-        f"ray backend: {suite.resources['cpus_per_run']:g} CPU(s) and {suite.resources['gpus_per_run']:g} GPU(s) "
-        "per run"
-    )
     return 0
 
 
@@ -211,7 +215,7 @@ def _log_session(out: Path, suite: Suite, args: argparse.Namespace, started: flo
 def _threads_per_run(suite: Suite, args: argparse.Namespace, counts: dict[str, int]) -> int:
     """What each run of this invocation was given: the local plan for its pending runs, or the Ray request."""
     if args.backend == "ray":
-        return max(1, int(suite.resources.get("cpus_per_run", 1.0)))
+        return args.threads or max(1, int(suite.resources.get("cpus_per_run", 1.0)))
     pending = counts.get("total", 0) - counts.get("skipped", 0)
     return plan_local(max(pending, 1), args.workers, args.threads)[1]
 

@@ -150,7 +150,10 @@ def render_suite(
             sections.append("\n![budget curve](budget_curve.png)\n")
         for updates in suite.budgets:
             sections += [f"\n### After {updates:,} updates\n\n", budget_files[f"table_{updates}.md"].read_text()]
+    finished = set(successful(frame)["key"]) if not frame.empty else set()
     for ablation in suite.ablations:
+        if not any(run.key in finished for run in suite.ablation_runs(ablation)):
+            continue  # not run yet (--no-ablations, --only): no empty table
         labelled = label_runs(frame, suite.ablation_runs(ablation))
         ablation_scores = ablation_table(labelled, suite, ablation)
         stem = f"ablation_{ablation.name}"
@@ -182,6 +185,13 @@ def _status(frame: pd.DataFrame, suite: Suite) -> str:
     text = (
         f"\nRuns finished: {done} of {len(runs)}" + (f" ({failed} failed, retried on resume)" if failed else "") + "."
     )
+    finished = set(ok["key"]) if not ok.empty else set()
+    parts = [("main table", suite.main_runs())] + [
+        (f"ablation {a.name}", suite.ablation_runs(a)) for a in suite.ablations
+    ]
+    if len(parts) > 1 and done < len(runs):  # which parts are missing
+        counts = [f"{name} {sum(r.key in finished for r in part)} of {len(part)}" for name, part in parts]
+        text = text[:-1] + f" ({'; '.join(counts)})."
     if done and "wall_time_s" in ok:
         mine = ok[ok["key"].isin(keys)]
         seconds = float(mine["wall_time_s"].sum())

@@ -322,9 +322,27 @@ def _training_callback(
             self.scores: list[dict[str, Any]] = list((resumed or {}).get("scores", []))
             self.train_time_s = float((resumed or {}).get("train_time_s", 0.0))
             self._since = time.perf_counter()
+            # (when, at which update) of the last progress line
+            self._reported: tuple[float, int | None] = (time.perf_counter(), None)
+
+        def _report(self, updates: int) -> None:
+            """A progress line for this run every PROGRESS_EVERY_S seconds: updates, rate and time left."""
+            now = time.perf_counter()
+            when, at = self._reported
+            if now - when < PROGRESS_EVERY_S:
+                return
+            if at is not None and updates > at:
+                rate = (updates - at) / (now - when)
+                left = (run.updates - updates) / rate
+                logger.info(
+                    "%s: %d/%d updates, %.1f updates/s, about %d:%02d left (evaluations not counted)",
+                    run.run_id, updates, run.updates, rate, left // 60, left % 60,
+                )  # fmt: skip
+            self._reported = (now, updates)
 
         def _on_step(self) -> bool:
             updates = self.model.num_timesteps
+            self._report(updates)
             evaluate = updates in run.budgets
             save = checkpoint is not None and updates < run.updates and (evaluate or updates % CHECKPOINT_EVERY == 0)
             if evaluate or save:
@@ -478,6 +496,8 @@ def _interrupt_behind(error: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
+# Seconds between two progress lines of a run in flight (updates done, rate, time left).
+PROGRESS_EVERY_S = 30.0
 # How often a worker process checks that the harness that started it is still there.
 PARENT_CHECK_S = 1.0
 # How long an interrupted harness waits for its terminated workers before killing them.
@@ -500,6 +520,7 @@ def _exit_with_parent(parent: int, every: float = PARENT_CHECK_S) -> None:
 def _init_worker(threads: int, parent: int | None = None) -> None:
     if parent is not None:
         _exit_with_parent(parent)
+        logging.basicConfig(level=logging.INFO, format="%(message)s")  # its runs' progress lines
     os.environ["OMP_NUM_THREADS"] = str(threads)
     os.environ["MKL_NUM_THREADS"] = str(threads)
     import torch as th
@@ -524,8 +545,11 @@ def _failed_row(run: Run, error: BaseException) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------- backends
 def plan_local(n_runs: int, workers: int | None = None, threads: int | None = None) -> tuple[int, int]:
-    """``(workers, torch threads per run)`` for the local backend: the cores split between parallel runs."""
+    """``(workers, torch threads per run)`` for the local backend: the cores split between parallel runs
+    (``threads`` defaults to ``$OMP_NUM_THREADS`` where it is set)."""
     cores = os.cpu_count() or 1
+    if threads is None and os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
+        threads = int(os.environ["OMP_NUM_THREADS"])  # the caller's thread budget, as torch itself reads it
     if workers is None:
         workers = max(1, cores // threads) if threads else max(1, min(n_runs, cores))
     workers = max(1, min(workers, max(n_runs, 1)))
@@ -631,6 +655,7 @@ def _run_ray(
     on_row: Callable[[dict[str, Any]], None],
     resources: dict[str, float],
     address: str | None,
+    threads: int | None = None,
 ) -> None:
     try:
         import ray
@@ -648,7 +673,7 @@ def _run_ray(
         raise
     device = "cuda" if gpus > 0 else "cpu"
     remote = ray.remote(_run_ray_task).options(num_cpus=cpus, num_gpus=gpus)
-    threads = max(1, int(cpus))
+    threads = threads or max(1, int(cpus))
     pending = {remote.remote(run, str(out_dir), threads, device): run for run in runs}
     try:
         while pending:
@@ -689,7 +714,7 @@ def run_suite(
     :param backend: ``"local"`` (process pool) or ``"ray"``
     :param ablations: also run the ablation settings
     :param workers: parallel runs of the local backend (default: cores / threads)
-    :param threads: torch threads per run (default: cores / workers)
+    :param threads: torch threads per run (local default: cores / workers; Ray default: its CPUs per run)
     :param ray_address: address of a running Ray cluster (default: start a local one)
     :param progress: show a progress bar over runs
     :param only: run just these parts of the suite (``"main"`` and/or ablation names; :meth:`Suite.parts`)
@@ -727,7 +752,7 @@ def run_suite(
         if backend == "local":
             _run_local(todo, out, on_row, workers, threads)
         else:
-            _run_ray(todo, out, on_row, suite.resources, ray_address)
+            _run_ray(todo, out, on_row, suite.resources, ray_address, threads)
     finally:
         bar.close()
     return counts

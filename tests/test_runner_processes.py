@@ -1,4 +1,5 @@
-"""A multiprocess harness stops with its workers: SIGTERM ends them all, SIGKILL of the parent too."""
+"""The harness's processes: a multiprocess harness stops with its workers (SIGTERM ends them all, SIGKILL of
+the parent too), runs in flight report their progress, and the thread plan follows the caller's budget."""
 
 from __future__ import annotations
 
@@ -97,3 +98,28 @@ def test_sigterm_and_a_killed_parent_leave_no_worker_training(tmp_path: Path) ->
         check=True,
     )
     assert "2 of 2 run(s) pending" in listed.stdout
+
+
+def test_the_thread_plan_follows_omp_num_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_modt.benchmark.runner import plan_local
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert plan_local(1) == (1, 2)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert plan_local(1) == (1, 1) and plan_local(4) == (2, 1)
+    assert plan_local(1, threads=2) == (1, 2)  # --threads wins
+
+
+def test_a_run_in_flight_reports_its_updates_and_rate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from sb3_modt.benchmark import runner
+    from sb3_modt.benchmark.suite import parse_suite
+
+    monkeypatch.setattr(runner, "PROGRESS_EVERY_S", 0.0)
+    suite = parse_suite({**SUITE, "seeds": 1, "updates": 4})
+    with caplog.at_level("INFO", logger=runner.__name__):
+        runner.run_suite(suite, tmp_path, workers=1, threads=1, progress=False)
+    lines = [m for m in caplog.messages if "updates/s" in m]
+    assert lines and lines[-1].startswith("hopper-medium-mini/DT/default/seed0: 4/4 updates, ")
