@@ -36,7 +36,7 @@ def training_fit(model: MODT, batches: int = 8) -> tuple[float, float, float]:
     with th.no_grad():
         for _ in range(batches):
             batch = model._batch_to_tensors(model.sampler.sample(256))
-            hidden = model._hidden(batch)
+            hidden = model._hidden(policy.prepare(batch))
             mask = batch["mask"]
             guess = policy.return_head.mode(hidden["return_nll"]).squeeze(-1) / scale
             predicted.append(guess[mask])

@@ -135,7 +135,7 @@ def record_attention(
                 for key, value in contexts.items()
             }
             with th.inference_mode():
-                tokens = policy.embed(*policy.network_inputs(part))  # (B, K * n, C)
+                tokens = policy.embed(*policy.network_inputs(policy.prepare(part)))  # (B, K * n, C)
                 records = policy.transformer.capture_attention(True)
                 policy.transformer(tokens[:, :n_seen])
             for block, record in enumerate(records):

@@ -13,17 +13,18 @@ from test_reliability import assert_same_parameters, fresh_dataset, make
 from sb3_modt import DT, MODT, MOTRDT
 from sb3_modt.benchmark.suite import resolved_kwargs
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine, parameter_group
+from sb3_modt.common.objectives import action_and_aux
 
 by_name = dict(ids=lambda c: c.__name__)
 
 
-def _split_gradients(model, aux_weight_batch_seed: int = 0):
+def _split_gradients(model, seed: int = 0):
     """One batch's action and auxiliary gradients on the shared layers, apart, without dropout."""
     model.policy.set_training_mode(False)
-    batch = model._measured_batch(16, aux_weight_batch_seed)
+    batch = model._measured_batch(16, seed)
     names, shared = zip(*model.policy.named_shared_parameters(), strict=True)
     _, terms = model._loss_terms(batch)
-    main, aux = model._main_and_aux(terms)
+    main, aux = action_and_aux(model._weights(), terms)
     g_a = th.autograd.grad(main, shared, retain_graph=True, allow_unused=True)
     g_x = th.autograd.grad(aux, shared, retain_graph=True, allow_unused=True)
     return batch, names, shared, g_a, g_x

@@ -112,7 +112,7 @@ def test_hidden_states_have_no_nan_on_padded_windows(toy_dataset) -> None:
     model = MODT("TransformerPolicy", dataset=toy_dataset, **TINY_KWARGS)
     batch = model._batch_to_tensors(model.sampler.sample(64))
     assert not batch["mask"].all()
-    assert all(th.isfinite(hidden).all() for hidden in model._hidden(batch).values())
+    assert all(th.isfinite(hidden).all() for hidden in model._hidden(model.policy.prepare(batch)).values())
 
 
 def test_region_encoding_of_known_actions_including_the_bounds() -> None:

@@ -33,6 +33,10 @@ default:
   action_likelihood: tanh
   nll_reduction: mean
   aux_log_std_min: 0.0
+  # How the auxiliary objectives' gradients meet the action objective's on the shared layers (README,
+  # "Keeping the action objective first"): the paper's linear scalarization, never annealed.
+  aux_gradient: linear
+  aux_anneal_updates: 0
   return_mode: predicted
   reward_scale: 0.001  # returns are scaled before embedding, as DT does for MuJoCo
   precision: fp32

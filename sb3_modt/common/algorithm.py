@@ -38,6 +38,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_modt.algorithms import constructor_parameters
 from sb3_modt.common.context import check_observation
+from sb3_modt.common.objectives import MEASURE_PREFIXES
 from sb3_modt.common.save_util import (
     FORMAT_VERSION,
     make_lr_schedule,
@@ -351,7 +352,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         }
 
     def train(self, gradient_steps: int = 1) -> dict[str, float]:
-        """Run ``gradient_steps`` updates (no callbacks); returns the mean of each loss term."""
+        """Run ``gradient_steps`` updates (no callbacks); returns the mean of each loss term, the learning
+        rate(s), and where the last ``grad_norm_interval`` measure fell in these updates, its values
+        (:data:`~sb3_modt.common.objectives.MEASURE_PREFIXES`)."""
         if self.sampler is None:
             raise ValueError("dataset: this model has no dataset to train on; pass dataset= or call set_dataset()")
         # Dropout draws from the model's own torch generator state, so that two models in one process
@@ -367,6 +370,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         totals: dict[str, float] = defaultdict(float)
         autocast = th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=self.precision == "bf16")
         rates = self._learning_rates()
+        measures: dict[str, float] = {}
         for _ in range(gradient_steps):
             rates = self._learning_rates()
             self._apply_learning_rates(rates)
@@ -380,7 +384,7 @@ class OfflineAlgorithm(BaseAlgorithm):
                     f"({ {k: float(v) for k, v in terms.items()} }); no weight was changed"
                 )
             if self.grad_norm_interval and (self._n_updates + 1) % self.grad_norm_interval == 0 and len(terms) > 1:
-                self._grad_measures = self.gradient_measures(terms)
+                measures = self.gradient_measures(terms)
             self.policy.optimizer.zero_grad(set_to_none=True)
             self._backward(loss, terms)
             self._clip_gradients()
@@ -392,7 +396,7 @@ class OfflineAlgorithm(BaseAlgorithm):
                 totals[name] += float(value.detach())
         means = {name: value / max(gradient_steps, 1) for name, value in totals.items()}
         means.update(self._logged_learning_rates(rates))
-        return means
+        return {**means, **measures}
 
     # The update's steps that an algorithm with several optimizers or target networks changes.
     def _learning_rates(self) -> dict[str, float]:
@@ -475,11 +479,15 @@ class OfflineAlgorithm(BaseAlgorithm):
         )
         callback.on_training_start(locals(), globals())
         window: dict[str, float] = defaultdict(float)
+        measures: dict[str, float] = {}  # the last gradient measure of the window, logged as measured
         window_start, window_updates = time.perf_counter(), 0
         while self.num_timesteps < total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
             for name, value in self.train(1).items():
-                window[name] += value
+                if name.startswith(MEASURE_PREFIXES):
+                    measures[name] = value
+                else:
+                    window[name] += value
             self.num_timesteps += 1
             window_updates += 1
             callback.update_locals(locals())
@@ -487,8 +495,9 @@ class OfflineAlgorithm(BaseAlgorithm):
                 break
             if log_interval and log_interval > 0 and self.num_timesteps % log_interval == 0:
                 elapsed = time.perf_counter() - window_start
-                self._dump_logs(window, window_updates, elapsed)
+                self._dump_logs(window, window_updates, elapsed, measures)
                 window, window_start, window_updates = defaultdict(float), time.perf_counter(), 0
+                measures = {}
         callback.on_training_end()
         self._learning = False
         return self
@@ -523,10 +532,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         """The gradient diagnostics logged below ``train/`` (multi-objective algorithms)."""
         raise NotImplementedError(f"{type(self).__name__} has a single objective")
 
-    def _dump_logs(self, window: dict[str, float], updates: int, elapsed: float) -> None:
+    def _dump_logs(
+        self, window: dict[str, float], updates: int, elapsed: float, measures: dict[str, float] | None = None
+    ) -> None:
         for name, value in window.items():
             self.logger.record(f"train/{name}", value / max(updates, 1))
-        measures = self.__dict__.pop("_grad_measures", None)  # the last measure in this window, logged once
         for name, value in (measures or {}).items():
             self.logger.record(f"train/{name}", value)
         self.logger.record("train/n_updates", self._n_updates)

@@ -1,29 +1,70 @@
-"""A multi-objective loss as data: one row per objective, which the training step loops over.
+"""MO-DT's loss in one file: the objective rows, their targets, the λ-weighted sum, the gradient measures.
 
-A row names the objective (logged as ``train/<name>``), the token of step ``t`` whose hidden state it
-reads (``"return"``, ``"state"`` or ``"action"``: ``g_t``, ``s_t``, ``a_t``), the policy's head that
-scores it and the target it scores, with the mask of the steps that count. The algorithm pairs its
-rows with ``loss_weights`` in order (row ``i`` with ``λ_i``) and minimizes ``Σ λ_i J_i`` over the
-positive weights: the paper's linear scalarization. MO-DT's table is in :mod:`sb3_modt.modt.modt`;
-MO-TRDT adds its ``J_3`` as one row.
+A window batch is prepared once by the policy (:meth:`~sb3_modt.common.policies.TransformerPolicy.prepare`:
+observations normalized, returns scaled), the transformer gives the hidden state of each token, and each
+row scores its head on the hidden state of the last token its target may depend on (paper §4, causal
+order inside a step):
+
+==========  ============  =====  ===============  ==========  =============================================
+paper       row           token  head             target      what it models
+==========  ============  =====  ===============  ==========  =============================================
+``J_DT``    action_nll    s_t    action_head      a_t         ``-log π(a_t | g_≤t, s_≤t, a_<t)``
+``J_1``     state_nll     a_t    state_head       s_{t+1}     ``-log ρ(s_{t+1} | g_≤t, s_≤t, a_≤t)``
+``J_2``     return_nll    a_t    return_head      g_{t+1}     ``-log φ(g_{t+1} | g_≤t, s_≤t, a_≤t)``
+``J_3``     region_bce    s_t    region_head      ā_t         MO-TRDT: ``-log ξ(ā_t | g_≤t, s_≤t, ā_<t, a_<t)``
+==========  ============  =====  ===============  ==========  =============================================
+
+The algorithm pairs the rows with ``loss_weights`` in order and minimizes ``Σ λ_i J_i`` over the positive
+weights (:func:`weighted_loss`, the paper's linear scalarization); the auxiliary rows (all but ``J_DT``)
+reach the shared layers as ``aux_gradient`` and ``aux_anneal_updates`` say (:mod:`~sb3_modt.common.aux_gradients`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch as th
+from torch import nn
+
+from sb3_modt.common.aux_gradients import group_agreement, scale_gradient
 
 if TYPE_CHECKING:
     from sb3_modt.common.policies import TransformerPolicy
 
 Batch = dict[str, th.Tensor]
-# (policy, batch) -> (target (B, K, dim), mask (B, K) of the steps that count)
-Target = Callable[["TransformerPolicy", Batch], tuple[th.Tensor, th.Tensor]]
+# prepared batch -> (target (B, K, dim), mask (B, K) of the steps that count)
+Target = Callable[[Batch], tuple[th.Tensor, th.Tensor]]
+# The primary objective; every other row is auxiliary.
+ACTION_OBJECTIVE = "action_nll"
 
 
+# ---------------------------------------------------------------------- targets, over a prepared batch
+def action_target(batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["actions"], batch["mask"]
+
+
+def next_state_target(batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["next_observations"], batch["next_mask"]
+
+
+def state_target(batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    """``s_t`` (``state_from="return"``) where the window holds step ``t - 1``: its first step has no history."""
+    mask = batch["mask"].clone()
+    mask[:, 0] = False
+    return batch["observations"], mask
+
+
+def next_return_target(batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["next_returns"].unsqueeze(-1), batch["mask"]
+
+
+def region_target(batch: Batch) -> tuple[th.Tensor, th.Tensor]:
+    return batch["regions"], batch["mask"]
+
+
+# ---------------------------------------------------------------------- the rows
 @dataclass(frozen=True)
 class Objective:
     """One term ``J_i`` of the loss: ``head`` on the hidden state at ``token``, scored against ``target``."""
@@ -35,4 +76,99 @@ class Objective:
 
     def loss(self, policy: TransformerPolicy, hidden: th.Tensor, batch: Batch) -> th.Tensor:
         """The head's masked mean loss (NLL, BCE or MSE) of the target, from ``hidden`` (B, K, C)."""
-        return getattr(policy, self.head).loss(hidden, *self.target(policy, batch))
+        return getattr(policy, self.head).loss(hidden, *self.target(batch))  # type: ignore[no-any-return]
+
+
+# fmt: off
+MODT_OBJECTIVES = (  # in the order of loss_weights (λ0, λ1, λ2)
+    Objective("action_nll", "state",  "action_head", action_target),       # J_DT
+    Objective("state_nll",  "action", "state_head",  next_state_target),   # J_1
+    Objective("return_nll", "action", "return_head", next_return_target),  # J_2
+)
+REGION_OBJECTIVE = Objective("region_bce", "state", "region_head", region_target)  # J_3, MO-TRDT's λ3
+# state_from="return", a deviation: J_1 predicts s_t at the g_t token, which also sees g_{t-1} - g_t = r_{t-1}.
+STATE_FROM_RETURN = Objective("state_nll", "return", "state_head", state_target)
+# fmt: on
+
+
+def weighted_loss(
+    policy: TransformerPolicy,
+    table: Sequence[tuple[Objective, float]],
+    hidden: dict[str, th.Tensor],
+    batch: Batch,
+    aux_weight: float = 1.0,
+) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+    """``Σ λ_i J_i`` over the rows of ``table`` with a positive weight, and each unweighted ``J_i`` by name.
+
+    :param hidden: each row's hidden states (B, K, C), by row name
+    :param aux_weight: the factor on the auxiliary rows' gradient into the shared layers (their heads get
+        their whole gradient; 0: the heads learn on detached features)
+    """
+    weighted = [(row, weight) for row, weight in table if weight > 0]
+    terms = {
+        row.name: row.loss(
+            policy,
+            hidden[row.name] if row.name == ACTION_OBJECTIVE else scale_gradient(hidden[row.name], aux_weight),
+            batch,
+        )
+        for row, _ in weighted
+    }
+    return sum(weight * terms[row.name] for row, weight in weighted), terms  # type: ignore[return-value]
+
+
+def action_and_aux(weights: dict[str, float], terms: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+    """The weighted action objective ``λ0 J_DT`` and the weighted sum of the auxiliary ones."""
+    aux = sum(weights[name] * term for name, term in terms.items() if name != ACTION_OBJECTIVE)
+    return weights[ACTION_OBJECTIVE] * terms[ACTION_OBJECTIVE], aux  # type: ignore[return-value]
+
+
+# ---------------------------------------------------------------------- gradient measures
+def objective_grad_norms(
+    weights: dict[str, float], terms: dict[str, th.Tensor], shared: Sequence[nn.Parameter]
+) -> dict[str, float]:
+    """The norm of the gradient each weighted objective sends into the shared layers.
+
+    The shared layers are every parameter but the heads' (embeddings, transformer): where the
+    objectives compete. A Gaussian NLL's gradient grows as ``1 / sigma`` as its head grows sure, so an
+    objective with a near-deterministic target can take over the shared layers whatever its λ.
+    ``terms`` are the unweighted objectives of one forward pass, still attached to the graph.
+    """
+    norms = {}
+    for name, term in terms.items():
+        grads = th.autograd.grad(weights[name] * term, list(shared), retain_graph=True, allow_unused=True)
+        norms[name] = float(sum((g.float().pow(2).sum() for g in grads if g is not None), th.zeros(())).sqrt())
+    return norms
+
+
+def gradient_groups(
+    weights: dict[str, float], terms: dict[str, th.Tensor], named_shared: Sequence[tuple[str, nn.Parameter]]
+) -> dict[str, dict[str, float]]:
+    """Per parameter group of the shared layers (each embedding, each block's attention and MLP, the final
+    norm), the cosine of the action objective's gradient with the auxiliary objectives' and its share of
+    the two (:func:`~sb3_modt.common.aux_gradients.group_agreement`). Empty without an auxiliary objective."""
+    if ACTION_OBJECTIVE not in terms or len(terms) < 2:
+        return {}
+    names, shared = zip(*named_shared, strict=True)
+    main, aux = action_and_aux(weights, terms)
+    g_a = th.autograd.grad(main, shared, retain_graph=True, allow_unused=True)
+    g_x = th.autograd.grad(aux, shared, retain_graph=True, allow_unused=True)
+    return group_agreement(names, g_a, g_x)
+
+
+def gradient_measures(
+    weights: dict[str, float], terms: dict[str, th.Tensor], named_shared: Sequence[tuple[str, nn.Parameter]]
+) -> dict[str, float]:
+    """What training logs every ``grad_norm_interval`` updates, by logger key below ``train/``:
+    ``grad_norm/<objective>``, ``grad_share/<objective>``, ``grad_cos/<group>``, ``grad_action_share/<group>``."""
+    norms = objective_grad_norms(weights, terms, [p for _, p in named_shared])
+    total = sum(norms.values()) or 1.0
+    measures = {f"grad_norm/{name}": value for name, value in norms.items()}
+    measures.update({f"grad_share/{name}": value / total for name, value in norms.items()})
+    for group, values in gradient_groups(weights, terms, named_shared).items():
+        measures[f"grad_cos/{group}"] = values["cos"]
+        measures[f"grad_action_share/{group}"] = values["action_share"]
+    return measures
+
+
+# Logger keys of the measures: logged as measured, once per window, not averaged over the window's updates.
+MEASURE_PREFIXES = ("grad_norm/", "grad_share/", "grad_cos/", "grad_action_share/")

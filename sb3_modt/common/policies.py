@@ -213,15 +213,28 @@ class TransformerPolicy(BasePolicy):
     def normalize_observations(self, observations: th.Tensor) -> th.Tensor:
         return (observations - self.state_mean) / self.state_std
 
-    def network_inputs(self, batch: Mapping[str, th.Tensor]) -> tuple[th.Tensor, ...]:
-        """A window batch's ``(observations, returns, actions, timesteps, regions)`` as :meth:`embed` takes
-        them: observations normalized, returns-to-go scaled by ``reward_scale`` (regions None for DT, MO-DT)."""
+    def prepare(self, batch: Mapping[str, th.Tensor]) -> dict[str, th.Tensor]:
+        """A window batch as the network and the loss read it, made once: the observations (and next
+        observations) normalized by the dataset's statistics, the returns-to-go (and next returns) scaled
+        by ``reward_scale``; the other entries as they are."""
+        prepared = dict(batch)
+        for key in ("observations", "next_observations"):
+            if key in batch:
+                prepared[key] = self.normalize_observations(batch[key])
+        for key in ("returns_to_go", "next_returns"):
+            if key in batch:
+                prepared[key] = batch[key] * self.reward_scale
+        return prepared
+
+    def network_inputs(self, prepared: Mapping[str, th.Tensor]) -> tuple[th.Tensor, ...]:
+        """A :meth:`prepare`-d batch's ``(observations, returns, actions, timesteps, regions)`` as :meth:`embed`
+        takes them (regions None for DT, MO-DT)."""
         return (
-            self.normalize_observations(batch["observations"]),
-            batch["returns_to_go"] * self.reward_scale,
-            batch["actions"],
-            batch["timesteps"],
-            batch.get("regions"),
+            prepared["observations"],
+            prepared["returns_to_go"],
+            prepared["actions"],
+            prepared["timesteps"],
+            prepared.get("regions"),
         )  # type: ignore[return-value]
 
     def embed(

@@ -14,65 +14,22 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_modt.common import objectives as objective_fns
 from sb3_modt.common.algorithm import OfflineAlgorithm
-from sb3_modt.common.aux_gradients import (
-    AUX_GRADIENTS,
-    SEPARATING,
-    anneal_weight,
-    combine,
-    group_agreement,
-    scale_gradient,
-)
+from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine
 from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.heads import masked_mean
-from sb3_modt.common.objectives import Batch, Objective
+from sb3_modt.common.objectives import ACTION_OBJECTIVE, MODT_OBJECTIVES, STATE_FROM_RETURN, Batch, Objective
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
 RETURN_MODES = ("predicted", "subtract")
-# The primary objective; every other row of the table is auxiliary (aux_gradient, aux_anneal_updates).
-ACTION_OBJECTIVE = "action_nll"
 # The policy's keywords that the algorithm sets from its own arguments of the same name.
 POLICY_SETTINGS = (
     "context_len", "n_bins", "action_head", "head", "state_from", "action_likelihood", "nll_reduction",
     "aux_log_std_min", "reward_scale",
 )  # fmt: skip
-
-
-# ---------------------------------------------------------------------- the loss as data
-# The targets the objectives score, each with the mask of the steps that count: (policy, batch) -> (target, mask).
-def action_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
-    return batch["actions"], batch["mask"]
-
-
-def next_state_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
-    return policy.normalize_observations(batch["next_observations"]), batch["next_mask"]
-
-
-def state_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
-    """``s_t`` (``state_from="return"``) where the window holds step ``t - 1``: its first step has no history."""
-    mask = batch["mask"].clone()
-    mask[:, 0] = False
-    return policy.normalize_observations(batch["observations"]), mask
-
-
-def next_return_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
-    return (batch["next_returns"] * policy.reward_scale).unsqueeze(-1), batch["mask"]
-
-
-# MO-DT's loss, in the order of ``loss_weights`` (λ0, λ1, λ2). The token is the last one the target may
-# depend on (causal order inside a step, paper §4): TransformerPolicy's docstring tabulates what each sees.
-# fmt: off
-OBJECTIVES = (
-    #          name         token     head           target (and mask)
-    Objective("action_nll", "state",  "action_head", action_target),       # J_DT: -log π(a_t | g_<=t, s_<=t, a_<t)
-    Objective("state_nll",  "action", "state_head",  next_state_target),   # J_1: -log ρ(s_{t+1} | g_<=t, s_<=t, a_<=t)
-    Objective("return_nll", "action", "return_head", next_return_target),  # J_2: -log φ(g_{t+1} | g_<=t, s_<=t, a_<=t)
-)
-# fmt: on
-# state_from="return", a deviation: J_1 predicts s_t at the g_t token, which also sees g_{t-1} - g_t = r_{t-1}.
-STATE_FROM_RETURN = Objective("state_nll", "return", "state_head", state_target)
 
 
 def _passed_on(arguments: dict[str, Any]) -> dict[str, Any]:
@@ -153,9 +110,9 @@ class MODT(OfflineAlgorithm):
     policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
     policy_class: type[TransformerPolicy]
-    # The loss as data (see OBJECTIVES); its length is that of loss_weights.
-    objectives: ClassVar[tuple[Objective, ...]] = OBJECTIVES
-    n_loss_terms: ClassVar[int] = len(OBJECTIVES)
+    # The loss as data (sb3_modt.common.objectives); its length is that of loss_weights.
+    objectives: ClassVar[tuple[Objective, ...]] = MODT_OBJECTIVES
+    n_loss_terms: ClassVar[int] = len(MODT_OBJECTIVES)
     # Files written before these settings existed trained online-dt's tanh-Gaussian, summed NLLs, floor -5.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {
         "action_likelihood": "tanh", "nll_reduction": "sum", "aux_log_std_min": -5.0, "optimizer": "lamb",
@@ -306,25 +263,18 @@ class MODT(OfflineAlgorithm):
         return list(zip(rows, self.loss_weights, strict=True))
 
     def _loss_terms(self, batch: Batch) -> tuple[th.Tensor, dict[str, th.Tensor]]:
-        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights.
+        """The paper's linear scalarization: ``λ0 J_DT + λ1 J_1 + λ2 J_2 (+ λ3 J_3)`` over the positive weights
+        (:func:`~sb3_modt.common.objectives.weighted_loss`).
 
         Objectives weighted 0 are neither computed nor logged, and the last block runs only on the
         tokens read (DT's action loss reads the ``s_t`` tokens alone).
         """
-        weighted = [(row, weight) for row, weight in self.objective_table() if weight > 0]
-        hidden = self._hidden(batch)
+        prepared = self.policy.prepare(batch)
         # The auxiliary rows' gradient into the shared layers, as aux_gradient and aux_anneal_updates say.
         aux_weight = 0.0 if self.aux_gradient == "detached" else anneal_weight(self._n_updates, self.aux_anneal_updates)
-        terms = {
-            row.name: row.loss(
-                self.policy,
-                hidden[row.name] if row.name == ACTION_OBJECTIVE else scale_gradient(hidden[row.name], aux_weight),
-                batch,
-            )
-            for row, _ in weighted
-        }
-        total = sum(weight * terms[row.name] for row, weight in weighted)
-        return total, terms  # type: ignore[return-value]
+        return objective_fns.weighted_loss(
+            self.policy, self.objective_table(), self._hidden(prepared), prepared, aux_weight
+        )
 
     def _backward(self, loss: th.Tensor, terms: dict[str, th.Tensor]) -> None:
         """``loss.backward()``, or for the rules that reconcile them (``aux_gradient``), the action objective's
@@ -332,7 +282,7 @@ class MODT(OfflineAlgorithm):
         if self.aux_gradient not in SEPARATING or len(terms) < 2:
             loss.backward()
             return
-        main, aux = self._main_and_aux(terms)
+        main, aux = objective_fns.action_and_aux(self._weights(), terms)
         names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
         aux.backward(retain_graph=True)  # the auxiliary heads' gradients stay; the shared ones are set aside
         aux_grads = [p.grad for p in shared]
@@ -342,16 +292,11 @@ class MODT(OfflineAlgorithm):
         for p, grad in zip(shared, combine(self.aux_gradient, names, [p.grad for p in shared], aux_grads), strict=True):
             p.grad = grad
 
-    def _main_and_aux(self, terms: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
-        """The weighted action objective and the weighted sum of the auxiliary ones."""
-        weights = self._weights()
-        aux = sum(weights[name] * term for name, term in terms.items() if name != ACTION_OBJECTIVE)
-        return weights[ACTION_OBJECTIVE] * terms[ACTION_OBJECTIVE], aux  # type: ignore[return-value]
-
-    def _hidden(self, batch: Batch) -> dict[str, th.Tensor]:
-        """Hidden states (B, K, C) that each objective with a positive weight reads, by objective."""
+    def _hidden(self, prepared: Batch) -> dict[str, th.Tensor]:
+        """Hidden states (B, K, C) that each objective with a positive weight reads, by objective, from a batch
+        prepared by the policy (:meth:`~sb3_modt.common.policies.TransformerPolicy.prepare`)."""
         policy, reads = self.policy, self._read_tokens()
-        by_type = policy.hidden_by_type(*policy.network_inputs(batch), token_types=list(reads.values()))
+        by_type = policy.hidden_by_type(*policy.network_inputs(prepared), token_types=list(reads.values()))
         return {name: by_type[token] for name, token in reads.items()}
 
     # Views of the table by objective name.
@@ -369,43 +314,18 @@ class MODT(OfflineAlgorithm):
 
     # ------------------------------------------------------------------ diagnostics
     def objective_grad_norms(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
-        """The norm of the gradient each weighted objective sends into the shared layers.
-
-        The shared layers are every parameter but the heads' (embeddings, transformer): where the
-        objectives compete. A Gaussian NLL's gradient grows as ``1 / sigma`` as its head grows sure, so
-        an objective with a near-deterministic target can take over the shared layers whatever its λ.
-        ``terms`` are the unweighted objectives of one forward pass, still attached to the graph.
-        """
-        weights, shared = self._weights(), self.policy.shared_parameters()
-        norms = {}
-        for name, term in terms.items():
-            grads = th.autograd.grad(weights[name] * term, shared, retain_graph=True, allow_unused=True)
-            norms[name] = float(sum((g.float().pow(2).sum() for g in grads if g is not None), th.zeros(())).sqrt())
-        return norms
+        """The norm of the gradient each weighted objective sends into the shared layers
+        (:func:`~sb3_modt.common.objectives.objective_grad_norms`); ``terms`` as ``_loss_terms`` gives them."""
+        return objective_fns.objective_grad_norms(self._weights(), terms, self.policy.shared_parameters())
 
     def gradient_groups(self, terms: dict[str, th.Tensor]) -> dict[str, dict[str, float]]:
-        """Per parameter group of the shared layers (each embedding, each block's attention and MLP, the
-        final norm), the cosine of the action objective's gradient with the auxiliary objectives' and its
-        share of the two (:func:`~sb3_modt.common.aux_gradients.group_agreement`); ``terms`` as
-        :meth:`objective_grad_norms` takes them. Empty without an auxiliary objective."""
-        if ACTION_OBJECTIVE not in terms or len(terms) < 2:
-            return {}
-        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
-        main, aux = self._main_and_aux(terms)
-        g_a = th.autograd.grad(main, shared, retain_graph=True, allow_unused=True)
-        g_x = th.autograd.grad(aux, shared, retain_graph=True, allow_unused=True)
-        return group_agreement(names, g_a, g_x)
+        """Per parameter group of the shared layers, the cosine of the action and auxiliary objectives' gradients
+        and the action's share of them (:func:`~sb3_modt.common.objectives.gradient_groups`)."""
+        return objective_fns.gradient_groups(self._weights(), terms, self.policy.named_shared_parameters())
 
     def gradient_measures(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
-        """What ``train()`` logs every ``grad_norm_interval`` updates, by logger key below ``train/``."""
-        norms = self.objective_grad_norms(terms)
-        total = sum(norms.values()) or 1.0
-        measures = {f"grad_norm/{name}": value for name, value in norms.items()}
-        measures.update({f"grad_share/{name}": value / total for name, value in norms.items()})
-        for group, values in self.gradient_groups(terms).items():
-            measures[f"grad_cos/{group}"] = values["cos"]
-            measures[f"grad_action_share/{group}"] = values["action_share"]
-        return measures
+        """What ``train()`` returns every ``grad_norm_interval`` updates (logger keys below ``train/``)."""
+        return objective_fns.gradient_measures(self._weights(), terms, self.policy.named_shared_parameters())
 
     def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
         """:meth:`objective_grad_norms` on ``batch_size`` windows drawn with ``seed``, without dropout.
@@ -431,8 +351,8 @@ class MODT(OfflineAlgorithm):
             change of the action head's mode (scaled to ``[-1, 1]``, over dimensions) when every
             return-to-go of the windows is raised by ``raise_by`` (10%)
         """
-        batch = self._measured_batch(batch_size, seed)
         policy, weights = self.policy, self._weights()
+        batch = policy.prepare(self._measured_batch(batch_size, seed))
         was_training = policy.training
         policy.set_training_mode(False)
         try:
@@ -443,11 +363,11 @@ class MODT(OfflineAlgorithm):
             for key, name, unit in errors:
                 if weights[name] > 0:
                     row = row_of[name]
-                    target, mask = row.target(policy, batch)
+                    target, mask = row.target(batch)
                     error = (getattr(policy, row.head).mode(hidden[name]) - target.float()).abs().mean(dim=-1)
                     measures[key] = float(masked_mean(error, mask)) * unit
             action = policy.action_head.mode(hidden[ACTION_OBJECTIVE])
-            raised = self._hidden({**batch, "returns_to_go": batch["returns_to_go"] * (1.0 + raise_by)})
+            raised = self._hidden({**batch, "returns_to_go": batch["returns_to_go"] * (1.0 + raise_by)})  # scaled
             change = (policy.action_head.mode(raised[ACTION_OBJECTIVE]) - action).abs().mean(dim=-1)
             measures["action_rtg_sensitivity"] = float(masked_mean(change, batch["mask"]))
             return measures

@@ -11,17 +11,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
-import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_modt.common.objectives import Batch, Objective
+from sb3_modt.common.objectives import REGION_OBJECTIVE, Objective
 from sb3_modt.common.policies import TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.modt.modt import MODT
-
-
-def region_target(policy: TransformerPolicy, batch: Batch) -> tuple[th.Tensor, th.Tensor]:
-    return batch["regions"], batch["mask"]
 
 
 class MOTRDT(MODT):
@@ -35,10 +30,7 @@ class MOTRDT(MODT):
 
     # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t), the BCE of the ordinal region code, read where the
     # action is (the s_t token, before ā_t or a_t is seen): weighted by λ3.
-    objectives: ClassVar[tuple[Objective, ...]] = (
-        *MODT.objectives,
-        Objective("region_bce", "state", "region_head", region_target),
-    )
+    objectives: ClassVar[tuple[Objective, ...]] = (*MODT.objectives, REGION_OBJECTIVE)
 
     def __init__(
         self,
