@@ -12,13 +12,13 @@ slows all of them alike), and the median milliseconds per update of each rule an
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 
 import torch as th
 
 from sb3_modt import MODT, MOTRDT
+from sb3_modt.benchmark.runner import machine_info
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS
 from sb3_modt.data import load_dataset
 
@@ -64,8 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     size = SIZES[args.size]
     print(
         f"{args.algorithm}, {args.dataset}, size {args.size} ({size['policy_kwargs']}, batch {size['batch_size']}), "
-        f"1 thread, {args.rounds} rounds of {args.block} updates; {platform.processor() or platform.machine()}, "
-        f"torch {th.__version__}"
+        f"1 thread, {args.rounds} rounds of {args.block} updates; {machine_info()['cpu']} "
+        f"({machine_info()['cores']} cores), torch {th.__version__}"
     )
     base = statistics.median(timings["linear"]) if "linear" in timings else None
     for rule, values in timings.items():

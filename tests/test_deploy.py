@@ -212,13 +212,13 @@ def test_bad_inputs(exported: dict) -> None:
     with pytest.raises(ValueError, match=r"observation: shape .* matches neither"):
         policy.predict(np.zeros((2, 5)))
     _, state = policy.predict(obs)
-    with pytest.raises(ValueError, match="for 3 env"):
+    with pytest.raises(ValueError, match=r"state: the context holds 2 env\(s\), but observation holds 3"):
         policy.predict(np.zeros((3, 11)), state)
-    with pytest.raises(ValueError, match="episode_start: expected 2 flags"):
+    with pytest.raises(ValueError, match=r"episode_start: expected one value per env \(2\), got shape \(3,\)"):
         policy.predict(obs, state, episode_start=[True, False, True], reward=[0.0, 0.0])
     with pytest.raises(ValueError, match="reward: return_mode='subtract'"):
         policy.predict(obs, state)
-    with pytest.raises(ValueError, match="reward: expected a scalar or 2"):
+    with pytest.raises(ValueError, match=r"reward: expected one value per env \(2\), got shape \(3,\)"):
         policy.predict(obs, state, reward=[1.0, 2.0, 3.0])
     _, torch_state = model.predict(obs)
     with pytest.raises(ValueError, match="PyTorch model's predict"):

@@ -1,8 +1,17 @@
-"""The per-env inference context that ``predict()`` carries as its ``state``.
+"""The per-env inference context that ``predict()`` carries as its ``state``, and the rules of one acting step.
 
 Stable-Baselines3's recurrent convention: ``predict(obs, state, episode_start)`` returns
 ``(actions, state)`` and the caller hands ``state`` back on the next call. Here the state is the last
 ``context_len`` steps of every env, held in preallocated arrays that are updated in place.
+
+One step, the same for a model's ``predict`` and the torch-free ``OnnxPolicy.predict``::
+
+    starts = episode_starts(episode_start, n_envs)        # or all True for a new context
+    slot = context.begin(observations, starts, reward, ...)  # DT's g - r, resets, bounds, push
+    actions, regions, next_return = <the network>(context, slot)   # reads the context, never writes it
+    context.record(slot, actions, regions, next_return)      # what was done, and the next return
+
+This module needs numpy only.
 """
 
 from __future__ import annotations
@@ -35,6 +44,23 @@ def check_observation(observation: Any, shape: tuple[int, ...]) -> tuple[np.ndar
         rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
         raise ValueError(f"observation: contains non-finite values (rows {rows})")
     return obs, single
+
+
+def per_env(name: str, value: Any, n_envs: int, dtype: Any) -> np.ndarray:
+    """``value`` as one entry per env (a scalar serves them all), or an error naming the argument ``name``."""
+    array = np.asarray(value, dtype=dtype).reshape(-1)
+    if array.size == 1:
+        return np.full(n_envs, array[0], dtype=dtype)
+    if array.size != n_envs:
+        raise ValueError(f"{name}: expected one value per env ({n_envs}), got shape {np.shape(value)}")
+    return array
+
+
+def episode_starts(episode_start: Any, n_envs: int) -> np.ndarray:
+    """``predict``'s ``episode_start`` as ``(n_envs,)`` booleans (None: no episode starts)."""
+    return (
+        np.zeros(n_envs, dtype=bool) if episode_start is None else per_env("episode_start", episode_start, n_envs, bool)
+    )
 
 
 @dataclass
@@ -79,6 +105,62 @@ class DecisionContext:
     def context_len(self) -> int:
         return self.returns.shape[1]
 
+    def begin(
+        self,
+        observations: np.ndarray,
+        starts: np.ndarray,
+        reward: Any,
+        reward_scale: float | None,
+        max_timestep: int,
+        input_limit: float,
+    ) -> np.ndarray:
+        """Begin a step in every row; returns each row's slot (the step's index in the row).
+
+        :param observations: (n, obs_dim), as the network reads them
+        :param starts: (n,) True where an episode starts: the row is emptied and conditions on the target return
+        :param reward: the reward of the previous step (a scalar or one per env) when ``reward_scale`` is
+            given: DT's ``g_{t+1} = g_t - r_t`` for the continuing rows
+        :param reward_scale: the returns' scale for that subtraction; None where the return comes from the
+            model (``record(next_return=...)``, MO-DT's §4.3)
+        :param max_timestep: largest episode step the timestep embedding knows
+        :param input_limit: bound on the return fed to the network (far outside the data it means nothing,
+            and float32 LayerNorm would overflow)
+        """
+        if reward_scale is not None:
+            self._subtract_rewards(starts, reward, reward_scale)
+        self.reset(starts)
+        np.clip(self.next_return, -input_limit, input_limit, out=self.next_return)
+        return self.push(observations, max_timestep)
+
+    def record(
+        self,
+        slot: np.ndarray,
+        actions: np.ndarray,
+        regions: np.ndarray | None = None,
+        next_return: np.ndarray | None = None,
+    ) -> None:
+        """Record the step's executed actions (scaled to ``[-1, 1]``), their region codes (MO-TRDT), and the
+        return the next step conditions on where the model predicted it."""
+        rows = np.arange(self.n_envs)
+        self.actions[rows, slot] = actions
+        if self.regions is not None and regions is not None:
+            self.regions[rows, slot] = regions
+        if next_return is not None:
+            self.next_return = np.asarray(next_return, dtype=np.float32).reshape(self.n_envs)
+
+    def _subtract_rewards(self, starts: np.ndarray, reward: Any, reward_scale: float) -> None:
+        continuing = ~starts & (self.length > 0)
+        if not continuing.any():
+            return
+        if reward is None:
+            raise ValueError(
+                "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= (the reward "
+                "of the previous step); sb3_modt.evaluation.evaluate passes it, or use return_mode='predicted'"
+            )
+        rewards = per_env("reward", reward, self.n_envs, np.float32)
+        last = self.returns[np.arange(self.n_envs), np.maximum(self.length - 1, 0)]
+        self.next_return = np.where(continuing, last - rewards * reward_scale, self.next_return).astype(np.float32)
+
     def reset(self, rows: np.ndarray) -> None:
         """Start new episodes in the rows where ``rows`` is True."""
         self.length[rows] = 0
@@ -106,3 +188,14 @@ class DecisionContext:
             self.regions[rows, slot] = 0.0
         self.episode_step += 1
         return slot
+
+
+def check_state(state: Any, n_envs: int, kind: type[DecisionContext] = DecisionContext) -> None:
+    """Refuse a ``state`` that is not the context ``predict()`` returned (of ``kind``) for ``n_envs`` envs."""
+    if not isinstance(state, kind):
+        raise ValueError(f"state: expected the context returned by the previous predict(), got {state!r:.80}")
+    if state.n_envs != n_envs:
+        raise ValueError(
+            f"state: the context holds {state.n_envs} env(s), but observation holds {n_envs}; pass the state "
+            "predict() returned for these envs (or None to start new episodes)"
+        )

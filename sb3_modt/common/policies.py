@@ -307,42 +307,40 @@ class TransformerPolicy(BasePolicy):
         """
         return self if dtype == th.float32 else inference_copy(self, dtype)
 
+    def normalize_for_context(self, observations: np.ndarray) -> np.ndarray:
+        """Observations (n, obs_dim) as the context holds them: normalized by the dataset's statistics and
+        bounded. Far outside the data (thousands of standard deviations) the network's answer means nothing,
+        but float32 LayerNorm would overflow to NaN: the bound keeps actions defined."""
+        mean, std = numpy_stats(self)
+        normalized = (observations - mean) / std
+        np.clip(normalized, -INPUT_LIMIT, INPUT_LIMIT, out=normalized)
+        return normalized
+
     @th.inference_mode()
     def act(
         self,
         context: DecisionContext,
-        observations: np.ndarray,
+        slot: np.ndarray,
         deterministic: bool,
         predict_return: bool,
         dtype: th.dtype = th.float32,
-    ) -> np.ndarray:
-        """Append ``observations`` (n, obs_dim) to ``context``, choose actions in ``[-1, 1]`` (n, act_dim).
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The step each row began at ``slot`` (:meth:`DecisionContext.begin`): reads the context, never writes it.
 
-        With ``predict_return`` the return head's ``g_{t+1}`` becomes each row's next return (MO-DT's
-        inference, paper §4.3); otherwise the caller sets ``context.next_return`` from the reward.
-        With ``dtype=torch.bfloat16`` the network runs on a bf16 copy of the weights, outside autocast.
+        :return: the actions in ``[-1, 1]`` (n, act_dim); their ordinal region codes (MO-TRDT, else None);
+            with ``predict_return``, the return head's ``g_{t+1}`` after the chosen action (MO-DT's inference,
+            paper §4.3), else None. With ``dtype=torch.bfloat16`` the network runs on a bf16 copy of the
+            weights, outside autocast.
         """
         if dtype == th.float32:
-            return self._act(context, observations, deterministic, predict_return)
+            return self._act(context, slot, deterministic, predict_return)
         net = self.inference_net(dtype)
         with th.autocast(self.device.type, enabled=False):
-            return net._act(context, observations, deterministic, predict_return, stats=numpy_stats(self))
+            return net._act(context, slot, deterministic, predict_return)
 
     def _act(
-        self,
-        context: DecisionContext,
-        observations: np.ndarray,
-        deterministic: bool,
-        predict_return: bool,
-        stats: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> np.ndarray:
-        mean, std = stats or numpy_stats(self)
-        normalized = (observations - mean) / std
-        # Far outside the data (thousands of standard deviations) the network's answer means nothing,
-        # but float32 LayerNorm would overflow to NaN: bound the inputs so actions stay defined.
-        np.clip(normalized, -INPUT_LIMIT, INPUT_LIMIT, out=normalized)
-        np.clip(context.next_return, -INPUT_LIMIT, INPUT_LIMIT, out=context.next_return)
-        slot = context.push(normalized, self.max_timestep)
+        self, context: DecisionContext, slot: np.ndarray, deterministic: bool, predict_return: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         steps = int(context.length.max())
         device = self.device
         dtype = self.embed_ln.weight.dtype
@@ -363,17 +361,15 @@ class TransformerPolicy(BasePolicy):
         head = self.action_head
         actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
         actions_np = actions.cpu().numpy()
-        context.actions[np.arange(context.n_envs), slot] = actions_np
         codes = None
         if self.region_dim is not None:
             from sb3_modt.data.regions import ordinal_regions
 
             codes = ordinal_regions(actions_np, self.n_bins)  # type: ignore[arg-type]
-            assert context.regions is not None
-            context.regions[np.arange(context.n_envs), slot] = codes
-        if predict_return:
-            context.next_return = self._predict_next_return(actions, codes, cache, state_pos, context, slot)
-        return actions_np
+        next_return = (
+            self._predict_next_return(actions, codes, cache, state_pos, context, slot) if predict_return else None
+        )
+        return actions_np, codes, next_return
 
     def _predict_next_return(
         self,

@@ -2,10 +2,10 @@
 
 This module imports neither PyTorch nor Gymnasium: a deployment needs ``pip install onnxruntime numpy``
 and the ``.onnx`` file that :func:`sb3_modt.deploy.export_onnx` (or ``sb3-modt export``) wrote. The
-context of the last ``K`` steps is kept in numpy by the same rules as the model's ``predict``
-(:class:`~sb3_modt.common.context.DecisionContext`: a full context slides, ``episode_start`` resets a
-row to the target return, DT's ``g_{t+1} = g_t - r_t`` from ``reward=``); the network, the observation
-normalization and the action unscaling run in the graph.
+context of the last ``K`` steps is kept in numpy by the model's own rules, the same code
+(:class:`~sb3_modt.common.context.DecisionContext`'s ``begin`` and ``record``: a full context slides,
+``episode_start`` resets a row to the target return, DT's ``g_{t+1} = g_t - r_t`` from ``reward=``); the
+network, the observation normalization and the action unscaling run in the graph.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_modt.common.context import DecisionContext, check_observation
+from sb3_modt.common.context import DecisionContext, check_observation, check_state, episode_starts
 
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
@@ -145,40 +145,18 @@ class OnnxPolicy:
         return OnnxContext(**vars(base), owner=self._owner)
 
     def _check_state(self, state: Any, n_envs: int) -> OnnxContext:
-        if isinstance(state, OnnxContext):
-            if state.owner != self._owner:
-                raise ValueError(
-                    "state: this context was made by another exported policy's predict(); "
-                    "start with state=None for this one"
-                )
-            if state.n_envs == n_envs:
-                return state
-        elif isinstance(state, DecisionContext):
+        if isinstance(state, DecisionContext) and not isinstance(state, OnnxContext):
             raise ValueError(
                 "state: a context made by a PyTorch model's predict(); OnnxPolicy carries its own "
                 "(start with state=None and hand back the state it returns)"
             )
-        raise ValueError(
-            f"state: expected the context returned by the previous predict() for {n_envs} env(s), got {state!r:.80}"
-        )
-
-    def _subtract_rewards(self, state: OnnxContext, starts: np.ndarray, reward: Any) -> None:
-        continuing = ~starts & (state.length > 0)
-        if not continuing.any():
-            return
-        if reward is None:
+        check_state(state, n_envs, OnnxContext)
+        if state.owner != self._owner:
             raise ValueError(
-                "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= "
-                "(the reward of the previous step)"
+                "state: this context was made by another exported policy's predict(); "
+                "start with state=None for this one"
             )
-        rewards = np.asarray(reward, dtype=np.float32).reshape(-1)
-        if rewards.size not in (1, state.n_envs):
-            raise ValueError(f"reward: expected a scalar or {state.n_envs} rewards, got shape {np.shape(reward)}")
-        rewards = np.broadcast_to(rewards, (state.n_envs,))
-        last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
-        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(
-            np.float32
-        )
+        return state  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------ acting
     def predict(
@@ -210,19 +188,9 @@ class OnnxPolicy:
             starts = np.ones(n_envs, dtype=bool)
         else:
             state = self._check_state(state, n_envs)
-            if episode_start is None:
-                starts = np.zeros(n_envs, dtype=bool)
-            else:
-                starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-                if starts.shape != (n_envs,):
-                    raise ValueError(
-                        f"episode_start: expected {n_envs} flags (one per env), got shape {np.shape(episode_start)}"
-                    )
-        if self.return_mode == "subtract":
-            self._subtract_rewards(state, starts, reward)
-        state.reset(starts)
-        np.clip(state.next_return, -self.input_limit, self.input_limit, out=state.next_return)
-        slot = state.push(obs, self.max_timestep)
+            starts = episode_starts(episode_start, n_envs)
+        reward_scale = self.reward_scale if self.return_mode == "subtract" else None
+        slot = state.begin(obs, starts, reward, reward_scale, self.max_timestep, self.input_limit)
         feeds = {
             "observations": state.observations,
             "returns": state.returns,
@@ -237,11 +205,7 @@ class OnnxPolicy:
                 np.zeros(shape, np.float32) if deterministic else self._rng.standard_normal(shape, dtype=np.float32)
             )
         results = dict(zip(self.output_names, self.session.run(None, {name: feeds[name] for name in self.input_names})))
-        rows = np.arange(n_envs)
-        state.actions[rows, slot] = results["scaled_action"]
-        if state.regions is not None:
-            state.regions[rows, slot] = results["region"]
-        if self.return_mode == "predicted":
-            state.next_return = results["next_return"].astype(np.float32)
+        next_return = results["next_return"] if self.return_mode == "predicted" else None
+        state.record(slot, results["scaled_action"], results.get("region"), next_return)
         actions = results["action"].astype(self.action_dtype).reshape(n_envs, *self.action_shape)
         return (actions[0] if single else actions), state

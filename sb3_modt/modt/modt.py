@@ -17,10 +17,10 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_modt.common import objectives as objective_fns
 from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine
-from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.context import DecisionContext, check_state, episode_starts
 from sb3_modt.common.heads import masked_mean
 from sb3_modt.common.objectives import ACTION_OBJECTIVE, MODT_OBJECTIVES, STATE_FROM_RETURN, Batch, Objective
-from sb3_modt.common.policies import TransformerPolicy
+from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
@@ -421,53 +421,19 @@ class MODT(OfflineAlgorithm):
             )
             starts = np.ones(n_envs, dtype=bool)
         else:
-            if not isinstance(state, DecisionContext):
-                raise ValueError(f"state: expected the context returned by the previous predict(), got {state!r:.80}")
-            if state.n_envs != n_envs:
-                raise ValueError(
-                    f"state: the context holds {state.n_envs} env(s), but observation holds {n_envs}; pass the "
-                    "state predict() returned for these envs (or None to start new episodes)"
-                )
-            starts = (
-                np.zeros(n_envs, dtype=bool)
-                if episode_start is None
-                else _per_env("episode_start", episode_start, n_envs, bool)
-            )
-        if self.return_mode == "subtract":
-            self._subtract_rewards(state, starts, reward)
-        state.reset(starts)
+            check_state(state, n_envs)
+            starts = episode_starts(episode_start, n_envs)
         if self.policy.training:  # a walk over every module: not on each call
             self.policy.set_training_mode(False)
-        scaled = self.policy.act(
-            state, obs, deterministic, predict_return=self.return_mode == "predicted", dtype=self.compute_dtype
-        )
+        policy, predicted = self.policy, self.return_mode == "predicted"
+        slot = state.begin(
+            policy.normalize_for_context(obs), starts, reward, None if predicted else self.reward_scale,
+            policy.max_timestep, INPUT_LIMIT,
+        )  # fmt: skip
+        scaled, regions, next_return = policy.act(state, slot, deterministic, predicted, dtype=self.compute_dtype)
+        state.record(slot, scaled, regions, next_return)
         actions = self._unscale_action(scaled)
         return (actions[0] if single else actions), state
-
-    def _subtract_rewards(self, state: DecisionContext, starts: np.ndarray, reward: Any) -> None:
-        continuing = ~starts & (state.length > 0)
-        if not continuing.any():
-            return
-        if reward is None:
-            raise ValueError(
-                "reward: return_mode='subtract' computes g_{t+1} = g_t - r_t, so predict() needs reward= (the reward "
-                "of the previous step); sb3_modt.evaluation.evaluate passes it, or use return_mode='predicted'"
-            )
-        rewards = _per_env("reward", reward, state.n_envs, np.float32)
-        last = state.returns[np.arange(state.n_envs), np.maximum(state.length - 1, 0)]
-        state.next_return = np.where(continuing, last - rewards * self.reward_scale, state.next_return).astype(
-            np.float32
-        )
-
-
-def _per_env(name: str, value: Any, n_envs: int, dtype: Any) -> np.ndarray:
-    """``value`` as one entry per env (a scalar serves them all), or an error naming ``name``."""
-    array = np.asarray(value, dtype=dtype).reshape(-1)
-    if array.size == 1:
-        return np.full(n_envs, array[0], dtype=dtype)
-    if array.size != n_envs:
-        raise ValueError(f"{name}: expected one value per env ({n_envs}), got shape {np.shape(value)}")
-    return array
 
 
 class DT(MODT):
