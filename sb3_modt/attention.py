@@ -24,10 +24,11 @@ read at the queries that predict actions (the ``s_t`` tokens), averaged over con
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch as th
+
+from sb3_modt.common.kernels import explicit_attention
+from sb3_modt.common.transformer import CausalSelfAttention, CausalTransformer
 
 TOKEN_NAMES = {"g": "return", "s": "state", "ā": "region", "a": "action"}
 
@@ -96,6 +100,42 @@ def sample_contexts(
     return contexts
 
 
+@contextlib.contextmanager
+def recorded_attention(transformer: CausalTransformer) -> Iterator[list[list[th.Tensor]]]:
+    """Record the attention weights of every block while the ``with`` body runs: one list per block, which
+    fills with a (B, nh, T, T_k) tensor per forward pass.
+
+    A forward hook on each attention layer recomputes its weights from the layer's input in plain math
+    (:func:`~sb3_modt.common.kernels.explicit_attention`), so the model itself has no recording branch.
+    """
+    records: list[list[th.Tensor]] = []
+    handles = []
+
+    def hook(record: list[th.Tensor]) -> Callable[..., None]:
+        def recompute(module: CausalSelfAttention, args: tuple[Any, ...], output: Any) -> None:
+            x, past, attn_mask, query = (*args, None, None, None)[:4]
+            if query is not None:
+                raise ValueError("recorded_attention: records full sequences (no query positions)")
+            batch, length, _ = x.shape
+            q, k, v = module.qkv(x).view(batch, length, 3, module.n_head, -1).permute(2, 0, 3, 1, 4).unbind(0)
+            if past is not None:
+                k, v = th.cat([past[0], k], dim=2), th.cat([past[1], v], dim=2)
+            _, weights = explicit_attention(q, k, v, attn_mask)
+            record.append(weights.detach().float().cpu())
+
+        return recompute
+
+    for module in transformer.modules():  # block by block
+        if isinstance(module, CausalSelfAttention):
+            records.append([])
+            handles.append(module.register_forward_hook(hook(records[-1])))
+    try:
+        yield records
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
 def record_attention(
     model: Any,
     dataset: Any = None,
@@ -134,14 +174,12 @@ def record_attention(
                 key: th.from_numpy(np.ascontiguousarray(value[begin : begin + batch_size])).to(policy.device)
                 for key, value in contexts.items()
             }
-            with th.inference_mode():
+            with th.inference_mode(), recorded_attention(policy.transformer) as records:
                 tokens = policy.embed(*policy.network_inputs(policy.prepare(part)))  # (B, K * n, C)
-                records = policy.transformer.capture_attention(True)
                 policy.transformer(tokens[:, :n_seen])
             for block, record in enumerate(records):
                 batches[block].append(th.cat(record))  # (B, nh, T, T)
     finally:
-        policy.transformer.capture_attention(False)
         policy.set_training_mode(was_training)
     weights = np.stack([th.cat(block).numpy() for block in batches])  # (L, B, nh, T, T)
     labels = [f"{types[i % per_step]}{i // per_step + 1}" for i in range(n_seen)]

@@ -8,6 +8,7 @@ import torch as th
 from conftest import TINY_KWARGS
 
 from sb3_modt import MODT, MOTRDT
+from sb3_modt.attention import recorded_attention
 from sb3_modt.data.regions import decode_regions, ordinal_regions, region_bins
 
 
@@ -124,12 +125,13 @@ def test_region_encoding_of_known_actions_including_the_bounds() -> None:
     np.testing.assert_array_equal(decode_regions(codes, 3), region_bins(actions, 3))
 
 
-def test_capture_attention_returns_rows_that_sum_to_one(toy_dataset) -> None:
+def test_recorded_attention_returns_rows_that_sum_to_one(toy_dataset) -> None:
     policy = MODT("TransformerPolicy", dataset=toy_dataset, **TINY_KWARGS).policy
-    records = policy.transformer.capture_attention(True)
-    data = inputs(policy)
-    hidden(policy, data)
-    policy.transformer.capture_attention(False)
+    with recorded_attention(policy.transformer) as records:
+        data = inputs(policy)
+        hidden(policy, data)
+    hidden(policy, data)  # after the block: nothing more is recorded
+    assert [len(record) for record in records] == [1] * policy.config.n_layer
     weights = records[0][0]  # (B, nh, T, T)
     th.testing.assert_close(weights.sum(-1), th.ones(weights.shape[:-1]))
     assert th.all(weights.triu(1) == 0)

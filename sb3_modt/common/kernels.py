@@ -12,8 +12,10 @@ SDPA kernel for PyTorch's composite path (extra mask, scaling and NaN-guard pass
   causal bias in the first, the dropout rescale in the second), which on CPU also beats SDPA's causal
   kernel for bf16 without dropout.
 
-Same distributions, same math; CUDA and inference keep PyTorch's own kernels. Each function has a test
-that compares it with the plain math (``tests/test_perf_paths.py``, ``tests/test_transformer.py``).
+Same distributions, same math; CUDA and inference keep PyTorch's own kernels. The model reaches them
+through one call per concept (:func:`self_attention`, :func:`attention_at`, :func:`dropout_add`,
+:func:`at_positions`). Each function has a test that compares it with the plain math
+(``tests/test_perf_paths.py``, ``tests/test_transformer.py``).
 """
 
 from __future__ import annotations
@@ -65,6 +67,11 @@ def activate(activation: nn.Module, hidden: th.Tensor) -> th.Tensor:
     if isinstance(activation, nn.ReLU) and not th.is_grad_enabled():
         return hidden.relu_()
     return activation(hidden)
+
+
+def at_positions(x: th.Tensor, positions: th.Tensor | None) -> th.Tensor:
+    """``x`` (B, T, C), or with ``positions`` only the tokens there (:func:`gather_positions`)."""
+    return x if positions is None else gather_positions(x, positions)
 
 
 def gather_positions(x: th.Tensor, positions: th.Tensor) -> th.Tensor:
@@ -129,3 +136,42 @@ def explicit_attention(
         attn_mask = th.ones(q.shape[-2], k.shape[-2], dtype=th.bool, device=q.device).tril(k.shape[-2] - q.shape[-2])
     weights = scores.masked_fill(~attn_mask, float("-inf")).softmax(dim=-1)
     return weights @ v, weights
+
+
+def self_attention(
+    qkv: th.Tensor,
+    p: float,
+    training: bool,
+    past: tuple[th.Tensor, th.Tensor] | None = None,
+    attn_mask: th.Tensor | None = None,
+) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    """Causal attention of a fused projection ``qkv`` (3, B, nh, T, hs): the output (B, nh, T, hs) and the
+    keys and values (B, nh, T_past + T, hs), the cached ``past`` ones in front.
+
+    Training on a CPU takes :func:`attention_with_dropout`; otherwise ``scaled_dot_product_attention``
+    (its plain causal kernel where the sequence is square: no cache, no mask). With ``past``,
+    ``attn_mask`` (B, 1, T, T_past + T), True where attention is allowed, says which keys each new token sees.
+    """
+    if writes_out_attention(qkv, training) and past is None and attn_mask is None:
+        q, k, v = qkv.contiguous().unbind(0)  # one copy makes q, k and v head-major for the batched matmuls
+        return attention_with_dropout(q, k, v, p, causal_bias(q.shape[2], q.device, q.dtype)), (k, v)
+    q, k, v = qkv.unbind(0)
+    if past is not None:
+        k, v = th.cat([past[0], k], dim=2), th.cat([past[1], v], dim=2)
+    causal = past is None and attn_mask is None
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=p, is_causal=causal), (k, v)
+
+
+def attention_at(
+    q: th.Tensor, kv: th.Tensor, positions: th.Tensor, p: float, training: bool
+) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    """Attention of the queries ``q`` (B, nh, Q, hs) at ``positions`` ((Q,), or (B, Q) per row), each to the
+    keys up to it, from the fused keys and values ``kv`` (B, T, 2, nh, hs): the output (B, nh, Q, hs) and the
+    keys and values (B, nh, T, hs) of every token."""
+    visible = th.arange(kv.shape[1], device=kv.device) <= positions[..., None]  # (Q, T) or (B, Q, T)
+    if writes_out_attention(kv, training) and positions.dim() == 1:
+        k, v = kv.permute(2, 0, 3, 1, 4).contiguous().unbind(0)  # head-major for the batched matmuls
+        return attention_with_dropout(q.contiguous(), k, v, p, visible_bias(visible, q.dtype)), (k, v)
+    k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
+    mask = visible if visible.dim() == 2 else visible[:, None]
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p), (k, v)

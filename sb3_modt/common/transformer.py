@@ -1,15 +1,13 @@
 """A small causal GPT (pre-LayerNorm, nanoGPT-style) shared by DT, MO-DT and MO-TRDT.
 
 Modules are defined bottom-up: attention -> MLP -> block -> transformer, all sized by one
-:class:`TransformerConfig`. Two extras serve the rest of the package:
+:class:`TransformerConfig`. A key/value cache lets ``predict`` append the one or two tokens of the action
+it just took (to read the next-return prediction) without recomputing the whole context, and a
+``query`` of positions lets the last block run on the tokens that are read.
 
-- a key/value cache, so that ``predict`` can append the one or two tokens of the action it just took
-  (to read the next-return prediction) without recomputing the whole context;
-- optional capture of the attention weights, for the attention maps of the paper's Fig. 1-3.
-
-Attention runs through ``scaled_dot_product_attention``; training on a CPU takes the written-out
-kernels of :mod:`sb3_modt.common.kernels` instead (same math, fewer passes), chosen in one place,
-:meth:`CausalSelfAttention.forward`.
+Every speed trick (dropout masks, the written-out training attention, the fused residual add) sits
+behind one call of :mod:`sb3_modt.common.kernels`; the attention maps of the paper's Fig. 1-3 are
+recorded by forward hooks (:func:`sb3_modt.attention.recorded_attention`), not by the model.
 """
 
 from __future__ import annotations
@@ -17,11 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch as th
-import torch.nn.functional as F
 from torch import nn
 
 from sb3_modt.common import kernels
-from sb3_modt.common.kernels import dropout, dropout_add, gather_positions
+from sb3_modt.common.kernels import at_positions, dropout, dropout_add, gather_positions
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU, "tanh": nn.Tanh}
 
@@ -61,8 +58,6 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(config.embed_dim, 3 * config.embed_dim)
         self.proj = nn.Linear(config.embed_dim, config.embed_dim)
         self.dropout = config.dropout
-        # When a list, forward() appends this block's head-wise attention weights (B, nh, T, T) to it.
-        self.capture: list[th.Tensor] | None = None
 
     def forward(
         self,
@@ -77,49 +72,19 @@ class CausalSelfAttention(nn.Module):
         those tokens attend, each to the keys up to it: (B, Q, C) out, while keys and values of every
         token still go to the cache.
         """
-        if query is not None:
-            return self._attend_at(x, query)
         batch, length, channels = x.shape
         p = self.dropout if self.training else 0.0
-        written_out = kernels.writes_out_attention(x, self.training) and past is None and attn_mask is None
-        written_out = written_out and self.capture is None
-        qkv = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4)  # (3, B, nh, T, hs)
-        if written_out:
-            qkv = qkv.contiguous()  # one copy makes q, k and v head-major for the batched matmuls
-        q, k, v = qkv.unbind(0)  # (B, nh, T, hs)
-        if past is not None:
-            k = th.cat([past[0], k], dim=2)  # (B, nh, T_past + T, hs)
-            v = th.cat([past[1], v], dim=2)
-        if self.capture is not None:
-            y, weights = kernels.explicit_attention(q, k, v, attn_mask)
-            self.capture.append(weights.detach().float().cpu())
-        elif written_out:
-            y = kernels.attention_with_dropout(q, k, v, p, kernels.causal_bias(length, x.device, q.dtype))
-        else:
-            # Without a cache or a mask the sequence is square: the plain causal kernel is the fastest path.
-            causal = past is None and attn_mask is None
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=p, is_causal=causal)
-        y = y.transpose(1, 2).reshape(batch, length, channels)  # (B, T, C)
-        return self.proj(y), (k, v)
-
-    def _attend_at(self, x: th.Tensor, positions: th.Tensor) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """Queries at ``positions`` only, keys and values of all tokens (the last block, when only some
-        hidden states are read: one token per row in ``act``, the loss's token types in training)."""
-        batch, length, channels = x.shape
-        kv = kernels.linear_slice(self.qkv, x, channels, 3 * channels).view(batch, length, 2, self.n_head, -1)
-        at = gather_positions(x, positions)  # (B, Q, C)
-        n_query = at.shape[1]
-        q = kernels.linear_slice(self.qkv, at, 0, channels).view(batch, n_query, self.n_head, -1).transpose(1, 2)
-        visible = th.arange(length, device=x.device) <= positions[..., None]  # (Q, T) or (B, Q, T)
-        p = self.dropout if self.training else 0.0
-        if kernels.writes_out_attention(x, self.training) and positions.dim() == 1:
-            k, v = kv.permute(2, 0, 3, 1, 4).contiguous().unbind(0)  # head-major for the batched matmuls
-            y = kernels.attention_with_dropout(q.contiguous(), k, v, p, kernels.visible_bias(visible, q.dtype))
-        else:
-            k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, nh, T, hs)
-            mask = visible if visible.dim() == 2 else visible[:, None]
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (B, nh, Q, hs)
-        return self.proj(y.transpose(1, 2).reshape(batch, n_query, channels)), (k, v)
+        if query is None:
+            qkv = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4)  # (3, B, nh, T, hs)
+            y, kv = kernels.self_attention(qkv, p, self.training, past, attn_mask)  # (B, nh, T, hs)
+        else:  # the last block, when only some hidden states are read (act, and the loss's token types)
+            at = gather_positions(x, query)  # (B, Q, C)
+            q = kernels.linear_slice(self.qkv, at, 0, channels).view(batch, at.shape[1], self.n_head, -1)
+            keys_values = kernels.linear_slice(self.qkv, x, channels, 3 * channels).view(
+                batch, length, 2, self.n_head, -1
+            )
+            y, kv = kernels.attention_at(q.transpose(1, 2), keys_values, query, p, self.training)  # (B, nh, Q, hs)
+        return self.proj(y.transpose(1, 2).reshape(batch, y.shape[2], channels)), kv
 
 
 class MLP(nn.Module):
@@ -155,9 +120,7 @@ class Block(nn.Module):
         query: th.Tensor | None = None,
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         attended, kv = self.attn(self.ln_1(x), past, attn_mask, query)  # (B, T, C), or (B, Q, C) with query
-        if query is not None:
-            x = gather_positions(x, query)  # the residual stream at the queried tokens
-        x = dropout_add(x, attended, self.dropout, self.training)  # x + dropout(attn(ln_1(x)))
+        x = dropout_add(at_positions(x, query), attended, self.dropout, self.training)  # x + dropout(attn(ln_1(x)))
         return dropout_add(x, self.mlp(self.ln_2(x)), self.dropout, self.training), kv  # x + dropout(mlp(ln_2(x)))
 
 
@@ -200,13 +163,3 @@ class CausalTransformer(nn.Module):
             x, kv = block(x, None if past is None else past[index], attn_mask, query if index == last else None)
             cache.append(kv)
         return self.ln_f(x), cache
-
-    def capture_attention(self, enabled: bool) -> list[list[th.Tensor]]:
-        """Start (or stop) recording attention weights; returns one list per block that fills on forward."""
-        records: list[list[th.Tensor]] = []
-        for attention in self.modules():  # block by block
-            if isinstance(attention, CausalSelfAttention):
-                record: list[th.Tensor] = []
-                attention.capture = record if enabled else None
-                records.append(record)
-        return records
