@@ -12,7 +12,7 @@ from sb3_modt.data.storage import EMBEDDED_DIR, embedded_names, load_arrays, loa
 
 REQUIRED = ("hopper-random-mini", "hopper-medium-mini", "hopper-medium-replay-mini", "hopper-medium-expert-mini")
 SHIPPED = tuple(f"{env}-{level}-mini" for env in ("hopper", "walker2d", "halfcheetah") for level in LEVEL_NAMES)
-# training envs of each env's ppo_tanh run: 8 as REFERENCE §7's PPO; HalfCheetah rl-zoo's tuned single env
+# training envs of each env's ppo_tanh run: 8 as the README's PPO recipe; HalfCheetah rl-zoo's tuned single env
 N_ENVS = {"Hopper-v5": 8, "Walker2d-v5": 8, "HalfCheetah-v5": 1}
 MAX_BYTES = 60 * 1024 * 1024
 

@@ -27,7 +27,7 @@ default:
 # The embedded *-mini datasets (Hopper-v5, Walker2d-v5, HalfCheetah-v5; made by `sb3-modt collect`)
 # are trained at a CPU-feasible size. DEVIATION from `default` (the paper's values), on purpose:
 #   batch 64 and 5e3 updates instead of default's 256 and 1e5
-# (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the paper's values;
+# (minutes on 2 CPU cores; README, Performance). `default` keeps the paper's values;
 # `-params` or a copy of an entry restores them.
 hopper-medium-mini:
   env: Hopper-v5

@@ -36,7 +36,7 @@ default:
 # size. DEVIATION from `default` (the published values), on purpose:
 #   embedding 64, 2 layers, 2 heads, batch 64, 5e3 updates, warmup 500 updates
 #   instead of 128/3/1, 1e5 and 1e4
-# (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the published values;
+# (minutes on 2 CPU cores; README, Performance). `default` keeps the published values;
 # `-params` or a copy of an entry restores them.
 hopper-medium-mini:
   env: Hopper-v5

@@ -8,7 +8,7 @@
 #   policy       the policy alias
 #   env          the Gymnasium id of the evaluation env (required in every dataset entry)
 # policy_kwargs is a string evaluated as rl-zoo does (`nn` in scope); learning_rate may be `lin_<x>`.
-# `default` is the paper's appendix table (REFERENCE.md section 2): 4 layers, 4 heads, embedding 256,
+# `default` is the paper's appendix table (the paper's appendix, Table of hyper-parameters): 4 layers, 4 heads, embedding 256,
 # context K = 20, dropout 0.1, ReLU, batch 256, LAMB (the policy's default optimizer) with lr 1e-4 and
 # weight decay 1e-3, gradient clip 0.25, linear warmup over 1e4 updates, 1e5 updates, no positional
 # embedding. Each entry adds its env and the paper's initial return prompt (Hopper 7200, Walker2d
@@ -46,7 +46,7 @@ default:
 # are trained at a CPU-feasible size. DEVIATION from `default` (the paper's values), on purpose:
 #   embedding 64, 2 layers, 2 heads, batch 64, 5e3 updates, warmup 500 updates
 #   instead of 256/4/4, 256, 1e5 and 1e4
-# (minutes on 2 CPU cores, REFERENCE.md section 7). `default` keeps the paper's values;
+# (minutes on 2 CPU cores; README, Performance). `default` keeps the paper's values;
 # `-params` or a copy of an entry restores them.
 hopper-medium-mini:
   env: Hopper-v5

@@ -1,5 +1,5 @@
 # The README's main job: DT, MO-DT and MO-TRDT on the embedded Hopper datasets, one seed,
-# sized to finish in under 15 minutes on 2 CPU cores (REFERENCE.md section 7: a DT of this size
+# sized to finish in under 15 minutes on 2 CPU cores (README, Performance: a DT of this size
 # costs ~50-140 ms per update on this machine, depending on the algorithm).
 #   sb3-modt benchmark quick   -> results/quick/ (the committed run: benchmarks/results/quick/, printed as reference)
 name: quick

@@ -302,7 +302,7 @@ class OfflineRLPolicy(BasePolicy):
 class _ValueBasedAlgorithm(OfflineAlgorithm):
     """What IQL and CQL share: (s, a, r, s', done) batches, one optimizer per network, target updates."""
 
-    policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": OfflineRLPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": OfflineRLPolicy}
     policy: OfflineRLPolicy
     policy_class: type[OfflineRLPolicy]
     _loss_name: ClassVar[str] = ""

@@ -109,7 +109,7 @@ class BC(OfflineAlgorithm):
     :param _init_setup_model: build the network now
     """
 
-    policy_aliases: ClassVar[dict[str, type]] = {"MlpPolicy": BCPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": BCPolicy}
     policy: BCPolicy
     policy_class: type[BCPolicy]
 

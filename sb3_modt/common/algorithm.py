@@ -795,6 +795,3 @@ class OfflineAlgorithm(BaseAlgorithm):
         ):
             if mine.shape != theirs.shape:
                 raise ValueError(f"env: {what} shape {theirs.shape} does not match the model's {mine.shape} ({name})")
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dataset", "sampler"]

@@ -72,6 +72,45 @@ def _as_float_array(name: str, value: Any, ndim: int | None = None) -> np.ndarra
     return array
 
 
+def _checked_arrays(
+    observations: Any, actions: Any, rewards: Any, next_observations: Any, action_space: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The transition arrays as float32 (N, dim) and (N,), checked for shape, length and action kind."""
+    observations = _as_float_array("observations", observations)
+    if observations.ndim == 1:
+        observations = observations[:, None]
+    if observations.ndim != 2:
+        raise ValueError(f"observations: expected shape (N, obs_dim), got {observations.shape}")
+    n = len(observations)
+    if n == 0:
+        raise ValueError("observations: the dataset is empty (0 transitions)")
+    if action_space is not None and not isinstance(action_space, spaces.Box):
+        raise ValueError(f"action_space: {action_space} is not supported; sb3-modt trains on Box actions")
+    if np.issubdtype(np.asarray(actions).dtype, np.integer) or np.asarray(actions).dtype == bool:
+        raise ValueError(
+            f"actions: {np.asarray(actions).dtype} values look like discrete actions, which sb3-modt does not "
+            "support; it trains on Box (continuous) actions (pass float actions if they are continuous)"
+        )
+    actions = _as_float_array("actions", actions)
+    if actions.ndim == 1:
+        actions = actions[:, None]
+    rewards = (
+        _as_float_array("rewards", rewards).reshape(-1)
+        if np.ndim(rewards) == 2
+        else _as_float_array("rewards", rewards, ndim=1)
+    )
+    for key, array in (("actions", actions), ("rewards", rewards)):
+        if len(array) != n:
+            raise ValueError(f"{key}: length {len(array)} does not match observations length {n}")
+    if next_observations is not None:
+        next_observations = _as_float_array("next_observations", next_observations)
+        if next_observations.shape != observations.shape:
+            raise ValueError(
+                f"next_observations: shape {next_observations.shape} does not match observations {observations.shape}"
+            )
+    return observations, actions, rewards, next_observations
+
+
 def _as_bool_array(name: str, value: Any, length: int) -> np.ndarray:
     try:
         array = np.asarray(value)
@@ -134,39 +173,10 @@ class TrajectoryDataset:
         ref_max_score: float | None = None,
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
-        observations = _as_float_array("observations", observations)
-        if observations.ndim == 1:
-            observations = observations[:, None]
-        if observations.ndim != 2:
-            raise ValueError(f"observations: expected shape (N, obs_dim), got {observations.shape}")
-        n = len(observations)
-        if n == 0:
-            raise ValueError("observations: the dataset is empty (0 transitions)")
-        if action_space is not None and not isinstance(action_space, spaces.Box):
-            raise ValueError(f"action_space: {action_space} is not supported; sb3-modt trains on Box actions")
-        if np.issubdtype(np.asarray(actions).dtype, np.integer) or np.asarray(actions).dtype == bool:
-            raise ValueError(
-                f"actions: {np.asarray(actions).dtype} values look like discrete actions, which sb3-modt does not "
-                "support; it trains on Box (continuous) actions (pass float actions if they are continuous)"
-            )
-        actions = _as_float_array("actions", actions)
-        if actions.ndim == 1:
-            actions = actions[:, None]
-        rewards = (
-            _as_float_array("rewards", rewards).reshape(-1)
-            if np.ndim(rewards) == 2
-            else _as_float_array("rewards", rewards, ndim=1)
+        observations, actions, rewards, next_observations = _checked_arrays(
+            observations, actions, rewards, next_observations, action_space
         )
-        for key, array in (("actions", actions), ("rewards", rewards)):
-            if len(array) != n:
-                raise ValueError(f"{key}: length {len(array)} does not match observations length {n}")
-        if next_observations is not None:
-            next_observations = _as_float_array("next_observations", next_observations)
-            if next_observations.shape != observations.shape:
-                raise ValueError(
-                    f"next_observations: shape {next_observations.shape} does not match "
-                    f"observations {observations.shape}"
-                )
+        n = len(observations)
         episode_ends = np.asarray(episode_ends, dtype=np.int64).reshape(-1)
         if (
             len(episode_ends) == 0
@@ -188,23 +198,7 @@ class TrajectoryDataset:
         if next_observations is not None:
             self._check_finite("next_observations", next_observations)
 
-        if action_space is None:
-            low, high = actions.min(axis=0), actions.max(axis=0)
-            if low.min() >= -1.0 and high.max() <= 1.0:
-                low, high = -np.ones_like(low), np.ones_like(high)
-            high = np.where(high > low, high, low + 1e-6)
-            action_space = spaces.Box(low=low, high=high, dtype=np.float32)
-        if not isinstance(action_space, spaces.Box) or action_space.shape != actions.shape[1:]:
-            raise ValueError(f"action_space: {action_space} does not match actions of shape {actions.shape[1:]}")
-        if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
-            raise ValueError(f"action_space: bounds must be finite, got {action_space}")
-        outside = (actions < action_space.low - 1e-5) | (actions > action_space.high + 1e-5)
-        if outside.any():
-            index = int(np.argwhere(outside.any(axis=1))[0, 0])
-            raise ValueError(
-                f"actions: transition {index} (episode {self._episode_of(index)}) is outside the declared bounds "
-                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]: {actions[index].tolist()}"
-            )
+        action_space = self._checked_action_space(actions, action_space)
         if observation_space is None:
             observation_space = spaces.Box(-np.inf, np.inf, shape=observations.shape[1:], dtype=np.float32)
         if observation_space.shape != observations.shape[1:]:
@@ -441,6 +435,28 @@ class TrajectoryDataset:
         if n_bins not in self._regions:
             self._regions[n_bins] = ordinal_regions(self.scaled_actions, n_bins)
         return self._regions[n_bins]
+
+    def _checked_action_space(self, actions: np.ndarray, action_space: spaces.Box | None) -> spaces.Box:
+        """The declared action space (default: a Box over the data's own bounds, widened to [-1, 1] when
+        inside it), checked against the actions."""
+        if action_space is None:
+            low, high = actions.min(axis=0), actions.max(axis=0)
+            if low.min() >= -1.0 and high.max() <= 1.0:
+                low, high = -np.ones_like(low), np.ones_like(high)
+            high = np.where(high > low, high, low + 1e-6)
+            action_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        if not isinstance(action_space, spaces.Box) or action_space.shape != actions.shape[1:]:
+            raise ValueError(f"action_space: {action_space} does not match actions of shape {actions.shape[1:]}")
+        if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
+            raise ValueError(f"action_space: bounds must be finite, got {action_space}")
+        outside = (actions < action_space.low - 1e-5) | (actions > action_space.high + 1e-5)
+        if outside.any():
+            index = int(np.argwhere(outside.any(axis=1))[0, 0])
+            raise ValueError(
+                f"actions: transition {index} (episode {self._episode_of(index)}) is outside the declared bounds "
+                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]: {actions[index].tolist()}"
+            )
+        return action_space
 
     def _check_finite(self, key: str, array: np.ndarray) -> None:
         finite = np.isfinite(array)

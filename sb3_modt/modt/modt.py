@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_modt.common import objectives as objective_fns
@@ -107,7 +108,7 @@ class MODT(OfflineAlgorithm):
     :param _init_setup_model: build the networks now
     """
 
-    policy_aliases: ClassVar[dict[str, type]] = {"TransformerPolicy": TransformerPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TransformerPolicy": TransformerPolicy}
     policy: TransformerPolicy
     policy_class: type[TransformerPolicy]
     # The loss as data (sb3_modt.common.objectives); its length is that of loss_weights.
@@ -406,7 +407,9 @@ class MODT(OfflineAlgorithm):
         :param state: the context returned by the previous call (None starts new episodes)
         :param episode_start: ``(n_envs,)`` True where an episode starts (its context is reset to the
             target return)
-        :param deterministic: the action head's mean instead of a sample
+        :param deterministic: the action head's mode instead of a sample; True by default, unlike SB3's
+            ``predict`` (False): a decision transformer is evaluated on its mode (Chen et al., Zheng et al., the
+            paper), and a deployment loop that forgets the flag should act as the evaluations did
         :param reward: the reward each env received for the previous action; needed only when
             ``return_mode="subtract"`` (DT's ``g_{t+1} = g_t - r_t``)
         :return: the actions, in the action space's bounds, and the updated context

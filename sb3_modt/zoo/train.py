@@ -224,27 +224,7 @@ def train(args: argparse.Namespace) -> Path:
         print(f"Log path: {save_path}")
 
     n_timesteps = args.n_timesteps if args.n_timesteps is not None else hyperparams.n_timesteps
-    callbacks: list[BaseCallback] = []
-    if args.save_freq > 0:
-        callbacks.append(
-            CheckpointCallback(
-                save_freq=args.save_freq, save_path=str(save_path), name_prefix="rl_model", verbose=args.verbose
-            )
-        )
-    eval_env = None
-    if args.eval_freq > 0:
-        eval_env = make_vec_env(env_id, args.n_eval_envs, seed=args.seed)
-        callbacks.append(
-            FinalEvalCallback(
-                eval_env,
-                n_eval_episodes=args.eval_episodes,
-                eval_freq=args.eval_freq,
-                log_path=str(save_path),
-                best_model_save_path=str(save_path),
-                deterministic=True,
-                verbose=args.verbose,
-            )
-        )
+    callbacks, eval_env = _callbacks(args, env_id, save_path)
     learn_kwargs: dict[str, Any] = {}
     if args.log_interval > -1:
         learn_kwargs["log_interval"] = args.log_interval
@@ -268,6 +248,32 @@ def train(args: argparse.Namespace) -> Path:
         print(f"Saving to {save_path}")
     model.save(save_path / f"{name}.zip", include_optimizer=True)
     return save_path
+
+
+def _callbacks(args: argparse.Namespace, env_id: str, save_path: Path) -> tuple[list[BaseCallback], Any]:
+    """rl-zoo's checkpoints (``--save-freq``) and evaluations (``--eval-freq``), and the evaluation env."""
+    callbacks: list[BaseCallback] = []
+    if args.save_freq > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=args.save_freq, save_path=str(save_path), name_prefix="rl_model", verbose=args.verbose
+            )
+        )
+    eval_env = None
+    if args.eval_freq > 0:
+        eval_env = make_vec_env(env_id, args.n_eval_envs, seed=args.seed)
+        callbacks.append(
+            FinalEvalCallback(
+                eval_env,
+                n_eval_episodes=args.eval_episodes,
+                eval_freq=args.eval_freq,
+                log_path=str(save_path),
+                best_model_save_path=str(save_path),
+                deterministic=True,
+                verbose=args.verbose,
+            )
+        )
+    return callbacks, eval_env
 
 
 def _check_env_id(hyperparams: Hyperparams, env_id: str) -> None:

@@ -32,7 +32,7 @@ logger = logging.getLogger("sb3_modt.data.collect")
 ALGOS = ("sac", "td3", "ppo", "ppo_tanh")
 
 # Constructor defaults per behaviour algorithm (SB3 defaults otherwise). PPO follows the measured
-# recipe of REFERENCE §7 (8 envs, n_steps 512, batch 64); the off-policy ones D4RL's single env.
+# recipe (8 envs, n_steps 512, batch 64; README, The embedded datasets); the off-policy ones D4RL's single env.
 DEFAULT_ALGO_KWARGS: dict[str, dict[str, Any]] = {
     "ppo": {"n_steps": 512, "batch_size": 64},
     "ppo_tanh": {"n_steps": 512, "batch_size": 64},

@@ -24,7 +24,7 @@ from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _exis
 
 # The Gymnasium environment on which a D4RL locomotion dataset is evaluated. D4RL used gym's v2/v3
 # MuJoCo envs; v5 has the same observation and action spaces, so the reference scores are an
-# approximation there (REFERENCE.md §4).
+# approximation there (README, Datasets: normalized scores).
 D4RL_EVAL_ENVS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5"}
 _D4RL_LOCOMOTION = ("hopper", "halfcheetah", "walker2d", "ant")
 HDF5_SUFFIXES = (".hdf5", ".h5")
