@@ -17,7 +17,7 @@ from pathlib import Path
 
 from sb3_modt.benchmark import ResultsFile
 from sb3_modt.benchmark.runner import RESULTS_FILE
-from sb3_modt.common.files import atomic_write_text
+from sb3_modt.files import atomic_write_text
 
 
 def _fmt(value: float | None, pattern: str = "{:.2f}") -> str:

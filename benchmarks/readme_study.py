@@ -29,7 +29,7 @@ from sb3_modt.benchmark.report import _status, render_suite
 from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
-from sb3_modt.common.files import atomic_write_text
+from sb3_modt.files import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,12 +10,11 @@ To add an algorithm, add one :class:`AlgorithmEntry`.
 from __future__ import annotations
 
 import importlib
-import inspect
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the class type only: importing this module must not import torch
-    from sb3_modt.common.algorithm import OfflineAlgorithm
+    from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 
 FAMILIES = ("transformer", "mlp", "offline_rl")
 # Constructor arguments that say where and how a model runs, not what it computes: a run's key, a
@@ -79,28 +78,3 @@ def algorithm_class(name: str) -> type[OfflineAlgorithm]:
 def zoo_algorithms() -> dict[str, type[OfflineAlgorithm]]:
     """The zoo runner's ``--algo`` names and their classes."""
     return {zoo: entry.load() for entry in ALGORITHMS.values() for zoo in entry.zoo_names}
-
-
-def constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:
-    """Every keyword ``cls(...)`` accepts: its ``__init__``'s, then its parents' as long as ``**kwargs``
-    passes them on (the first declaration of a name wins, so a subclass's default shadows its parent's)."""
-    parameters: dict[str, inspect.Parameter] = {}
-    for klass in cls.__mro__:
-        if "__init__" not in vars(klass) or klass is object:
-            continue
-        signature = inspect.signature(vars(klass)["__init__"])
-        for name, parameter in signature.parameters.items():
-            if name != "self" and parameter.kind not in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
-                parameters.setdefault(name, parameter)
-        if not any(p.kind == p.VAR_KEYWORD for p in signature.parameters.values()):
-            break
-    return parameters
-
-
-def constructor_defaults(cls: type) -> dict[str, Any]:
-    """Each keyword's default as ``cls`` sees it (DT's own ``loss_weights`` over MODT's)."""
-    return {
-        name: parameter.default
-        for name, parameter in constructor_parameters(cls).items()
-        if parameter.default is not inspect.Parameter.empty
-    }

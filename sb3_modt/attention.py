@@ -39,6 +39,7 @@ import torch as th
 
 from sb3_modt.common.kernels import explicit_attention
 from sb3_modt.common.transformer import CausalSelfAttention, CausalTransformer
+from sb3_modt.files import atomic_write, atomic_write_text
 
 TOKEN_NAMES = {"g": "return", "s": "state", "ā": "region", "a": "action"}
 
@@ -283,7 +284,9 @@ def plot_attention(maps: AttentionMaps, path: str | Path, title: str | None = No
         figure.colorbar(image, ax=axes[0].tolist(), fraction=0.02, pad=0.01, label="attention weight (sqrt scale)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, bbox_inches="tight")
+    atomic_write(
+        path, lambda handle: figure.savefig(handle, format=path.suffix.lstrip(".") or "png", bbox_inches="tight")
+    )
     plt.close(figure)
     return path
 
@@ -332,7 +335,7 @@ def compare_attention(
     for label, item in maps.items():
         plot_attention(item, out / f"attention_{_file_label(label)}.png")
     table = metrics_table(maps)
-    (out / "attention.md").write_text(render_metrics_markdown(table))
+    atomic_write_text(out / "attention.md", render_metrics_markdown(table))
     table.to_csv(out / "attention.csv", index=False, float_format="%.4f")
     return table
 

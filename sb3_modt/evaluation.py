@@ -17,6 +17,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_modt.data.scores import normalized_score
+from sb3_modt.files import atomic_write
 
 
 @dataclass
@@ -159,13 +160,14 @@ class OfflineEvalCallback(EvalCallback):
         normalized.append(result.mean_normalized)
         self.evaluations_normalized = normalized
         if self.log_path is not None:
-            np.savez(
-                self.log_path,
+            arrays = dict(
                 timesteps=self.evaluations_timesteps,
                 results=self.evaluations_results,
                 ep_lengths=self.evaluations_length,
                 normalized_scores=self.evaluations_normalized,
             )
+            target = self.log_path if self.log_path.endswith(".npz") else f"{self.log_path}.npz"  # as np.savez names it
+            atomic_write(target, lambda handle: np.savez(handle, **arrays))  # type: ignore[arg-type]
         self.last_mean_reward = result.mean_return
         self.logger.record("eval/mean_reward", result.mean_return)
         self.logger.record("eval/std_reward", result.std_return)

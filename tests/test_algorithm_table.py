@@ -5,7 +5,8 @@ import inspect
 import pytest
 
 import sb3_modt
-from sb3_modt.algorithms import ALGORITHMS, FAMILIES, constructor_defaults, constructor_parameters, entry_of
+from sb3_modt.algorithms import ALGORITHMS, FAMILIES, entry_of
+from sb3_modt.common.signatures import constructor_defaults, constructor_parameters
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_modt.common.files import atomic_write, atomic_write_json, atomic_write_text, json_default
+from sb3_modt.files import atomic_write, atomic_write_json, atomic_write_text, json_default
 
 
 def test_write_creates_parents_and_ordinary_permissions(tmp_path: Path) -> None:

@@ -265,7 +265,7 @@ def test_objectives_weighted_zero_are_not_computed(toy_dataset) -> None:
 def test_bf16_on_a_cpu_without_bf16_instructions_warns(toy_dataset, monkeypatch, native: bool) -> None:
     import warnings
 
-    from sb3_modt.common import algorithm
+    from sb3_modt.common import offline_algorithm as algorithm
 
     monkeypatch.setattr(algorithm, "native_cpu_bf16", lambda: native)
     with warnings.catch_warnings(record=True) as caught:

@@ -536,7 +536,7 @@ def test_version_flag_collect_seed_help_and_the_tensorboard_run_name(
     toy_dataset_for_tb: TrajectoryDataset, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
     import sb3_modt
-    import sb3_modt.common.algorithm as algorithm
+    import sb3_modt.common.offline_algorithm as algorithm
 
     with pytest.raises(SystemExit) as exited:
         cli(["--version"])

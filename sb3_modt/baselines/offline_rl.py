@@ -2,7 +2,7 @@
 
 The losses, the target networks' soft update and the distributions are torchrl's (``IQLLoss``,
 ``CQLLoss``, ``SoftUpdate``, ``TanhNormal``); this module wires them to the dataset, the update loop,
-``predict`` and the JSON-only model files of :class:`~sb3_modt.common.algorithm.OfflineAlgorithm`.
+``predict`` and the JSON-only model files of :class:`~sb3_modt.common.offline_algorithm.OfflineAlgorithm`.
 torchrl is an optional dependency (``pip install "sb3-modt[baselines]"``): it is imported when a model is
 built, so that importing sb3_modt never needs it.
 
@@ -21,7 +21,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
-from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.transformer import ACTIVATIONS
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 

@@ -16,8 +16,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
-from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.common.heads import masked_mean
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.transformer import ACTIVATIONS
 from sb3_modt.data.dataset import TrajectoryDataset
 

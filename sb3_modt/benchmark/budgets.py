@@ -27,7 +27,7 @@ from sb3_modt.benchmark.statistics import (
     iqm_difference,
 )
 from sb3_modt.benchmark.tables import render_markdown, score_table
-from sb3_modt.common.files import atomic_write_text
+from sb3_modt.files import atomic_write_text
 
 # Baselines compared against besides the main one, where a suite has them, and what the difference means.
 OTHER_BASELINES = {

@@ -13,7 +13,7 @@ import pandas as pd
 
 from sb3_modt.benchmark.statistics import _per_dataset, stratified_bootstrap
 from sb3_modt.benchmark.tables import TOTAL, ScoreTable
-from sb3_modt.common.files import atomic_write
+from sb3_modt.files import atomic_write
 
 
 def _pyplot() -> Any:

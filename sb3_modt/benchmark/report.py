@@ -34,7 +34,7 @@ from sb3_modt.benchmark.tables import (
     successful,
     table_csv,
 )
-from sb3_modt.common.files import atomic_write_text
+from sb3_modt.files import atomic_write_text
 
 
 def _ablation_rows(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> tuple[pd.DataFrame, list, list]:

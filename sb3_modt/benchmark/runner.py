@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_modt.benchmark.suite import Run, Suite, algorithm_classes, default_policy
-from sb3_modt.common.files import json_default
+from sb3_modt.files import json_default
 
 logger = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ class ResultsFile:
 
 
 def _json_default(value: Any) -> Any:
-    """Numpy values and paths as :func:`sb3_modt.common.files.json_default`; anything else as its text (a row
+    """Numpy values and paths as :func:`sb3_modt.files.json_default`; anything else as its text (a row
     is never lost to an odd value)."""
     try:
         return json_default(value)
@@ -175,7 +175,7 @@ class RunCheckpoint:
         self.model_file, self.state_file = stem.with_suffix(".zip"), stem.with_suffix(".json")
 
     def save(self, model: Any, state: dict[str, Any]) -> None:
-        from sb3_modt.common.files import atomic_write_json
+        from sb3_modt.files import atomic_write_json
 
         self.state_file.unlink(missing_ok=True)  # a model newer than its JSON is never read with it
         model.save(self.model_file, include_optimizer=True)
@@ -249,7 +249,7 @@ class RunClaim:
 
     def acquire(self) -> dict[str, Any] | None:
         """Claim the run: None when it is now this process's, else the record of the live process holding it."""
-        from sb3_modt.common.files import atomic_write_json
+        from sb3_modt.files import atomic_write_json
 
         with self._locked():
             holder = self.live_holder()

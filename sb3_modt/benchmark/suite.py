@@ -52,10 +52,10 @@ from sb3_modt.algorithms import (
     FAMILIES,
     RUNTIME_ARGUMENTS,
     algorithm_class,
-    constructor_parameters,
     entry_of,
 )
-from sb3_modt.algorithms import constructor_defaults as _class_defaults
+from sb3_modt.common.signatures import constructor_defaults as _class_defaults
+from sb3_modt.common.signatures import constructor_parameters
 
 DEFAULT_SETTING = "default"
 # The main table's name among a suite's parts (`sb3-modt benchmark --only main balance`).

@@ -1,6 +1,6 @@
 """The model file: a zip of JSON and tensors in SB3's layout, never a pickle.
 
-Beside :mod:`sb3_modt.common.algorithm` as SB3 keeps ``save_util.py`` beside ``base_class.py``: the
+Beside :mod:`sb3_modt.common.offline_algorithm` as SB3 keeps ``save_util.py`` beside ``base_class.py``: the
 schedules and spaces written as plain JSON, the archive written atomically, and a file read back with
 every check a file from elsewhere needs before any of it is trusted (its size, pickled parts, format,
 version, algorithm, and tensor entries loaded with ``weights_only=True``).
@@ -22,7 +22,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_modt.common.files import atomic_write
+from sb3_modt.files import atomic_write
 
 FORMAT_VERSION = 1
 # The JSON part of a model file is settings and spaces: kilobytes. A larger one is refused unread.

@@ -32,7 +32,7 @@ A dataset ``<stem>`` is two files side by side:
     ``"concatenation_of": ["hopper-medium-mini.json", "hopper-expert-mini.json"]`` (paths relative
     to the card); such a card has no ``.npz`` of its own and loads as the parts, in order.
 
-Writes are atomic (:func:`sb3_modt.common.files.atomic_write`: a temporary file in the same folder,
+Writes are atomic (:func:`sb3_modt.files.atomic_write`: a temporary file in the same folder,
 flushed to disk and renamed into place); the stale card is removed first and the new card written
 last, so a reader that finds a card always finds the complete data it describes.
 """
@@ -51,8 +51,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_modt.common.files import atomic_write, atomic_write_json
 from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.files import atomic_write, atomic_write_json
 
 FORMAT = "sb3-modt-dataset"
 FORMAT_VERSION = 1

@@ -16,11 +16,11 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_modt.common import objectives as objective_fns
-from sb3_modt.common.algorithm import OfflineAlgorithm
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine
 from sb3_modt.common.context import DecisionContext, check_state, episode_starts
 from sb3_modt.common.heads import masked_mean
 from sb3_modt.common.objectives import ACTION_OBJECTIVE, MODT_OBJECTIVES, STATE_FROM_RETURN, Batch, Objective
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return

@@ -35,8 +35,9 @@ from typing import Any
 import yaml
 from torch import nn
 
-from sb3_modt.algorithms import RUNTIME_ARGUMENTS, constructor_parameters, zoo_algorithms
-from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.algorithms import RUNTIME_ARGUMENTS, zoo_algorithms
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
+from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.modt.modt import POLICY_SETTINGS
 
 # ``--algo`` name -> algorithm (sb3_modt.algorithms.ALGORITHMS). ``bc10`` is the paper's 10%BC: BC with

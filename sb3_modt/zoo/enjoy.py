@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.data.scores import normalized_score
 from sb3_modt.zoo.config import ALGOS, ConfigError
 from sb3_modt.zoo.train import latest_run_id, run_name

@@ -29,8 +29,9 @@ from typing import Any
 
 import yaml
 
-from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.data import load_dataset
+from sb3_modt.files import atomic_write_text
 from sb3_modt.zoo.config import ALGOS, DEFAULT_ENTRY, config_path, entry_name, read_entries
 
 # The dataset rl-zoo's ExperimentManager cannot pass: set by this script's --dataset.
@@ -232,8 +233,8 @@ def _dataset_config(conf: str, dataset: str, env_id: str | None, folder: Path) -
             f"--env {env_id}: the entry {name!r} of {conf} evaluates on {entry_env}; pass --env {entry_env}"
         )
     path = folder / f"{Path(conf).stem}.yml"
-    path.write_text(
-        f"# {conf}: {DEFAULT_ENTRY!r} merged with the entry {name!r}\n" + yaml.safe_dump({DEFAULT_ENTRY: values})
+    atomic_write_text(
+        path, f"# {conf}: {DEFAULT_ENTRY!r} merged with the entry {name!r}\n" + yaml.safe_dump({DEFAULT_ENTRY: values})
     )
     return path, entry_env
 

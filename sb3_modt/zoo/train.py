@@ -36,11 +36,12 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
-from sb3_modt.common.algorithm import OfflineAlgorithm
+from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.data import load_dataset
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.data.sources import DatasetError
 from sb3_modt.evaluation import OfflineEvalCallback, make_vec_env
+from sb3_modt.files import atomic_write_text
 from sb3_modt.zoo.config import ALGOS, ConfigError, Hyperparams, load_hyperparams, parse_override
 
 
@@ -359,7 +360,7 @@ def _plain(value: Any) -> Any:
 
 def _save_config(params_path: Path, hyperparams: Hyperparams, args: argparse.Namespace) -> None:
     """rl-zoo's ``config.yml`` (the merged hyperparameters, as written), ``args.yml`` and ``command.txt``."""
-    (params_path / "config.yml").write_text(yaml.safe_dump(_plain(hyperparams.raw), sort_keys=True))
+    atomic_write_text(params_path / "config.yml", yaml.safe_dump(_plain(hyperparams.raw), sort_keys=True))
     arguments = {key: value for key, value in sorted(vars(args).items()) if not key.startswith("_")}
-    (params_path / "args.yml").write_text(yaml.safe_dump(_plain(arguments), sort_keys=True))
-    (params_path / "command.txt").write_text(" ".join(getattr(sys, "orig_argv", sys.argv)) + "\n")
+    atomic_write_text(params_path / "args.yml", yaml.safe_dump(_plain(arguments), sort_keys=True))
+    atomic_write_text(params_path / "command.txt", " ".join(getattr(sys, "orig_argv", sys.argv)) + "\n")

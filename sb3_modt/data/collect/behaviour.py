@@ -25,7 +25,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from tqdm.auto import tqdm
 
-from sb3_modt.common.files import atomic_write, atomic_write_json
+from sb3_modt.files import atomic_write, atomic_write_json
 
 logger = logging.getLogger("sb3_modt.data.collect")
 
@@ -158,7 +158,7 @@ def run_dir_for(work_dir: str | os.PathLike[str], env_id: str, algo: str, seed: 
 def _save_through_path(target: Path, save: Callable[[Path], object]) -> None:
     """Atomic write for SB3's writers that take a path, not a handle (``save``, ``save_replay_buffer``):
     they write a temporary file beside ``target`` (same suffix, so SB3 adds none), which is flushed to
-    disk and renamed onto ``target``. Handles go through :func:`sb3_modt.common.files.atomic_write`."""
+    disk and renamed onto ``target``. Handles go through :func:`sb3_modt.files.atomic_write`."""
     temporary = target.with_name(f".tmp_{target.name}")
     try:
         save(temporary)

@@ -36,7 +36,6 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_modt.algorithms import constructor_parameters
 from sb3_modt.common.context import check_observation
 from sb3_modt.common.objectives import MEASURE_PREFIXES
 from sb3_modt.common.save_util import (
@@ -49,6 +48,7 @@ from sb3_modt.common.save_util import (
     tensor_bytes,
     write_model,
 )
+from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.data.dataset import TrajectoryDataset, WindowBatch, WindowSampler
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
