@@ -18,7 +18,7 @@ import time
 import torch as th
 
 from sb3_modt import MODT, MOTRDT
-from sb3_modt.benchmark.runner import machine_info
+from sb3_modt.benchmark.results import machine_info
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS
 from sb3_modt.data import load_dataset
 

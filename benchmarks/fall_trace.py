@@ -16,7 +16,7 @@ import argparse
 from pathlib import Path
 
 from sb3_modt.benchmark import ResultsFile
-from sb3_modt.benchmark.runner import RESULTS_FILE
+from sb3_modt.benchmark.results import RESULTS_FILE
 from sb3_modt.files import atomic_write_text
 
 

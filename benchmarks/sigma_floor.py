@@ -16,7 +16,7 @@ import argparse
 import torch as th
 
 from sb3_modt import MODT
-from sb3_modt.benchmark.runner import machine_info
+from sb3_modt.benchmark.results import machine_info
 from sb3_modt.data import load_dataset
 
 

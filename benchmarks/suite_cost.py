@@ -21,7 +21,7 @@ from pathlib import Path
 import gymnasium as gym
 
 from sb3_modt.benchmark import ResultsFile
-from sb3_modt.benchmark.runner import RESULTS_FILE, pending_runs
+from sb3_modt.benchmark.results import RESULTS_FILE, pending_runs
 from sb3_modt.benchmark.suite import SuiteError, load_suite
 
 

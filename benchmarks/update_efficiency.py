@@ -25,7 +25,7 @@ import torch as th
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_modt import DT, MODT, MOTRDT, ODTO
-from sb3_modt.benchmark.runner import machine_info
+from sb3_modt.benchmark.results import machine_info
 from sb3_modt.data import load_dataset
 from sb3_modt.evaluation import evaluate
 

@@ -656,7 +656,7 @@ def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(
 ) -> None:
     import socket
 
-    from sb3_modt.benchmark.runner import RunClaim, _process_started
+    from sb3_modt.benchmark.claims import RunClaim, _process_started
     from sb3_modt.cli import main as cli
 
     data = {**tiny_data, "seeds": 1, "updates": 2, "ablations": {}, "attention": None}
@@ -685,7 +685,7 @@ def test_a_run_another_harness_holds_is_skipped_until_its_holder_is_gone(
 def test_a_claim_stands_while_its_process_may_live() -> None:
     import socket
 
-    from sb3_modt.benchmark.runner import _process_started, holder_alive
+    from sb3_modt.benchmark.claims import _process_started, holder_alive
 
     here, me = socket.gethostname(), os.getpid()
     assert holder_alive({"host": here, "pid": me, "process_started": _process_started(me)})
@@ -697,7 +697,8 @@ def test_a_claim_stands_while_its_process_may_live() -> None:
 
 
 def test_a_run_finished_by_another_harness_since_the_plan_is_not_trained_again(tiny_data: dict, tmp_path: Path) -> None:
-    from sb3_modt.benchmark.runner import RunClaim, run_one
+    from sb3_modt.benchmark.claims import RunClaim
+    from sb3_modt.benchmark.runner import run_one
 
     data = {**tiny_data, "seeds": 1, "updates": 2, "ablations": {}, "attention": None}
     (run, *_) = parse_suite({**data, "datasets": tiny_data["datasets"][:1]}).main_runs()
@@ -708,7 +709,8 @@ def test_a_run_finished_by_another_harness_since_the_plan_is_not_trained_again(t
 
 
 def test_an_unreadable_checkpoint_makes_the_run_start_over(tiny_data: dict, tmp_path: Path) -> None:
-    from sb3_modt.benchmark.runner import RunCheckpoint, run_one
+    from sb3_modt.benchmark.claims import RunCheckpoint
+    from sb3_modt.benchmark.runner import run_one
 
     data = {**tiny_data, "seeds": 1, "updates": 4, "budgets": [2, 4], "ablations": {}, "attention": None}
     (run, *_) = parse_suite({**data, "datasets": tiny_data["datasets"][:1]}).main_runs()

@@ -10,7 +10,8 @@ Ray, Matplotlib and rliable are imported only when used.
 """
 
 from sb3_modt.benchmark.report import render_suite
-from sb3_modt.benchmark.runner import ResultsFile, run_one, run_suite
+from sb3_modt.benchmark.results import ResultsFile
+from sb3_modt.benchmark.runner import run_one, run_suite
 from sb3_modt.benchmark.statistics import aggregate_scores
 from sb3_modt.benchmark.suite import Run, Suite, SuiteError, load_suite, parse_suite
 from sb3_modt.benchmark.tables import load_results, score_table

@@ -24,7 +24,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from sb3_modt.benchmark.runner import BACKENDS, RESULTS_FILE, RayResourceError, machine_info, plan_local, run_suite
+from sb3_modt.benchmark.results import RESULTS_FILE, machine_info
+from sb3_modt.benchmark.runner import BACKENDS, RayResourceError, plan_local, run_suite
 from sb3_modt.benchmark.suite import SUITES_DIR, Suite, SuiteError, known_suites, load_suite
 
 SESSIONS_FILE = "sessions.jsonl"
@@ -169,7 +170,8 @@ def reference_table(suite: Suite, out: Path, committed: Path | None = None) -> s
 
 
 def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace, only: list[str] | None = None) -> int:
-    from sb3_modt.benchmark.runner import ResultsFile, RunClaim, pending_runs
+    from sb3_modt.benchmark.claims import RunClaim
+    from sb3_modt.benchmark.results import ResultsFile, pending_runs
 
     runs = suite.runs(ablations, only)
     todo = pending_runs(runs, ResultsFile(out / RESULTS_FILE))

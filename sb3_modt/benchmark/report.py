@@ -13,7 +13,7 @@ import pandas as pd
 from sb3_modt.benchmark.budgets import render_budgets
 from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
 from sb3_modt.benchmark.reported import reported_scores
-from sb3_modt.benchmark.runner import RESULTS_FILE
+from sb3_modt.benchmark.results import RESULTS_FILE
 from sb3_modt.benchmark.statistics import (
     SINGLE_RUN_NOTE,
     action_gradient_share,

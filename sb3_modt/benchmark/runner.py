@@ -3,11 +3,9 @@
 - :func:`run_one` trains a run for its budget, evaluates the final policy over many episodes with
   :func:`sb3_modt.evaluation.evaluate` (vectorized envs, batched predict) and returns its row; an
   exception becomes a row with ``status: failed`` and the error, so one bad run never stops the rest.
-- :class:`ResultsFile` is a JSON-lines file the harness appends one row to as each run finishes
-  (one ``write`` of a whole line, flushed to disk); on resume the rows already there are skipped,
-  and a line cut short by a killed harness is ignored and rewritten.
-- :class:`RunCheckpoint` saves a run in progress so that a stopped suite resumes it, and
-  :class:`RunClaim` marks the process training it, so that several harnesses can share one output folder.
+- the rows go to the results file (:mod:`sb3_modt.benchmark.results`), and a run in progress is saved and
+  claimed (:mod:`sb3_modt.benchmark.claims`) so that a stopped suite resumes it and several harnesses
+  can share one output folder;
 - :func:`run_suite` executes the pending runs with the ``local`` backend (a process pool sized to the
   cores, torch threads per run set accordingly) or the ``ray`` backend (one task per run with the
   suite's CPU/GPU resources).
@@ -19,26 +17,23 @@ import contextlib
 import json
 import logging
 import os
-import platform
-import socket
 import threading
 import time
 import traceback
-from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from sb3_modt.benchmark.claims import RunCheckpoint, RunClaim, model_path
+from sb3_modt.benchmark.results import RESULTS_FILE, ResultsFile, machine_info, pending_runs
 from sb3_modt.benchmark.suite import Run, Suite, algorithm_classes, default_policy
-from sb3_modt.files import json_default
 
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("local", "ray")
-RESULTS_FILE = "results.jsonl"
-MODELS_DIR = "runs"  # ignored by git (benchmarks/results/**/runs/)
 # Updates between two saves of a run in progress: MO-TRDT at mini9's size saves in 114 ms, 0.12% of the
 # time of 500 updates (2-core AMD EPYC, shared with two benchmark jobs).
 CHECKPOINT_EVERY = 500
@@ -48,102 +43,12 @@ _DATASETS: dict[str, Any] = {}
 
 
 # ---------------------------------------------------------------------------------------------- results file
-class ResultsFile:
-    """An append-only JSON-lines file of result rows.
-
-    :param path: the file (created with its folder on the first append)
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-
-    def rows(self) -> list[dict[str, Any]]:
-        """Every complete row; a line that does not parse (a write cut short) is skipped with a warning."""
-        if not self.path.is_file():
-            return []
-        rows = []
-        for number, line in enumerate(self.path.read_text().splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                logger.warning(
-                    "%s:%d: skipping an incomplete row (the harness was killed while writing it)", self.path, number
-                )
-                continue
-            if isinstance(row, dict):
-                rows.append(row)
-        return rows
-
-    def finished_keys(self) -> set[str]:
-        """Keys of the runs that finished successfully (failed runs are retried on resume)."""
-        return {row["key"] for row in self.rows() if row.get("status") == "ok" and "key" in row}
-
-    def append(self, row: dict[str, Any]) -> None:
-        """Add one row with a single write of the whole line, flushed to disk before returning."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        line = json.dumps(row, default=_json_default, allow_nan=True) + "\n"
-        descriptor = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        try:
-            # A previous writer killed mid-line left no newline: start on a fresh line.
-            size = os.fstat(descriptor).st_size
-            if size:
-                with open(self.path, "rb") as handle:
-                    handle.seek(size - 1)
-                    if handle.read(1) != b"\n":
-                        line = "\n" + line
-            os.write(descriptor, line.encode())
-            os.fsync(descriptor)
-        finally:
-            os.close(descriptor)
-
-
-def _json_default(value: Any) -> Any:
-    """Numpy values and paths as :func:`sb3_modt.files.json_default`; anything else as its text (a row
-    is never lost to an odd value)."""
-    try:
-        return json_default(value)
-    except TypeError:
-        return str(value)
-
-
 # ---------------------------------------------------------------------------------------------- one run
-def machine_info(device: str = "cpu", threads: int | None = None) -> dict[str, Any]:
-    """Where a row was measured: host, CPU, core count, torch version and threads, device."""
-    import torch as th
-
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    info = {
-        "host": socket.gethostname(),
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "torch": th.__version__,
-        "torch_threads": threads or th.get_num_threads(),
-        "device": device,
-        "python": platform.python_version(),
-    }
-    if device.startswith("cuda") and th.cuda.is_available():
-        info["gpu"] = th.cuda.get_device_name(0)
-    return info
-
-
 def _load_dataset(run: Run) -> Any:
     identity = json.dumps(run.dataset.identity(), sort_keys=True, default=str)
     if identity not in _DATASETS:
         _DATASETS[identity] = run.dataset.load()
     return _DATASETS[identity]
-
-
-def model_path(out_dir: str | os.PathLike[str], run: Run) -> Path:
-    """Where a run's trained model is kept (when ``run.save_model``)."""
-    safe = run.run_id.replace("/", "__").replace(":", "-").replace("%", "pct")
-    return Path(out_dir) / MODELS_DIR / f"{safe}__{run.key}.zip"
 
 
 def _evaluation_fields(result: Any) -> dict[str, Any]:
@@ -158,145 +63,6 @@ def _evaluation_fields(result: Any) -> dict[str, Any]:
         "eval_time_s": result.wall_time,
         "eval_steps_per_s": result.steps_per_second,
     }
-
-
-class RunCheckpoint:
-    """Where a run in progress keeps its state, so that a stopped suite resumes the run where it was saved
-    last instead of from scratch: the model with its optimizer, random streams and sampler
-    (``save(include_optimizer=True)``, which continues exactly) and a JSON of the scores and times so
-    far, in ``<out_dir>/runs/checkpoints/``; both written atomically, the JSON last.
-
-    :param out_dir: the suite's output folder
-    :param run: the run
-    """
-
-    def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
-        stem = Path(out_dir) / MODELS_DIR / "checkpoints" / model_path(out_dir, run).stem
-        self.model_file, self.state_file = stem.with_suffix(".zip"), stem.with_suffix(".json")
-
-    def save(self, model: Any, state: dict[str, Any]) -> None:
-        from sb3_modt.files import atomic_write_json
-
-        self.state_file.unlink(missing_ok=True)  # a model newer than its JSON is never read with it
-        model.save(self.model_file, include_optimizer=True)
-        atomic_write_json(self.state_file, {**state, "updates": model.num_timesteps}, indent=None)
-
-    def load(self, cls: Any, dataset: Any, device: str) -> tuple[Any, dict[str, Any]] | None:
-        """The model and state saved last, or None (nothing saved, or unreadable: the run starts over)."""
-        if not (self.state_file.is_file() and self.model_file.is_file()):
-            return None
-        try:
-            state = json.loads(self.state_file.read_text())
-            model = cls.load(self.model_file, dataset=dataset, device=device)
-        except (OSError, ValueError) as error:
-            logger.warning("%s: not resumable (%s); the run starts over", self.model_file, error)
-            return None
-        if model.num_timesteps != state.get("updates"):
-            logger.warning("%s: saved at another update than its state file; the run starts over", self.model_file)
-            return None
-        return model, state
-
-    def remove(self) -> None:
-        for path in (self.state_file, self.model_file):
-            path.unlink(missing_ok=True)
-
-
-class RunClaim:
-    """The mark of the process training a run, so that two harnesses on one output folder (two terminals,
-    or machines sharing the folder) never train the same run: the second one skips it and goes on with
-    the next. ``<out_dir>/runs/claims/<run>.json`` holds the host, process id and process start time of
-    the holder; it is read and written under a lock on ``claims/.lock``. A claim whose process is gone
-    (same host, no such process, or another one under a reused id) is taken over, and the run resumes
-    from its checkpoint; a claim from another host stands until that host releases it (delete the file
-    if that machine is gone for good).
-
-    :param out_dir: the suite's output folder
-    :param run: the run
-    """
-
-    def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
-        folder = Path(out_dir) / MODELS_DIR / "claims"
-        self.path, self.lock_path = folder / f"{model_path(out_dir, run).stem}.json", folder / ".lock"
-        pid = os.getpid()
-        self.owner = {"host": socket.gethostname(), "pid": pid, "process_started": _process_started(pid)}
-
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.lock_path, "a") as handle:
-            try:
-                import fcntl
-            except ImportError:  # no POSIX locks (Windows): claims still hold, their race window is open
-                yield
-                return
-            fcntl.flock(handle, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(handle, fcntl.LOCK_UN)
-
-    def _holder(self) -> dict[str, Any] | None:
-        try:
-            holder = json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return None  # no claim, or not one (written only by atomic rename, so never half of one)
-        return holder if isinstance(holder, dict) else None
-
-    def live_holder(self) -> dict[str, Any] | None:
-        """The record of the live process holding the run (this one included), or None."""
-        holder = self._holder()
-        return holder if holder is not None and holder_alive(holder) else None
-
-    def acquire(self) -> dict[str, Any] | None:
-        """Claim the run: None when it is now this process's, else the record of the live process holding it."""
-        from sb3_modt.files import atomic_write_json
-
-        with self._locked():
-            holder = self.live_holder()
-            if holder is not None and not self._is_mine(holder):
-                return holder
-            stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
-            atomic_write_json(self.path, {**self.owner, "claimed_at": stamp}, indent=None)
-            return None
-
-    def release(self) -> None:
-        """Remove the claim if this process holds it."""
-        with self._locked():
-            holder = self._holder()
-            if holder is not None and self._is_mine(holder):
-                self.path.unlink(missing_ok=True)
-
-    def _is_mine(self, holder: dict[str, Any]) -> bool:
-        return all(holder.get(name) == value for name, value in self.owner.items())
-
-
-def _process_started(pid: int) -> int | None:
-    """When process ``pid`` started, in clock ticks since boot (Linux's ``/proc``; None elsewhere or if gone):
-    with the pid it names one process even after the pid is reused."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return int(stat.rsplit(")", 1)[1].split()[19])  # field 22, counted after the command name
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def holder_alive(holder: Mapping[str, Any]) -> bool:
-    """Whether the process a claim names may still be running: on another host always (it cannot be
-    checked from here), on this one when a process with its id exists and, where both are known, it
-    started when the claim's did."""
-    if holder.get("host") != socket.gethostname():
-        return True
-    pid = holder.get("pid")
-    if not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass  # it exists, under another user
-    started, recorded = _process_started(pid), holder.get("process_started")
-    return started is None or recorded is None or started == recorded
 
 
 def _training_callback(
@@ -688,12 +454,6 @@ def _run_ray(
         for ref in pending:
             ray.cancel(ref, force=True)
         raise
-
-
-def pending_runs(runs: Iterable[Run], results: ResultsFile) -> list[Run]:
-    """The runs with no successful row in ``results`` yet."""
-    finished = results.finished_keys()
-    return [run for run in runs if run.key not in finished]
 
 
 def run_suite(

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_modt.benchmark.runner import ResultsFile
+from sb3_modt.benchmark.results import ResultsFile
 from sb3_modt.benchmark.suite import Run
 
 TOTAL = "Total"
