@@ -13,8 +13,9 @@ __version__ = (pathlib.Path(__file__).parent / "version.txt").read_text().strip(
 from sb3_modt.algorithms import ALGORITHMS as _ALGORITHMS  # public name -> entry, imported on first access
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from sb3_modt.baselines import CQL, IQL
     from sb3_modt.bc import BC
+    from sb3_modt.cql import CQL
+    from sb3_modt.iql import IQL
     from sb3_modt.modt import DT, MODT, ODTO
     from sb3_modt.motrdt import MOTRDT
 

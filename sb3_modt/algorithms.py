@@ -56,8 +56,8 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
         # bc10 is the paper's 10%BC: BC with top_fraction 0.1 in its own file, logged beside bc.
         AlgorithmEntry("BC", "sb3_modt.bc", "mlp", ("bc", "bc10")),
         # IQL and CQL build on torchrl (pip install "sb3-modt[baselines]"), imported when first built.
-        AlgorithmEntry("IQL", "sb3_modt.baselines", "offline_rl", ("iql",)),
-        AlgorithmEntry("CQL", "sb3_modt.baselines", "offline_rl", ("cql",)),
+        AlgorithmEntry("IQL", "sb3_modt.iql", "offline_rl", ("iql",)),
+        AlgorithmEntry("CQL", "sb3_modt.cql", "offline_rl", ("cql",)),
     )
 }
 
