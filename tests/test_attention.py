@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from sb3_modt import DT, MODT, MOTRDT
-from sb3_modt.attention import attention_metrics, main, plot_attention, record_attention
+from sb3_modt.attention import attention_metrics, plot_attention, record_attention
+from sb3_modt.cli.attention import main
 from sb3_modt.data import TrajectoryDataset
 
 K = 6

@@ -16,11 +16,9 @@ Listing reads directory entries, the small JSON cards and HDF5 headers only; not
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import os
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,13 +111,13 @@ def resolve(name: str, sources: Sequence[str] = SOURCES) -> str:
             return f"minari:{name}"
     available = sorted(info.name for info in list_datasets(sources))
     raise DatasetNotFoundError(
-        f"{name!r}: no such file and no dataset of that name (searched {_searched(sources)}). "
+        f"{name!r}: no such file and no dataset of that name (searched {searched_folders(sources)}). "
         f"Available here: {available or 'none'}. `sb3-modt datasets` lists them; prefix D4RL and Minari "
         "names with d4rl: or minari: to see where they are looked for."
     )
 
 
-def _searched(sources: Iterable[str]) -> str:
+def searched_folders(sources: Iterable[str]) -> str:
     where = {
         "embedded": [EMBEDDED_DIR],
         "cache": [cache_dir()],
@@ -233,41 +231,3 @@ def _minari_datasets() -> list[DatasetInfo]:
         else:
             children[:] = sorted(child for child in children if not child.startswith("."))
     return found
-
-
-# ---------------------------------------------------------------------------------------------- CLI
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("name", nargs="?", help="load this dataset and print its summary instead of the list")
-    parser.add_argument("--source", choices=SOURCES, action="append", help="list only this source (repeatable)")
-
-
-def format_table(datasets: Sequence[DatasetInfo]) -> str:
-    """A plain-text table of name, source, size, transitions and path."""
-    rows = [("NAME", "SOURCE", "SIZE", "TRANSITIONS", "PATH")]
-    rows += [
-        (info.name, info.source, info.size, "" if info.transitions is None else str(info.transitions), str(info.path))
-        for info in datasets
-    ]
-    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
-    return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(row, widths)) + "  " + row[-1] for row in rows)
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.name:
-        import pandas as pd
-
-        from sb3_modt.data.sources import DatasetError, load_dataset
-
-        try:
-            summary = load_dataset(args.name).describe()
-        except (DatasetError, ImportError) as error:
-            print(f"sb3-modt datasets: {error}", file=sys.stderr)
-            return 1
-        with pd.option_context("display.max_columns", None, "display.width", 200):
-            print(summary.T.to_string())
-        return 0
-    sources = tuple(args.source or SOURCES)
-    datasets = list_datasets(sources)
-    print(format_table(datasets) if datasets else "No datasets found.")
-    print(f"\nSearched {_searched(sources)}")
-    return 0

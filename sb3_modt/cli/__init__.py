@@ -1,4 +1,5 @@
-"""The ``sb3-modt`` command line: one sub-command per task, each living beside the code it drives.
+"""The ``sb3-modt`` command line: one sub-command per task, each a module with ``configure_parser`` and ``main``
+(``sb3_modt.cli.datasets`` and ``sb3_modt.cli.attention`` here; the others beside the runner they drive).
 
 Every sub-command module exposes ``configure_parser(parser)`` and ``main(args) -> int``; they are
 imported only when their sub-command runs, so ``sb3-modt datasets`` does not pay for Ray or Matplotlib.
@@ -17,9 +18,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("sb3_modt.zoo.train", "train an algorithm from an rl-zoo-style config"),
     "enjoy": ("sb3_modt.zoo.enjoy", "run a trained model in its environment"),
     "collect": ("sb3_modt.data.collect", "collect a D4RL-style dataset on a Gymnasium env"),
-    "datasets": ("sb3_modt.data.registry", "list the datasets available on this machine"),
+    "datasets": ("sb3_modt.cli.datasets", "list the datasets available on this machine"),
     "benchmark": ("sb3_modt.benchmark.cli", "run a benchmark suite and render its tables"),
-    "attention": ("sb3_modt.attention", "draw the attention maps of a trained model"),
+    "attention": ("sb3_modt.cli.attention", "draw the attention maps of a trained model"),
     "export": ("sb3_modt.deploy.cli", "export a trained model to ONNX, to run without PyTorch"),
 }
 
