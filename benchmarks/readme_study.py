@@ -1,7 +1,10 @@
-"""Write a budgeted study's tables into the README, between its markers, from the committed results.
+"""Write a study's tables into its README, between its markers, from the committed results.
 
-    python benchmarks/readme_study.py mini9            # re-render benchmarks/results/mini9, then the README
-    python benchmarks/readme_study.py mini9 --check    # exit 1 if the README's block is not what they give
+    python benchmarks/readme_study.py mini9            # re-render benchmarks/results/mini9, then its README
+    python benchmarks/readme_study.py mini9 --check    # exit 1 if a block is not what the results give
+
+The study block goes into the study's own README (``benchmarks/results/<suite>/README.md``) where it has
+the markers, else into the repository's README; the glance, into the repository's README.
 
 The block between ``<!-- study:<suite> -->`` and ``<!-- /study:<suite> -->`` holds the suite's status
 (runs finished, machine, CPU time) and the seeds each dataset has so far; for a suite with budgets the
@@ -151,13 +154,24 @@ def replace_marked(readme: str, marker: str, text: str) -> str:
     return head + text + rest.split(end, 1)[1]
 
 
-def render_readme(readme: str, suite: Suite, results: Path, shown: str) -> str:
-    """``readme`` with ``suite``'s block, and its glance where the README has one, from ``results``."""
+def render_readme(readme: str, suite: Suite, results: Path, shown: str | None) -> str:
+    """``readme`` with ``suite``'s block (unless ``shown`` is None: the block lives elsewhere), and its glance
+    where the README has one, from ``results``; ``shown`` is how the README names the results folder."""
     frame = load_results(results / "results.jsonl")
-    readme = replace_block(readme, suite.name, block(suite, frame, results, shown))
+    if shown is not None:
+        readme = replace_block(readme, suite.name, block(suite, frame, results, shown))
     if suite.budgets and f"<!-- glance:{suite.name} -->" in readme:
         readme = replace_marked(readme, f"glance:{suite.name}", glance(suite, frame, results))
     return readme
+
+
+def targets(suite: Suite, results: Path, readme: Path) -> dict[Path, str | None]:
+    """Each file to write and how it names the results folder (None: only its glance): the study's own
+    README when it has the study's markers, and ``readme`` (the repository's)."""
+    own = results / "README.md"
+    if own.is_file() and f"<!-- study:{suite.name} -->" in own.read_text():
+        return {own: ".", readme: None}
+    return {readme: str(results.relative_to(ROOT)) if results.is_relative_to(ROOT) else str(results)}
 
 
 def replace_block(readme: str, suite_name: str, text: str) -> str:
@@ -173,21 +187,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     suite = load_suite(args.suite)
     results = (args.results or ROOT / "benchmarks" / "results" / suite.name).resolve()
-    readme = args.readme.read_text()
-    shown = str(results.relative_to(ROOT)) if results.is_relative_to(ROOT) else str(results)
+    files = targets(suite, results, args.readme)
     if args.check:
         with tempfile.TemporaryDirectory() as folder:
             copy = Path(folder) / "results"
             shutil.copytree(results, copy)
             render_suite(suite, copy)
-            expected = render_readme(readme, suite, copy, shown)
-        if expected != readme:
-            print(f"{args.readme}: the {suite.name} block differs from its results; run without --check")
-            return 1
-        return 0
+            stale = [path for path, shown in files.items() if render_readme(path.read_text(), suite, copy, shown)
+                     != path.read_text()]  # fmt: skip
+        for path in stale:
+            print(f"{path}: the {suite.name} block differs from its results; run without --check")
+        return 1 if stale else 0
     render_suite(suite, results)
-    atomic_write_text(args.readme, render_readme(readme, suite, results, shown))
-    print(f"{args.readme}: {suite.name} block written from {results}/results.jsonl")
+    for path, shown in files.items():
+        atomic_write_text(path, render_readme(path.read_text(), suite, results, shown))
+        print(f"{path}: {suite.name} {'block' if shown else 'glance'} written from {results}/results.jsonl")
     return 0
 
 
