@@ -36,10 +36,13 @@ def test_load_takes_sb3s_own_keywords(tmp_path, capsys) -> None:
 def test_a_dataset_that_does_not_fit_a_loaded_model_is_named_not_called_corrupt(tmp_path) -> None:
     MODT("TransformerPolicy", dataset=hopper_like(), **TINY_KWARGS).save(tmp_path / "m")
     other = TrajectoryDataset.from_arrays(**toy_arrays(obs_dim=17, act_dim=6), name="toy-walker")
-    with pytest.raises(
-        ValueError, match=r"observation shape \(17,\) of dataset 'toy-walker' does not match the model's"
-    ):
+    with pytest.raises(ValueError) as raised:
         MODT.load(tmp_path / "m.zip", dataset=other)
+    message = str(raised.value)
+    assert "incompatible" not in message and message.endswith(
+        "m.zip: dataset: observation shape (17,) of dataset 'toy-walker' does not match the model's observation "
+        "shape (11,)"
+    )
     loaded = MODT.load(tmp_path / "m.zip")
     with pytest.raises(ValueError, match=r"dataset: observation shape \(17,\) of dataset 'toy-walker'"):
         loaded.set_dataset(other)

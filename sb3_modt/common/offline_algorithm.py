@@ -696,7 +696,12 @@ class OfflineAlgorithm(BaseAlgorithm):
             model.num_timesteps = int(data.get("num_timesteps", 0))
             model._n_updates = int(data.get("n_updates", 0))
         except (KeyError, TypeError, ValueError, AttributeError, AssertionError) as error:
-            message = str(error) if name in str(error) else f"{name}: incompatible model file ({error!r})"
+            if name in str(error):
+                message = str(error)
+            elif str(error).startswith(("dataset:", "env:")):  # the data or env given does not fit the file
+                message = f"{name}: {error}"
+            else:
+                message = f"{name}: incompatible model file ({error!r})"
             raise ValueError(message) from error
 
         try:
