@@ -67,10 +67,13 @@ ablations:
       subtract: {return_mode: subtract}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
-  heads:  # Fig. 4a on the same dataset: Gaussian (the paper's) vs deterministic (MSE) state and return heads
+  heads:  # Fig. 4a on the same dataset: Gaussian vs deterministic (MSE) state and return heads. At the default
+          # floor (aux_log_std_min 0.0) the "Gaussian" heads sit at sigma = 1 on nearly every step from a few
+          # hundred updates on (benchmarks/sigma_floor.py), so this compares MSE with floored-sigma heads, not
+          # the paper's Gaussian ones; the label says so
     algorithms: [MO-DT, MO-TRDT]
     settings:
-      gaussian: {}
+      gaussian at the sigma floor: {}
       deterministic: {head: deterministic}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
