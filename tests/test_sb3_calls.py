@@ -174,3 +174,16 @@ def test_predict_names_the_argument_whose_shape_does_not_fit_the_envs() -> None:
     with pytest.raises(ValueError, match=r"state: the context holds 16 env\(s\), but observation holds 2"):
         model.predict(observations, wide, reward=np.zeros(2))
     model.predict(observations, state, reward=1.0)  # one scalar reward serves every env
+
+
+def test_a_file_saved_by_sb3s_own_save_loads_only_when_pickle_is_allowed(tmp_path) -> None:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    model = MODT("TransformerPolicy", dataset=hopper_like(), **TINY_KWARGS)
+    model.learn(2)
+    BaseAlgorithm.save(model, tmp_path / "sb3")  # cloudpickled data, as SB3's tools write it
+    with pytest.raises(ValueError, match="pickled Python objects"):
+        MODT.load(tmp_path / "sb3.zip")
+    loaded = MODT.load(tmp_path / "sb3.zip", allow_pickle=True)
+    observations = hopper_like().observations[:3]
+    np.testing.assert_array_equal(loaded.predict(observations)[0], model.predict(observations)[0])
