@@ -23,6 +23,11 @@ import gymnasium as gym
 from sb3_modt.benchmark import ResultsFile
 from sb3_modt.benchmark.results import RESULTS_FILE, pending_runs
 from sb3_modt.benchmark.suite import SuiteError, load_suite
+from sb3_modt.common.aux_gradients import SEPARATING
+
+# An update under an aux_gradient rule that separates the objectives' gradients, relative to one under the
+# linear rule: x1.59-1.74 at mini9's size (benchmarks/aux_gradient_cost.py, 2026-12-18, AMD EPYC).
+SEPARATING_COST = 1.74
 
 
 def measured_costs(folders: list[Path]) -> dict[str, tuple[float, float]]:
@@ -65,6 +70,8 @@ def main() -> None:
             except Exception:  # a dataset not made yet: the locomotion envs' limit
                 step_limits[name] = 1000
         per_update, per_step = costs[run.class_name]
+        if run.kwargs.get("aux_gradient") in SEPARATING:  # two backward passes (README, their measured cost)
+            per_update *= SEPARATING_COST
         evaluations = max(len(run.budgets), 1)
         seconds = run.updates * per_update + evaluations * run.eval_episodes * step_limits[name] * per_step
         total += seconds
