@@ -585,9 +585,7 @@ NOT_RUN_SETTINGS = frozenset({*RUNTIME_ARGUMENTS, "policy_kwargs", "grad_norm_in
 # Settings added after suites had committed rows, each with the value that computes what those rows computed:
 # a run at that value leaves the setting out of its key, so the committed rows stay reusable (a run at
 # another value, or at a new default that differs, gets a new key).
-KEY_NEUTRAL_SETTINGS: dict[str, Any] = {
-    "init": "chen", "aux_gradient": "linear", "aux_anneal_updates": 0, "grad_group_interval": 0,
-}  # fmt: skip
+KEY_NEUTRAL_SETTINGS: dict[str, Any] = {"init": "chen", "aux_gradient": "linear", "aux_anneal_updates": 0}
 
 
 def _without_neutral(settings: dict[str, Any]) -> dict[str, Any]:
