@@ -191,9 +191,8 @@ def _train_run(run: Run, out_dir: str | os.PathLike[str] | None, threads: int | 
 
         def evaluate_model(model: Any) -> dict[str, Any]:
             fields: dict[str, Any] = {}
-            if hasattr(model, "measure_grad_norms"):  # the balance of the objectives at this point
-                fields["grad_norms"] = model.measure_grad_norms()
-                fields["grad_groups"] = model.measure_grad_groups()
+            if hasattr(model, "measure_gradients"):  # the balance of the objectives at this point
+                fields["grad_norms"], fields["grad_groups"] = model.measure_gradients()
                 fields["heads"] = model.measure_heads()
             result = evaluate(model, n_episodes=run.eval_episodes, n_envs=run.eval_envs, seed=10_000 + run.seed)
             return {**fields, **_evaluation_fields(result)}

@@ -123,6 +123,26 @@ def action_and_aux(weights: dict[str, float], terms: dict[str, th.Tensor]) -> tu
 
 
 # ---------------------------------------------------------------------- gradient measures
+Grads = tuple[th.Tensor | None, ...]
+
+
+def objective_gradients(
+    weights: dict[str, float], terms: dict[str, th.Tensor], shared: Sequence[nn.Parameter]
+) -> dict[str, Grads]:
+    """Each weighted objective's gradient of the shared parameters, alone (one backward pass each, the graph
+    kept); every measure below is read from these. ``terms`` are the unweighted objectives of one forward
+    pass, still attached to the graph."""
+    return {
+        name: th.autograd.grad(weights[name] * term, list(shared), retain_graph=True, allow_unused=True)
+        for name, term in terms.items()
+    }
+
+
+def grads_norm(grads: Grads) -> float:
+    """The norm of a gradient given tensor by tensor (``None``: no gradient)."""
+    return float(sum((g.float().pow(2).sum() for g in grads if g is not None), th.zeros(())).sqrt())
+
+
 def objective_grad_norms(
     weights: dict[str, float], terms: dict[str, th.Tensor], shared: Sequence[nn.Parameter]
 ) -> dict[str, float]:
@@ -131,28 +151,22 @@ def objective_grad_norms(
     The shared layers are every parameter but the heads' (embeddings, transformer): where the
     objectives compete. A Gaussian NLL's gradient grows as ``1 / sigma`` as its head grows sure, so an
     objective with a near-deterministic target can take over the shared layers whatever its λ.
-    ``terms`` are the unweighted objectives of one forward pass, still attached to the graph.
     """
-    norms = {}
-    for name, term in terms.items():
-        grads = th.autograd.grad(weights[name] * term, list(shared), retain_graph=True, allow_unused=True)
-        norms[name] = float(sum((g.float().pow(2).sum() for g in grads if g is not None), th.zeros(())).sqrt())
-    return norms
+    return {name: grads_norm(grads) for name, grads in objective_gradients(weights, terms, shared).items()}
 
 
-def gradient_groups(
-    weights: dict[str, float], terms: dict[str, th.Tensor], named_shared: Sequence[tuple[str, nn.Parameter]]
-) -> dict[str, dict[str, float]]:
+def gradient_groups(names: Sequence[str], grads: dict[str, Grads]) -> dict[str, dict[str, float]]:
     """Per parameter group of the shared layers (each embedding, each block's attention and MLP, the final
     norm), the cosine of the action objective's gradient with the auxiliary objectives' and its share of
-    the two (:func:`~sb3_modt.common.aux_gradients.group_agreement`). Empty without an auxiliary objective."""
-    if ACTION_OBJECTIVE not in terms or len(terms) < 2:
+    the two (:func:`~sb3_modt.common.aux_gradients.group_agreement`), from :func:`objective_gradients` of the
+    parameters ``names``. Empty without an auxiliary objective."""
+    if ACTION_OBJECTIVE not in grads or len(grads) < 2:
         return {}
-    names, shared = zip(*named_shared, strict=True)
-    main, aux = action_and_aux(weights, terms)
-    g_a = th.autograd.grad(main, shared, retain_graph=True, allow_unused=True)
-    g_x = th.autograd.grad(aux, shared, retain_graph=True, allow_unused=True)
-    return group_agreement(names, g_a, g_x)
+    aux: list[th.Tensor | None] = []  # the weighted auxiliary objectives' gradient, tensor by tensor
+    for parts in zip(*(per_tensor for name, per_tensor in grads.items() if name != ACTION_OBJECTIVE)):
+        present = [g for g in parts if g is not None]
+        aux.append(sum(present[1:], present[0]) if present else None)
+    return group_agreement(names, grads[ACTION_OBJECTIVE], aux)
 
 
 def gradient_measures(
@@ -160,11 +174,13 @@ def gradient_measures(
 ) -> dict[str, float]:
     """What training logs every ``grad_norm_interval`` updates, by logger key below ``train/``:
     ``grad_norm/<objective>``, ``grad_share/<objective>``, ``grad_cos/<group>``, ``grad_action_share/<group>``."""
-    norms = objective_grad_norms(weights, terms, [p for _, p in named_shared])
+    names, shared = zip(*named_shared, strict=True)
+    grads = objective_gradients(weights, terms, shared)
+    norms = {name: grads_norm(per_tensor) for name, per_tensor in grads.items()}
     total = sum(norms.values()) or 1.0
     measures = {f"grad_norm/{name}": value for name, value in norms.items()}
     measures.update({f"grad_share/{name}": value / total for name, value in norms.items()})
-    for group, values in gradient_groups(weights, terms, named_shared).items():
+    for group, values in gradient_groups(names, grads).items():
         measures[f"grad_cos/{group}"] = values["cos"]
         measures[f"grad_action_share/{group}"] = values["action_share"]
     return measures

@@ -322,24 +322,34 @@ class MODT(OfflineAlgorithm):
     def gradient_groups(self, terms: dict[str, th.Tensor]) -> dict[str, dict[str, float]]:
         """Per parameter group of the shared layers, the cosine of the action and auxiliary objectives' gradients
         and the action's share of them (:func:`~sb3_modt.common.objectives.gradient_groups`)."""
-        return objective_fns.gradient_groups(self._weights(), terms, self.policy.named_shared_parameters())
+        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
+        return objective_fns.gradient_groups(names, objective_fns.objective_gradients(self._weights(), terms, shared))
 
     def gradient_measures(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
         """What ``train()`` returns every ``grad_norm_interval`` updates (logger keys below ``train/``)."""
         return objective_fns.gradient_measures(self._weights(), terms, self.policy.named_shared_parameters())
 
-    def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
-        """:meth:`objective_grad_norms` on ``batch_size`` windows drawn with ``seed``, without dropout.
+    def measure_gradients(
+        self, batch_size: int = 256, seed: int = 0
+    ) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+        """:meth:`objective_grad_norms` and :meth:`gradient_groups` on ``batch_size`` windows drawn with ``seed``,
+        without dropout, from one forward pass and one backward pass per objective.
 
         Draws from a sampler of its own: the training sampler's and dropout's random streams are
         untouched, so measuring never changes a run.
         """
-        return self.objective_grad_norms(self._measured_terms(batch_size, seed))
+        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
+        grads = objective_fns.objective_gradients(self._weights(), self._measured_terms(batch_size, seed), shared)
+        norms = {name: objective_fns.grads_norm(per_tensor) for name, per_tensor in grads.items()}
+        return norms, objective_fns.gradient_groups(names, grads)
+
+    def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
+        """The gradient norms of :meth:`measure_gradients`."""
+        return self.measure_gradients(batch_size, seed)[0]
 
     def measure_grad_groups(self, batch_size: int = 256, seed: int = 0) -> dict[str, dict[str, float]]:
-        """:meth:`gradient_groups` on ``batch_size`` windows drawn with ``seed``, without dropout (as
-        :meth:`measure_grad_norms`, it never changes a run)."""
-        return self.gradient_groups(self._measured_terms(batch_size, seed))
+        """The per-group measures of :meth:`measure_gradients`."""
+        return self.measure_gradients(batch_size, seed)[1]
 
     @th.no_grad()
     def measure_heads(self, batch_size: int = 256, seed: int = 0, raise_by: float = 0.1) -> dict[str, float]:
