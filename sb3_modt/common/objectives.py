@@ -169,18 +169,25 @@ def gradient_groups(names: Sequence[str], grads: dict[str, Grads]) -> dict[str, 
     return group_agreement(names, grads[ACTION_OBJECTIVE], aux)
 
 
+def gradient_report(
+    weights: dict[str, float], terms: dict[str, th.Tensor], named_shared: Sequence[tuple[str, nn.Parameter]]
+) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+    """:func:`objective_grad_norms` and :func:`gradient_groups` from one backward pass per objective."""
+    names, shared = zip(*named_shared, strict=True)
+    grads = objective_gradients(weights, terms, shared)
+    return {name: grads_norm(per_tensor) for name, per_tensor in grads.items()}, gradient_groups(names, grads)
+
+
 def gradient_measures(
     weights: dict[str, float], terms: dict[str, th.Tensor], named_shared: Sequence[tuple[str, nn.Parameter]]
 ) -> dict[str, float]:
     """What training logs every ``grad_norm_interval`` updates, by logger key below ``train/``:
     ``grad_norm/<objective>``, ``grad_share/<objective>``, ``grad_cos/<group>``, ``grad_action_share/<group>``."""
-    names, shared = zip(*named_shared, strict=True)
-    grads = objective_gradients(weights, terms, shared)
-    norms = {name: grads_norm(per_tensor) for name, per_tensor in grads.items()}
+    norms, groups = gradient_report(weights, terms, named_shared)
     total = sum(norms.values()) or 1.0
     measures = {f"grad_norm/{name}": value for name, value in norms.items()}
     measures.update({f"grad_share/{name}": value / total for name, value in norms.items()})
-    for group, values in gradient_groups(names, grads).items():
+    for group, values in groups.items():
         measures[f"grad_cos/{group}"] = values["cos"]
         measures[f"grad_action_share/{group}"] = values["action_share"]
     return measures

@@ -199,7 +199,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.Box,),
         )
-        if self.env is not None:  # an env id, made by SB3 above
+        if isinstance(env, str) and self.env is not None:  # an env id: SB3 made it above
             check_spaces("env", self.env.observation_space, self.env.action_space)
         if precision not in PRECISIONS:
             raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")

@@ -322,8 +322,7 @@ class MODT(OfflineAlgorithm):
     def gradient_groups(self, terms: dict[str, th.Tensor]) -> dict[str, dict[str, float]]:
         """Per parameter group of the shared layers, the cosine of the action and auxiliary objectives' gradients
         and the action's share of them (:func:`~sb3_modt.common.objectives.gradient_groups`)."""
-        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
-        return objective_fns.gradient_groups(names, objective_fns.objective_gradients(self._weights(), terms, shared))
+        return objective_fns.gradient_report(self._weights(), terms, self.policy.named_shared_parameters())[1]
 
     def gradient_measures(self, terms: dict[str, th.Tensor]) -> dict[str, float]:
         """What ``train()`` returns every ``grad_norm_interval`` updates (logger keys below ``train/``)."""
@@ -338,10 +337,8 @@ class MODT(OfflineAlgorithm):
         Draws from a sampler of its own: the training sampler's and dropout's random streams are
         untouched, so measuring never changes a run.
         """
-        names, shared = zip(*self.policy.named_shared_parameters(), strict=True)
-        grads = objective_fns.objective_gradients(self._weights(), self._measured_terms(batch_size, seed), shared)
-        norms = {name: objective_fns.grads_norm(per_tensor) for name, per_tensor in grads.items()}
-        return norms, objective_fns.gradient_groups(names, grads)
+        terms = self._measured_terms(batch_size, seed)
+        return objective_fns.gradient_report(self._weights(), terms, self.policy.named_shared_parameters())
 
     def measure_grad_norms(self, batch_size: int = 256, seed: int = 0) -> dict[str, float]:
         """The gradient norms of :meth:`measure_gradients`."""
