@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import torch as th
 from torch import nn
 
-from sb3_modt.common.aux_gradients import group_agreement, scale_gradient
+from sb3_modt.common.aux_gradients import Grads, group_agreement, scale_gradient
 
 if TYPE_CHECKING:
     from sb3_modt.common.policies import TransformerPolicy
@@ -123,9 +123,6 @@ def action_and_aux(weights: dict[str, float], terms: dict[str, th.Tensor]) -> tu
 
 
 # ---------------------------------------------------------------------- gradient measures
-Grads = tuple[th.Tensor | None, ...]
-
-
 def objective_gradients(
     weights: dict[str, float], terms: dict[str, th.Tensor], shared: Sequence[nn.Parameter]
 ) -> dict[str, Grads]:
