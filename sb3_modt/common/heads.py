@@ -108,9 +108,11 @@ class GaussianHead(nn.Module):
         mean, _ = self(hidden)
         return self._bound(mean)
 
-    def sample(self, hidden: th.Tensor) -> th.Tensor:
+    def sample(self, hidden: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
+        """A draw of the head's distribution; ``noise`` is the standard normal draw to use (default: a fresh one)."""
         mean, log_std = self(hidden)
-        return self._bound(mean + th.randn_like(mean) * log_std.exp())
+        noise = th.randn_like(mean) if noise is None else noise
+        return self._bound(mean + noise * log_std.exp())
 
 
 class DeterministicHead(nn.Module):
@@ -125,7 +127,9 @@ class DeterministicHead(nn.Module):
         out = self.linear(hidden).float()
         return th.tanh(out) if self.squash else out
 
-    sample = mode
+    def sample(self, hidden: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
+        """The point prediction: a deterministic head has nothing to draw."""
+        return self.mode(hidden)
 
     def loss(self, hidden: th.Tensor, target: th.Tensor, mask: th.Tensor) -> th.Tensor:
         return masked_mean((self.mode(hidden) - target.float()).pow(2).mean(dim=-1), mask)

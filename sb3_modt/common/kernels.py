@@ -78,7 +78,7 @@ def gather_positions(x: th.Tensor, positions: th.Tensor) -> th.Tensor:
     """``x`` (B, T, C) at ``positions``: (B, Q) per row, or (Q,) the same for every row -> (B, Q, C)."""
     if positions.dim() == 1:
         return x[:, positions]
-    return x[th.arange(len(x), device=x.device)[:, None], positions]
+    return th.gather(x, 1, positions.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
 
 
 def linear_slice(layer: nn.Linear, x: th.Tensor, start: int, stop: int) -> th.Tensor:

@@ -355,9 +355,7 @@ class TransformerPolicy(BasePolicy):
         # Cut after the longest row's s_t token: the current step's region and action are not known yet.
         n_seen = (steps - 1) * self.tokens_per_step + self.state_token + 1
         state_pos = th.from_numpy(slot).to(device) * self.tokens_per_step + self.state_token
-        # Only each row's s_t token is read: the last block runs on it alone (and caches all keys/values).
-        hidden, cache = self.transformer(tokens[:, :n_seen], query=state_pos[:, None])
-        at_state = hidden[:, 0]  # (n, C)
+        at_state, cache = self.read_states(tokens[:, :n_seen], state_pos)
         head = self.action_head
         actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
         actions_np = actions.cpu().numpy()
@@ -366,39 +364,49 @@ class TransformerPolicy(BasePolicy):
             from sb3_modt.data.regions import ordinal_regions
 
             codes = ordinal_regions(actions_np, self.n_bins)  # type: ignore[arg-type]
-        next_return = (
-            self._predict_next_return(actions, codes, cache, state_pos, context, slot) if predict_return else None
-        )
+        next_return = None
+        if predict_return:
+            step = th.from_numpy(context.timesteps[np.arange(context.n_envs), slot]).to(device)
+            region_codes = None if codes is None else th.from_numpy(codes).to(device, dtype)
+            next_return = self.next_return(actions, region_codes, cache, state_pos, step).cpu().numpy()
         return actions_np, codes, next_return
 
-    def _predict_next_return(
+    def read_states(self, tokens: th.Tensor, state_pos: th.Tensor) -> tuple[th.Tensor, KVCache]:
+        """The hidden state (n, C) at each row's ``s_t`` token (``state_pos``, (n,)) of ``tokens`` (n, T, C),
+        and the key/value cache of every token. Only the ``s_t`` tokens are read, so the last block runs
+        on them alone; later tokens of a row (padding, or a step not taken yet) are not seen."""
+        hidden, cache = self.transformer(tokens, query=state_pos[:, None])
+        return hidden[:, 0], cache
+
+    def next_return(
         self,
         actions: th.Tensor,
-        codes: np.ndarray | None,
+        codes: th.Tensor | None,
         cache: KVCache,
         state_pos: th.Tensor,
-        context: DecisionContext,
-        slot: np.ndarray,
-    ) -> np.ndarray:
-        """Feed the executed action's token(s) through the cached context and read ``g_{t+1}``."""
-        device, dtype = self.device, self.embed_ln.weight.dtype
+        step: th.Tensor,
+    ) -> th.Tensor:
+        """The return head's ``g_{t+1}`` (n,) after the executed ``actions`` (n, act_dim) in ``[-1, 1]`` (MO-DT, §4.3).
+
+        Feeds the action's token(s) (MO-TRDT's region ``codes`` first) at episode step ``step`` (n,)
+        through the ``cache`` of :meth:`read_states`: each row sees its cached tokens up to its own
+        ``s_t`` and the new tokens causally among themselves.
+        """
+        dtype = self.embed_ln.weight.dtype
         new_tokens = [self.embed_action(actions.to(dtype))]
         if codes is not None:
             assert self.embed_region is not None
-            new_tokens.insert(0, self.embed_region(th.from_numpy(codes).to(device, dtype)))
+            new_tokens.insert(0, self.embed_region(codes.to(dtype)))
         extra = th.stack(new_tokens, dim=1)  # (n, m, C): [ā_t,] a_t
         if self.embed_timestep is not None:
-            step = th.from_numpy(context.timesteps[np.arange(context.n_envs), slot]).to(device)
             extra = extra + self.embed_timestep(step).unsqueeze(1)
         extra = self.embed_ln(extra)
         n_cached, n_new = cache[0][0].shape[2], extra.shape[1]
-        # Row i may see its cached tokens up to its own s_t (shorter rows carry padding after it) ...
-        seen = th.arange(n_cached, device=device) <= state_pos[:, None]  # (n, n_cached)
-        # ... and the new tokens causally among themselves.
-        causal = th.ones(n_new, n_new, dtype=th.bool, device=device).tril()
-        mask = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal.expand(len(seen), -1, -1)], dim=2)
+        seen = th.arange(n_cached, device=state_pos.device) <= state_pos[:, None]  # (n, n_cached)
+        causal = th.ones(n_new, n_new, dtype=th.bool, device=state_pos.device).tril()
+        mask = th.cat([seen[:, None, :].expand(-1, n_new, -1), causal.expand(seen.shape[0], -1, -1)], dim=2)
         hidden, _ = self.transformer(extra, past=cache, attn_mask=mask[:, None])
-        return self.return_head.mode(hidden[:, -1]).squeeze(-1).float().cpu().numpy()
+        return self.return_head.mode(hidden[:, -1]).squeeze(-1).float()
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
         raise NotImplementedError("TransformerPolicy acts through its algorithm's predict(), which carries the context")

@@ -7,9 +7,8 @@ bounds, the same action in ``[-1, 1]`` (for the context), MO-TRDT's region code 
 ``return_mode="predicted"``, the predicted next return. The observation normalization, the input bound
 and the action unscaling are inside the graph; the context bookkeeping stays in numpy.
 
-The forward traced here is written in plain tensor math (:class:`DecisionGraph`): the policy's own
-inference path picks fused kernels and a key/value cache by device and dtype, which tracing would bake
-in. ``tests/test_deploy.py`` checks that the two agree.
+The forward traced here (:class:`DecisionGraph`) is the policy's own acting step on the full ``K``-step
+context, with the sampling noise as an input; ``tests/test_deploy.py`` checks that the two agree.
 """
 
 from __future__ import annotations
@@ -23,10 +22,8 @@ from typing import Any
 
 import numpy as np
 import torch as th
-import torch.nn.functional as F
 from torch import nn
 
-from sb3_modt.common.heads import GaussianHead
 from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
 from sb3_modt.common.save_util import space_to_json
 
@@ -37,19 +34,8 @@ TRANSFORMER_ALGORITHMS = ("MODT", "MOTRDT", "DT", "ODTO")
 EXPORTABLE = (*TRANSFORMER_ALGORITHMS, "BC")
 
 
-def _linear(layer: Any, x: th.Tensor, start: int | None = None, stop: int | None = None) -> th.Tensor:
-    """``layer`` (output features ``start:stop``) on 2-D ``x``: one Gemm node, the bias fused."""
-    weight, bias = layer.weight[start:stop], layer.bias[start:stop]
-    return F.linear(x, weight, bias)
-
-
-def _mlp(block: Any, x: th.Tensor) -> th.Tensor:
-    first, activation, second = block.mlp.net
-    return _linear(second, activation(_linear(first, x)))
-
-
 class DecisionGraph(nn.Module):
-    """The inference of a :class:`TransformerPolicy` in plain tensor math, for tracing (eval mode only).
+    """The acting step of a :class:`TransformerPolicy` as one traceable function (eval mode only).
 
     Inputs (``n`` envs, ``K`` steps of context): ``observations`` (n, K, obs_dim) raw, ``returns``
     (n, K) scaled, ``actions`` (n, K, act_dim) in ``[-1, 1]``, ``regions`` (n, K, n_bins * act_dim,
@@ -58,53 +44,22 @@ class DecisionGraph(nn.Module):
     Outputs: the action unscaled to the action space, the action in ``[-1, 1]``, the region code of it
     (MO-TRDT) and the predicted next return (``predict_return``).
 
-    Every shape but ``n`` is a constant of the graph (``K`` included), and the linear layers act on
-    2-D ``(rows, features)`` tensors, so that the exported graph is Gemm nodes with constant reshapes
-    between them rather than shape arithmetic.
+    It calls the policy's own modules, as :meth:`TransformerPolicy.act` does: :meth:`~TransformerPolicy.embed`,
+    :meth:`~TransformerPolicy.read_states` (the transformer with the last block on each row's ``s_t``),
+    the action head and :meth:`~TransformerPolicy.next_return`. In eval mode on a CPU the transformer
+    takes PyTorch's own attention (:mod:`sb3_modt.common.kernels`), which the exporter translates;
+    ``tests/test_deploy.py`` checks the graph's actions against ``predict``'s.
     """
 
     low: th.Tensor
     high: th.Tensor
 
-    def __init__(
-        self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool, context_len: int
-    ) -> None:
+    def __init__(self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool) -> None:
         super().__init__()
         self.policy: Any = policy
         self.predict_return = predict_return
-        self.context_len = context_len
-        self.n_tokens = context_len * policy.tokens_per_step
         self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
         self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
-
-    def _split_heads(self, x: th.Tensor, length: int) -> th.Tensor:
-        """(n * length, C) -> (n, nh, length, hs)."""
-        n_head = self.policy.config.n_head
-        return x.reshape(-1, length, n_head, self.policy.config.embed_dim // n_head).transpose(1, 2)
-
-    def _attend(self, q: th.Tensor, k: th.Tensor, v: th.Tensor, bias: th.Tensor) -> th.Tensor:
-        """Softmax attention with an additive ``bias`` (0 or -inf) -> (n * T_q, C)."""
-        scores = th.matmul(q, k.transpose(-2, -1)) * (q.shape[-1] ** -0.5) + bias
-        y = th.matmul(scores.softmax(dim=-1), v).transpose(1, 2)  # (n, T_q, nh, hs)
-        return y.reshape(-1, self.policy.config.embed_dim)
-
-    def _embed(self, observations: th.Tensor, returns: th.Tensor, actions: th.Tensor, timesteps: th.Tensor,
-               regions: th.Tensor | None) -> th.Tensor:  # fmt: skip
-        """:meth:`TransformerPolicy.embed` with constant shapes: (n * K * tokens_per_step, C)."""
-        policy: Any = self.policy
-        steps = self.context_len
-        per_type = [
-            _linear(policy.embed_return, returns.reshape(-1, 1)),
-            _linear(policy.embed_state, observations.reshape(-1, policy.obs_dim)),
-        ]
-        if policy.embed_region is not None:
-            assert regions is not None and policy.region_dim is not None
-            per_type.append(_linear(policy.embed_region, regions.reshape(-1, policy.region_dim)))
-        per_type.append(_linear(policy.embed_action, actions.reshape(-1, policy.act_dim)))
-        tokens = th.stack(per_type, dim=1)  # (n * K, tokens_per_step, C)
-        if policy.embed_timestep is not None:
-            tokens = tokens + policy.embed_timestep(timesteps.reshape(-1, steps)).reshape(-1, 1, tokens.shape[-1])
-        return policy.embed_ln(tokens.reshape(-1, tokens.shape[-1]))
 
     def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
         policy: Any = self.policy
@@ -113,93 +68,22 @@ class DecisionGraph(nn.Module):
         else:
             observations, returns, actions, timesteps, slot, noise = inputs
             regions = None
-        channels, length = policy.config.embed_dim, self.n_tokens
-        normalized = ((observations - policy.state_mean) / policy.state_std).clamp(-INPUT_LIMIT, INPUT_LIMIT)
-        returns = returns.clamp(-INPUT_LIMIT, INPUT_LIMIT)
-        x = self._embed(normalized, returns, actions, timesteps, regions)  # (n * T, C)
-        positions = th.arange(length)
-        causal = th.zeros(length, length).masked_fill(positions[None, :] > positions[:, None], float("-inf"))
+        normalized = policy.normalize_observations(observations).clamp(-INPUT_LIMIT, INPUT_LIMIT)
+        tokens = policy.embed(normalized, returns.clamp(-INPUT_LIMIT, INPUT_LIMIT), actions, timesteps, regions)
         state_pos = slot * policy.tokens_per_step + policy.state_token  # (n,)
-        seen = positions[None, :] <= state_pos[:, None]  # (n, T): keys up to each row's s_t
-        at_state = th.zeros(seen.shape).masked_fill(~seen, float("-inf"))[:, None, None, :]  # (n, 1, 1, T)
-        pick = state_pos.reshape(-1, 1, 1).expand(-1, 1, channels)  # gathers each row's s_t token
-        blocks = list(policy.transformer.blocks)
-        cache = []
-        for index, block in enumerate(blocks):
-            h = block.ln_1(x)
-            kv = _linear(block.attn.qkv, h, channels, 3 * channels)
-            k = self._split_heads(kv[:, :channels], length)
-            v = self._split_heads(kv[:, channels:], length)
-            cache.append((k, v))
-            if index == len(blocks) - 1:  # only each row's s_t token is read: the last block runs on it alone
-                x = th.gather(x.reshape(-1, length, channels), 1, pick).reshape(-1, channels)  # (n, C)
-                h = th.gather(h.reshape(-1, length, channels), 1, pick).reshape(-1, channels)
-                q = self._split_heads(_linear(block.attn.qkv, h, 0, channels), 1)
-                y = self._attend(q, k, v, at_state)
-            else:
-                q = self._split_heads(_linear(block.attn.qkv, h, 0, channels), length)
-                y = self._attend(q, k, v, causal)
-            x = x + _linear(block.attn.proj, y)
-            x = x + _mlp(block, block.ln_2(x))
-        hidden = policy.transformer.ln_f(x)  # (n, C)
-
-        head = policy.action_head
-        if isinstance(head, GaussianHead):
-            mean, log_std = head(hidden)
-            drawn = mean + noise * log_std.exp()
-            scaled = th.tanh(drawn) if head.likelihood == "tanh" else drawn
-        else:
-            scaled = head.mode(hidden)
-        scaled = scaled.clamp(-1.0, 1.0)
+        hidden, cache = policy.read_states(tokens, state_pos)
+        scaled = policy.action_head.sample(hidden, noise).clamp(-1.0, 1.0)  # zero noise: the mode
         outputs = [self.low + 0.5 * (scaled + 1.0) * (self.high - self.low), scaled]
-
         codes = None
         if policy.region_dim is not None:
-            n_bins = int(policy.n_bins)  # type: ignore[arg-type]
+            n_bins = int(policy.n_bins)
             bins = th.floor((scaled.double() + 1.0) * 0.5 * n_bins).clamp(0, n_bins - 1)  # as regions.py, in float64
-            bits = th.arange(n_bins, dtype=th.float64) <= bins[..., None]
-            codes = bits.float().reshape(-1, policy.region_dim)
+            codes = (th.arange(n_bins, dtype=th.float64) <= bins[..., None]).float().reshape(-1, policy.region_dim)
             outputs.append(codes)
         if self.predict_return:
-            outputs.append(self._next_return(scaled, codes, cache, at_state, timesteps, slot))
+            step = th.gather(timesteps, 1, slot.reshape(-1, 1)).squeeze(1)  # (n,)
+            outputs.append(policy.next_return(scaled, codes, cache, state_pos, step))
         return tuple(outputs)
-
-    def _next_return(
-        self,
-        scaled: th.Tensor,
-        codes: th.Tensor | None,
-        cache: list[tuple[th.Tensor, th.Tensor]],
-        at_state: th.Tensor,
-        timesteps: th.Tensor,
-        slot: th.Tensor,
-    ) -> th.Tensor:
-        """Feed the executed action's token(s) through the cached context and read ``g_{t+1}`` (MO-DT, §4.3)."""
-        policy: Any = self.policy
-        channels = policy.config.embed_dim
-        new = [_linear(policy.embed_action, scaled)]
-        if codes is not None:
-            assert policy.embed_region is not None
-            new.insert(0, _linear(policy.embed_region, codes))
-        n_new = len(new)
-        extra = th.stack(new, dim=1)  # (n, m, C): [ā_t,] a_t
-        if policy.embed_timestep is not None:
-            step = th.gather(timesteps, 1, slot.reshape(-1, 1))  # (n, 1)
-            extra = extra + policy.embed_timestep(step)
-        x = policy.embed_ln(extra.reshape(-1, channels))  # (n * m, C)
-        # Cached keys up to each row's s_t, then the new tokens causally among themselves.
-        positions = th.arange(n_new)
-        causal = th.zeros(n_new, n_new).masked_fill(positions[None, :] > positions[:, None], float("-inf"))
-        rows = th.zeros_like(at_state[..., :1])  # (n, 1, 1, 1): broadcasts each mask to every row
-        bias = th.cat([at_state + rows.expand(-1, -1, n_new, -1), causal + rows], dim=3)  # (n, 1, m, T + m)
-        for block, (k_past, v_past) in zip(policy.transformer.blocks, cache):
-            h = block.ln_1(x)
-            qkv = _linear(block.attn.qkv, h)
-            q, k, v = (self._split_heads(qkv[:, i * channels : (i + 1) * channels], n_new) for i in range(3))
-            y = self._attend(q, th.cat([k_past, k], dim=2), th.cat([v_past, v], dim=2), bias)
-            x = x + _linear(block.attn.proj, y)
-            x = x + _mlp(block, block.ln_2(x))
-        hidden = policy.transformer.ln_f(x.reshape(-1, n_new, channels)[:, -1])
-        return policy.return_head.mode(hidden).squeeze(-1).float()
 
 
 class BCGraph(nn.Module):
@@ -304,7 +188,7 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
     if predict_return:
         outputs.append("next_return")
     return (
-        DecisionGraph(policy, low, high, predict_return, context_len),
+        DecisionGraph(policy, low, high, predict_return),
         names,
         outputs,
         tuple(example),
