@@ -7,6 +7,7 @@ import pytest
 import torch as th
 import torch.nn.functional as F
 from conftest import TINY, TINY_KWARGS, make_model
+from torch import nn
 
 from sb3_modt import DT, MODT, MOTRDT
 from sb3_modt.common.kernels import dropout, dropout_add, keep_mask
@@ -39,13 +40,15 @@ def test_keep_mask_comes_in_the_inputs_dtype_with_the_same_draws(dtype) -> None:
 def test_dropout_add_is_the_residual_plus_the_rescaled_kept_entries() -> None:
     residual, x = th.randn(4, 6, 8), th.randn(4, 6, 8)
     th.manual_seed(3)
-    out = dropout_add(residual, x, 0.25, training=True)
+    drop = nn.Dropout(0.25)
+    out = dropout_add(residual, x, drop)
     th.manual_seed(3)
     kept = keep_mask(x, 0.25)
     th.testing.assert_close(out, residual + th.where(kept.bool(), x / 0.75, 0.0))
-    th.testing.assert_close(dropout_add(residual, x, 0.25, training=False), residual + x)
+    th.testing.assert_close(dropout_add(residual, x, drop.eval()), residual + x)
     th.manual_seed(3)
-    th.testing.assert_close(dropout(x, 0.25, training=True), th.where(kept.bool(), x / 0.75, 0.0))
+    th.testing.assert_close(dropout(x, drop.train()), th.where(kept.bool(), x / 0.75, 0.0))
+    th.testing.assert_close(dropout(x, drop.eval()), x)
 
 
 def test_attention_with_dropout_matches_the_explicit_formula_and_its_gradient() -> None:

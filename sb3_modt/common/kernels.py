@@ -41,18 +41,21 @@ def keep_mask(like: th.Tensor, p: float) -> th.Tensor:
     return th.ge(lanes, round(p * 65536) - 32768, out=th.empty_like(like, memory_format=th.contiguous_format))
 
 
-def dropout(x: th.Tensor, p: float, training: bool) -> th.Tensor:
-    """``F.dropout`` with :func:`keep_mask` on CPU."""
-    if not training or p == 0.0:
+def dropout(x: th.Tensor, module: nn.Dropout) -> th.Tensor:
+    """``module(x)`` (an ``nn.Dropout``), with :func:`keep_mask` on CPU."""
+    p = module.p
+    if not module.training or p == 0.0:
         return x
     if x.device.type != "cpu":
         return F.dropout(x, p, training=True)
     return x * keep_mask(x, p).mul_(1.0 / (1.0 - p))
 
 
-def dropout_add(residual: th.Tensor, x: th.Tensor, p: float, training: bool) -> th.Tensor:
-    """``residual + dropout(x)``; on CPU one ``addcmul`` applies the mask, the ``1 / (1 - p)`` rescale and the add."""
-    if not training or p == 0.0:
+def dropout_add(residual: th.Tensor, x: th.Tensor, module: nn.Dropout) -> th.Tensor:
+    """``residual + module(x)`` (an ``nn.Dropout``); on CPU one ``addcmul`` applies the mask, the ``1 / (1 - p)``
+    rescale and the add."""
+    p = module.p
+    if not module.training or p == 0.0:
         return residual + x
     if x.device.type != "cpu":
         return residual + F.dropout(x, p, training=True)
@@ -163,12 +166,16 @@ def self_attention(
 
 
 def attention_at(
-    q: th.Tensor, kv: th.Tensor, positions: th.Tensor, p: float, training: bool
+    qkv: nn.Linear, x: th.Tensor, positions: th.Tensor, n_head: int, p: float, training: bool
 ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-    """Attention of the queries ``q`` (B, nh, Q, hs) at ``positions`` ((Q,), or (B, Q) per row), each to the
-    keys up to it, from the fused keys and values ``kv`` (B, T, 2, nh, hs): the output (B, nh, Q, hs) and the
-    keys and values (B, nh, T, hs) of every token."""
-    visible = th.arange(kv.shape[1], device=kv.device) <= positions[..., None]  # (Q, T) or (B, Q, T)
+    """Causal attention of the tokens of ``x`` (B, T, C) at ``positions`` ((Q,), or (B, Q) per row) alone, each
+    to the keys up to it, through the fused q/k/v projection ``qkv``: the output (B, nh, Q, hs) and the
+    keys and values (B, nh, T, hs) of every token (only the queries are projected at ``positions``)."""
+    batch, length, channels = x.shape
+    at = gather_positions(x, positions)  # (B, Q, C)
+    q = linear_slice(qkv, at, 0, channels).view(batch, at.shape[1], n_head, -1).transpose(1, 2)  # (B, nh, Q, hs)
+    kv = linear_slice(qkv, x, channels, 3 * channels).view(batch, length, 2, n_head, -1)
+    visible = th.arange(length, device=x.device) <= positions[..., None]  # (Q, T) or (B, Q, T)
     if writes_out_attention(kv, training) and positions.dim() == 1:
         k, v = kv.permute(2, 0, 3, 1, 4).contiguous().unbind(0)  # head-major for the batched matmuls
         return attention_with_dropout(q.contiguous(), k, v, p, visible_bias(visible, q.dtype)), (k, v)

@@ -1,13 +1,9 @@
 """A small causal GPT (pre-LayerNorm, nanoGPT-style) shared by DT, MO-DT and MO-TRDT.
 
-Modules are defined bottom-up: attention -> MLP -> block -> transformer, all sized by one
-:class:`TransformerConfig`. A key/value cache lets ``predict`` append the one or two tokens of the action
-it just took (to read the next-return prediction) without recomputing the whole context, and a
-``query`` of positions lets the last block run on the tokens that are read.
-
-Every speed trick (dropout masks, the written-out training attention, the fused residual add) sits
-behind one call of :mod:`sb3_modt.common.kernels`; the attention maps of the paper's Fig. 1-3 are
-recorded by forward hooks (:func:`sb3_modt.attention.recorded_attention`), not by the model.
+Config -> attention -> MLP -> block -> transformer. A key/value cache lets ``predict`` append the
+tokens of the action it just took (to read the next return) without recomputing the context, and a
+``query`` of positions runs the last block on the tokens that are read. Every speed trick sits behind one
+call of :mod:`sb3_modt.common.kernels`; attention maps are recorded by hooks (:mod:`sb3_modt.attention`).
 """
 
 from __future__ import annotations
@@ -18,12 +14,12 @@ import torch as th
 from torch import nn
 
 from sb3_modt.common import kernels
-from sb3_modt.common.kernels import at_positions, dropout, dropout_add, gather_positions
+from sb3_modt.common.kernels import at_positions, dropout, dropout_add
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU, "tanh": nn.Tanh}
 
-# One (keys, values) pair per block, each (B, nh, T, hs).
-KVCache = list[tuple[th.Tensor, th.Tensor]]
+KV = tuple[th.Tensor, th.Tensor]  # one block's keys and values, each (B, nh, T, hs)
+KVCache = list[KV]
 
 
 @dataclass
@@ -57,33 +53,24 @@ class CausalSelfAttention(nn.Module):
         self.n_head = config.n_head
         self.qkv = nn.Linear(config.embed_dim, 3 * config.embed_dim)
         self.proj = nn.Linear(config.embed_dim, config.embed_dim)
-        self.dropout = config.dropout
+        self.attn_dropout = nn.Dropout(config.dropout)
 
     def forward(
         self,
         x: th.Tensor,
-        past: tuple[th.Tensor, th.Tensor] | None = None,
+        past: KV | None = None,
         attn_mask: th.Tensor | None = None,
         query: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """Attention output before the residual dropout (the block applies it fused with the residual add).
-
-        With ``query`` (positions as :func:`~sb3_modt.common.kernels.gather_positions` takes them) only
-        those tokens attend, each to the keys up to it: (B, Q, C) out, while keys and values of every
-        token still go to the cache.
-        """
+    ) -> tuple[th.Tensor, KV]:
+        """Attention before the residual dropout, and the keys and values; with ``query`` (positions) only
+        those tokens attend: (B, Q, C) out, the keys and values of every token still cached."""
         batch, length, channels = x.shape
-        p = self.dropout if self.training else 0.0
+        p = self.attn_dropout.p if self.training else 0.0
         if query is None:
             qkv = self.qkv(x).view(batch, length, 3, self.n_head, -1).permute(2, 0, 3, 1, 4)  # (3, B, nh, T, hs)
             y, kv = kernels.self_attention(qkv, p, self.training, past, attn_mask)  # (B, nh, T, hs)
-        else:  # the last block, when only some hidden states are read (act, and the loss's token types)
-            at = gather_positions(x, query)  # (B, Q, C)
-            q = kernels.linear_slice(self.qkv, at, 0, channels).view(batch, at.shape[1], self.n_head, -1)
-            keys_values = kernels.linear_slice(self.qkv, x, channels, 3 * channels).view(
-                batch, length, 2, self.n_head, -1
-            )
-            y, kv = kernels.attention_at(q.transpose(1, 2), keys_values, query, p, self.training)  # (B, nh, Q, hs)
+        else:  # the last block, when only some hidden states are read
+            y, kv = kernels.attention_at(self.qkv, x, query, self.n_head, p, self.training)  # (B, nh, Q, hs)
         return self.proj(y.transpose(1, 2).reshape(batch, y.shape[2], channels)), kv
 
 
@@ -110,18 +97,18 @@ class Block(nn.Module):
         self.attn = CausalSelfAttention(config)
         self.ln_2 = nn.LayerNorm(config.embed_dim)
         self.mlp = MLP(config)
-        self.dropout = config.dropout
+        self.resid_dropout = nn.Dropout(config.dropout)
 
     def forward(
         self,
         x: th.Tensor,
-        past: tuple[th.Tensor, th.Tensor] | None = None,
+        past: KV | None = None,
         attn_mask: th.Tensor | None = None,
         query: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    ) -> tuple[th.Tensor, KV]:
         attended, kv = self.attn(self.ln_1(x), past, attn_mask, query)  # (B, T, C), or (B, Q, C) with query
-        x = dropout_add(at_positions(x, query), attended, self.dropout, self.training)  # x + dropout(attn(ln_1(x)))
-        return dropout_add(x, self.mlp(self.ln_2(x)), self.dropout, self.training), kv  # x + dropout(mlp(ln_2(x)))
+        x = dropout_add(at_positions(x, query), attended, self.resid_dropout)  # x + dropout(attn(ln_1(x)))
+        return dropout_add(x, self.mlp(self.ln_2(x)), self.resid_dropout), kv  # x + dropout(mlp(ln_2(x)))
 
 
 class CausalTransformer(nn.Module):
@@ -130,6 +117,7 @@ class CausalTransformer(nn.Module):
     def __init__(self, config: TransformerConfig) -> None:
         super().__init__()
         self.config = config
+        self.embed_dropout = nn.Dropout(config.dropout)
         self.blocks = nn.ModuleList([Block(config) for _ in range(config.n_layer)])
         self.ln_f = nn.LayerNorm(config.embed_dim)
         self.apply(gpt2_init)
@@ -147,16 +135,12 @@ class CausalTransformer(nn.Module):
     ) -> tuple[th.Tensor, KVCache]:
         """``tokens`` (B, T, C) -> hidden states (B, T, C) and the per-block key/value cache.
 
-        With ``past`` the tokens continue a cached sequence; ``attn_mask`` (B, 1, T, T_past + T), True
-        where attention is allowed, must then say which cached keys each new token may see.
-
-        With ``query`` (no ``past``) only the hidden states at those positions are returned: (B, Q)
-        positions per row, or (Q,) the same for every row, give (B, Q, C). The last block then runs its
-        attention queries, MLP and final norm on those tokens alone (no later token can change them), and
-        still caches every token's keys and values: ``act`` reads one token per row, and training the
-        token types its loss reads (DT's action head reads only the ``s_t`` tokens).
+        With ``past`` the tokens continue a cached sequence, and ``attn_mask`` (B, 1, T, T_past + T), True
+        where attention is allowed, says which cached keys each new token sees. With ``query`` (no
+        ``past``), positions (B, Q) per row or (Q,) for all, only those hidden states are returned (B, Q, C):
+        the last block runs its queries, MLP and final norm on those tokens alone, caching every token.
         """
-        x = dropout(tokens, self.config.dropout, self.training)
+        x = dropout(tokens, self.embed_dropout)
         cache: KVCache = []
         last = len(self.blocks) - 1
         for index, block in enumerate(self.blocks):
