@@ -15,7 +15,6 @@ import pytest
 import yaml
 
 from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
-from sb3_modt.benchmark.cli import attention_report
 from sb3_modt.benchmark.reported import reported_scores
 from sb3_modt.benchmark.statistics import (
     SINGLE_RUN_NOTE,
@@ -26,6 +25,7 @@ from sb3_modt.benchmark.statistics import (
 )
 from sb3_modt.benchmark.suite import SUITES_DIR, SuiteError, load_suite
 from sb3_modt.benchmark.tables import TOTAL, load_results, render_latex, render_markdown, score_table, table_csv
+from sb3_modt.cli.benchmark import attention_report
 
 OUTPUTS = [
     "results.jsonl",
@@ -547,8 +547,8 @@ def test_profile_axis_bar_labels_and_session_threads(
 
     import matplotlib.pyplot as plt
 
-    from sb3_modt.benchmark import cli as bench_cli
     from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
+    from sb3_modt.cli import benchmark as bench_cli
 
     figures = []
     close = plt.close
@@ -842,7 +842,7 @@ def test_mini9_suite_is_the_papers_grid_on_embedded_data_at_three_budgets() -> N
 
 
 def test_a_new_output_folder_trains_and_shows_the_committed_table_as_reference(tiny_data: dict, tmp_path: Path) -> None:
-    from sb3_modt.benchmark.cli import DEFAULT_OUT, reference_table
+    from sb3_modt.cli.benchmark import DEFAULT_OUT, reference_table
 
     suite = parse_suite(tiny_data)
     committed = tmp_path / "committed"

@@ -318,7 +318,7 @@ def test_env_flag_sets_the_evaluation_env_as_rl_zoos(
 def test_enjoy_takes_rl_zoos_no_render_flag() -> None:
     import argparse
 
-    from sb3_modt.zoo import enjoy
+    from sb3_modt.cli import enjoy
 
     parser = argparse.ArgumentParser()
     enjoy.configure_parser(parser)

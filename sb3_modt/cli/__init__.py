@@ -1,5 +1,6 @@
-"""The ``sb3-modt`` command line: one sub-command per task, each a module with ``configure_parser`` and ``main``
-(``sb3_modt.cli.datasets`` and ``sb3_modt.cli.attention`` here; the others beside the runner they drive).
+"""The ``sb3-modt`` command line: one sub-command per task, each a module of this package (``sb3_modt.cli.train``,
+``...enjoy``, ``...collect``, ``...datasets``, ``...benchmark``, ``...attention``, ``...export``) that parses
+its flags and calls the library function doing the work.
 
 Every sub-command module exposes ``configure_parser(parser)`` and ``main(args) -> int``; they are
 imported only when their sub-command runs, so ``sb3-modt datasets`` does not pay for Ray or Matplotlib.
@@ -15,13 +16,13 @@ from sb3_modt import __version__
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "train": ("sb3_modt.zoo.train", "train an algorithm from an rl-zoo-style config"),
-    "enjoy": ("sb3_modt.zoo.enjoy", "run a trained model in its environment"),
-    "collect": ("sb3_modt.data.collect", "collect a D4RL-style dataset on a Gymnasium env"),
+    "train": ("sb3_modt.cli.train", "train an algorithm from an rl-zoo-style config"),
+    "enjoy": ("sb3_modt.cli.enjoy", "run a trained model in its environment"),
+    "collect": ("sb3_modt.cli.collect", "collect a D4RL-style dataset on a Gymnasium env"),
     "datasets": ("sb3_modt.cli.datasets", "list the datasets available on this machine"),
-    "benchmark": ("sb3_modt.benchmark.cli", "run a benchmark suite and render its tables"),
+    "benchmark": ("sb3_modt.cli.benchmark", "run a benchmark suite and render its tables"),
     "attention": ("sb3_modt.cli.attention", "draw the attention maps of a trained model"),
-    "export": ("sb3_modt.deploy.cli", "export a trained model to ONNX, to run without PyTorch"),
+    "export": ("sb3_modt.cli.export", "export a trained model to ONNX, to run without PyTorch"),
 }
 
 

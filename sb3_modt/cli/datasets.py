@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     if args.name:
         import pandas as pd
 
-        from sb3_modt.data.sources import DatasetError, load_dataset
+        from sb3_modt.data import DatasetError, load_dataset
 
         try:
             summary = load_dataset(args.name).describe()

@@ -36,8 +36,9 @@ Where each step lives:
 - :mod:`~sb3_modt.data.collect.replay`: the recorded transitions as ``medium-replay``, thinned;
 - :mod:`~sb3_modt.data.collect.cards`: the card's provenance, statistics and scores;
 - :mod:`~sb3_modt.data.collect.collection`: :func:`collect`, one level from run to card;
-- :mod:`~sb3_modt.data.collect.minari_export`: a collected dataset written as a Minari dataset;
-- :mod:`~sb3_modt.data.collect.cli`: the ``sb3-modt collect`` command.
+- :mod:`~sb3_modt.data.collect.minari_export`: a collected dataset written as a Minari dataset.
+
+The ``sb3-modt collect`` command is :mod:`sb3_modt.cli.collect`.
 """
 
 from sb3_modt.data.collect.behaviour import (
@@ -50,7 +51,6 @@ from sb3_modt.data.collect.behaviour import (
     run_dir_for,
 )
 from sb3_modt.data.collect.cards import actions_on_bounds_fraction
-from sb3_modt.data.collect.cli import configure_parser, main
 from sb3_modt.data.collect.collection import collect, default_prefix, load_arrays_of
 from sb3_modt.data.collect.levels import LEVELS, select_checkpoints
 from sb3_modt.data.collect.minari_export import export_minari
@@ -67,12 +67,10 @@ __all__ = [
     "_algo_class",
     "actions_on_bounds_fraction",
     "collect",
-    "configure_parser",
     "default_prefix",
     "episode_ends_of",
     "export_minari",
     "load_arrays_of",
-    "main",
     "replay_transitions",
     "rollout",
     "run_dir_for",

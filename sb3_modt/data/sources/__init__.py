@@ -1,6 +1,6 @@
 """Loaders: every offline-RL format users already have, turned into a :class:`TrajectoryDataset`.
 
-``load_dataset(source, **options)`` accepts
+``load_dataset(source, **options)`` (:mod:`sb3_modt.data.loading`) accepts
 
 - a D4RL HDF5 file by path (``"hopper_medium-v2.hdf5"``) or by D4RL name (``"d4rl:hopper-medium-v2"``,
   looked up in ``$D4RL_DATASET_DIR`` then ``~/.d4rl/datasets`` under D4RL's own file names);
@@ -17,10 +17,8 @@ Nothing is ever downloaded and no file is ever opened for writing: a missing dat
 saying where it was looked for and how to fetch it on a machine with internet access. Every error
 about a bad file names the file, the key and the problem.
 
-One module per format, with the shared dispatch beside them:
+One module per format (which reader takes a source is :mod:`sb3_modt.data.loading`'s choice):
 
-- :mod:`~sb3_modt.data.sources.dispatch`: :func:`load_dataset`, which loader reads a source, and
-  :func:`check_spaces`;
 - :mod:`~sb3_modt.data.sources.arrays`: flat arrays, ``.npz`` files and the package's own format;
 - :mod:`~sb3_modt.data.sources.d4rl`: D4RL HDF5 files and D4RL names;
 - :mod:`~sb3_modt.data.sources.minari_datasets`: Minari datasets;
@@ -53,13 +51,6 @@ from sb3_modt.data.sources.d4rl import (
     load_d4rl,
     load_d4rl_hdf5,
 )
-from sb3_modt.data.sources.dispatch import (
-    FILE_SUFFIXES,
-    PREFIXES,
-    check_spaces,
-    load_dataset,
-    load_path,
-)
 from sb3_modt.data.sources.minari_datasets import (
     find_minari_dataset,
     load_minari,
@@ -68,20 +59,20 @@ from sb3_modt.data.sources.minari_datasets import (
 )
 from sb3_modt.data.sources.parquet import load_parquet
 
+FILE_SUFFIXES = (*HDF5_SUFFIXES, ".npz", ".json", ".parquet")  # what a dataset file may be
+
 __all__ = [
     "D4RL_EVAL_ENVS",
     "D4RL_MAX_EPISODE_STEPS",
     "FILE_SUFFIXES",
     "HDF5_SUFFIXES",
     "OPTIONAL_KEYS",
-    "PREFIXES",
     "REQUIRED_KEYS",
     "DatasetError",
     "DatasetNotFoundError",
     "check_allocation",
     "check_flat_dtypes",
     "check_flat_shapes",
-    "check_spaces",
     "d4rl_dirs",
     "d4rl_file_names",
     "d4rl_name_from_file",
@@ -91,13 +82,11 @@ __all__ = [
     "from_replay_buffer",
     "load_d4rl",
     "load_d4rl_hdf5",
-    "load_dataset",
     "load_minari",
     "load_minari_folder",
     "load_npz",
     "load_package",
     "load_parquet",
-    "load_path",
     "minari_root",
     "time_limit_timeouts",
 ]

@@ -1,4 +1,8 @@
-"""``load_dataset``: which loader reads a source, and the check of a dataset against an env."""
+"""``load_dataset``: which loader reads a source, and the check of a dataset against an env.
+
+The top of the data layer: the format readers (:mod:`sb3_modt.data.sources`) know nothing of names,
+the registry (:mod:`sb3_modt.data.registry`) finds names among their files, and this module uses both.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +14,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.data import registry
 from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.data.sources import FILE_SUFFIXES
 from sb3_modt.data.sources.arrays import D4RL_MAX_EPISODE_STEPS, dataset_from_flat_arrays, load_npz, load_package
 from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _with_options
 from sb3_modt.data.sources.buffers import _looks_like_replay_buffer, from_replay_buffer
@@ -19,7 +25,6 @@ from sb3_modt.data.sources.minari_datasets import load_minari, load_minari_folde
 from sb3_modt.data.sources.parquet import load_parquet
 
 PREFIXES = ("d4rl", "minari", "embedded", "cache")
-FILE_SUFFIXES = (*HDF5_SUFFIXES, ".npz", ".json", ".parquet")
 
 # What load_dataset(source, **options) passes to the TrajectoryDataset it builds.
 _DATASET_OPTIONS = ("action_space", "observation_space", "env_id", "name", "ref_min_score", "ref_max_score", "metadata")
@@ -89,8 +94,6 @@ def _dispatch(
         if prefix == "minari":
             return load_minari(rest, **options)
         if prefix in ("embedded", "cache"):
-            from sb3_modt.data import registry
-
             return _dispatch(registry.resolve(rest, sources=(prefix,)), max_episode_steps, options)
         raise DatasetError(
             f"{text!r}: unknown source prefix {prefix + ':'!r}; known prefixes are "
@@ -102,8 +105,6 @@ def _dispatch(
         return load_path(path, max_episode_steps=max_episode_steps, **options)
     if path.suffix in FILE_SUFFIXES:
         raise DatasetNotFoundError(f"{path}: no such file")
-    from sb3_modt.data import registry
-
     return _dispatch(registry.resolve(text), max_episode_steps, options)
 
 
