@@ -26,7 +26,7 @@ from sb3_modt.benchmark.suite import SuiteError, load_suite
 from sb3_modt.common.aux_gradients import SEPARATING
 
 # An update under an aux_gradient rule that separates the objectives' gradients, relative to one under the
-# linear rule: x1.59-1.74 at mini9's size (benchmarks/aux_gradient_cost.py, 2026-12-18, AMD EPYC).
+# linear rule: x1.59-1.74 at mini9's size (benchmarks/performance/aux_gradient_cost.py, 2026-12-18, AMD EPYC).
 SEPARATING_COST = 1.74
 
 

@@ -170,9 +170,9 @@ def test_a_longer_run_serves_a_shorter_budget_without_training(tiny: dict[str, P
 
 
 def test_shrinking_a_rollout_level_gives_the_shorter_collection(tiny: dict[str, Path], tmp_path: Path) -> None:
-    """benchmarks/shrink_embedded.py cut the shipped Walker2d sets: its claim is that a rollout level's
+    """benchmarks/data/shrink_embedded.py cut the shipped Walker2d sets: its claim is that a rollout level's
     first N transitions are the collection with ``steps=N``, card statistics included."""
-    spec = importlib.util.spec_from_file_location("shrink_embedded", BENCHMARKS / "shrink_embedded.py")
+    spec = importlib.util.spec_from_file_location("shrink_embedded", BENCHMARKS / "data" / "shrink_embedded.py")
     shrink_module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(shrink_module)  # type: ignore[union-attr]
     copies = tmp_path / "copies"

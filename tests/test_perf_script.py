@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "perf.py"
+SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "performance" / "perf.py"
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def test_flop_count_grows_with_the_tokens_per_step(perf) -> None:
 
 
 def test_return_probe_reports_the_fit_and_one_row_per_prompt(capsys) -> None:
-    spec = importlib.util.spec_from_file_location("return_probe", SCRIPT.parent / "return_probe.py")
+    spec = importlib.util.spec_from_file_location("return_probe", SCRIPT.parents[1] / "studies" / "return_probe.py")
     probe = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(probe)
     for algorithm in ("MODT", "MOTRDT"):
@@ -81,7 +81,7 @@ def test_kernel_measurements_print_every_section(capsys) -> None:
 
 @pytest.mark.skipif(importlib.util.find_spec("transformers") is None, reason="needs transformers (the bench extra)")
 def test_script_runs_against_the_reference(tmp_path) -> None:
-    """As users run it: ``python benchmarks/perf.py`` puts benchmarks/ first on sys.path, so a script
+    """As users run it: ``python benchmarks/performance/perf.py`` puts benchmarks/ first on sys.path, so a script
     there named like a module the reference imports (once: kernels.py) breaks it."""
     output = tmp_path / "report.md"
     subprocess.run(

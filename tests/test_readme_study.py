@@ -1,4 +1,4 @@
-"""The README's study block is what the committed results give (benchmarks/readme_study.py)."""
+"""The README's study block is what the committed results give (benchmarks/studies/readme_study.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "readme_study.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "studies" / "readme_study.py"
 
 
 def _script():
@@ -19,7 +19,7 @@ def _script():
 
 @pytest.mark.parametrize("suite", ["mini9", "mini_baselines"])
 def test_the_readme_block_matches_the_committed_results(suite: str) -> None:
-    assert _script().main([suite, "--check"]) == 0, f"run `python benchmarks/readme_study.py {suite}`"
+    assert _script().main([suite, "--check"]) == 0, f"run `python benchmarks/studies/readme_study.py {suite}`"
 
 
 def test_the_block_goes_between_the_markers_and_nowhere_else() -> None:

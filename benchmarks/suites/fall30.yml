@@ -4,7 +4,7 @@
 # from 1,000 to 5,000 (10 episodes each). Each evaluation row also holds the gradient measures
 # (grad_norms, grad_groups: per parameter group the cosine of the action and auxiliary gradients and the
 # action's share) and the heads' probes (return_error, state_error, action_rtg_sensitivity), on 256
-# windows without dropout. `python benchmarks/fall_trace.py` prints them against the score.
+# windows without dropout. `python benchmarks/studies/fall_trace.py` prints them against the score.
 #   nice -n 10 sb3-modt benchmark fall30 --threads 1 --workers 1 --out benchmarks/results/fall30
 name: fall30
 description: >

@@ -1,5 +1,5 @@
 # The mini suite's question at 5x its update budget: do DT and MO-DT change places with more training?
-# (benchmarks/return_probe.py: at 1,000 updates MO-DT's return head follows its input only halfway,
+# (benchmarks/studies/return_probe.py: at 1,000 updates MO-DT's return head follows its input only halfway,
 # slope 0.52; at 5,000 it does, slope 1.03.) 2 datasets x 2 algorithms x 3 seeds, ~5.5 min per run.
 #   nice -n 10 sb3-modt benchmark mini5k --threads 1 --out benchmarks/results/mini5k
 name: mini5k

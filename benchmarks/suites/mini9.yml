@@ -69,7 +69,7 @@ ablations:
     datasets: [walker2d-medium-replay-mini]
   heads:  # Fig. 4a on the same dataset: Gaussian vs deterministic (MSE) state and return heads. At the default
           # floor (aux_log_std_min 0.0) the "Gaussian" heads sit at sigma = 1 on nearly every step from a few
-          # hundred updates on (benchmarks/sigma_floor.py), so this compares MSE with floored-sigma heads, not
+          # hundred updates on (benchmarks/studies/sigma_floor.py), so this compares MSE with floored-sigma heads, not
           # the paper's Gaussian ones; the label says so
     algorithms: [MO-DT, MO-TRDT]
     settings:

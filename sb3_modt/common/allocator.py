@@ -5,7 +5,7 @@ and hands freed blocks back to the kernel. A training update at the paper's size
 buffers of 15-80 MiB many times over, so each one is faulted in and zeroed page by page on every
 update. ``keep_freed_memory()`` turns both off for the rest of the process (``mallopt``): freed blocks
 stay in the heap for the next allocation. The process then keeps its peak resident memory until it
-exits, which is what a training run needs anyway. ``python benchmarks/allocator.py`` measures the
+exits, which is what a training run needs anyway. ``python benchmarks/performance/allocator.py`` measures the
 difference in a fresh training process.
 
 A process-wide setting, so an entry point's choice, never a library call's: the ``sb3-modt train`` and

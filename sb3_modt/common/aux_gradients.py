@@ -23,7 +23,7 @@ rule               the shared layers' gradient (``g_a``: the action objective's,
 =================  ====================================================================================
 
 Every rule but ``linear`` and ``detached`` needs ``g_a`` and ``g_x`` apart: two backward passes
-through the transformer instead of one (``benchmarks/aux_gradient_cost.py`` measures the cost).
+through the transformer instead of one (``benchmarks/performance/aux_gradient_cost.py`` measures the cost).
 """
 
 from __future__ import annotations

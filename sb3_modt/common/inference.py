@@ -51,7 +51,7 @@ class _InferenceLinear(nn.Linear):
 
     oneDNN's bf16 product re-lays out (packs) the weight matrix on every ``F.linear`` call; packed once
     here, a context of 60 tokens runs its products about a quarter faster, 16 rows twice as fast
-    (``python benchmarks/kernel_timings.py``). Up to ``SMALL_ROWS`` rows (one env's single token) take
+    (``python benchmarks/performance/kernel_timings.py``). Up to ``SMALL_ROWS`` rows (one env's single token) take
     the fp32 product plus two casts, which is as fast; where oneDNN has no bf16, ``F.linear`` serves.
     :meth:`project` computes a slice of the output features (the query, or the keys and values, of a
     fused attention projection) with its own packed slice.

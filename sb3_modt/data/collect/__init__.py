@@ -26,7 +26,7 @@ checkpoints differ from an uninterrupted run's).
 
 SAC is the default behaviour algorithm, as in D4RL. The embedded datasets use PPO, because SB3's SAC
 takes a gradient step per environment step and is far slower on a CPU, while PPO on 8 envs reaches
-D4RL's medium band in minutes (the measured rates are in ``benchmarks/make_embedded.sh``).
+D4RL's medium band in minutes (the measured rates are in ``benchmarks/data/make_embedded.sh``).
 
 Where each step lives:
 

@@ -11,8 +11,8 @@ For DT, ODT-O, MO-DT and MO-TRDT at mini9's settings (64/2/4, K=20, batch 64; fp
 
 Every figure is a ratio inside this one run, so a busy neighbour shifts them together.
 
-    python benchmarks/update_efficiency.py
-    python benchmarks/update_efficiency.py --rounds 3 --block 20 --eval-episodes 10
+    python benchmarks/performance/update_efficiency.py
+    python benchmarks/performance/update_efficiency.py --rounds 3 --block 20 --eval-episodes 10
 """
 
 from __future__ import annotations

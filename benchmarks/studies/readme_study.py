@@ -1,7 +1,7 @@
 """Write a study's tables into its README, between its markers, from the committed results.
 
-    python benchmarks/readme_study.py mini9            # re-render benchmarks/results/mini9, then its README
-    python benchmarks/readme_study.py mini9 --check    # exit 1 if a block is not what the results give
+    python benchmarks/studies/readme_study.py mini9            # re-render benchmarks/results/mini9, then its README
+    python benchmarks/studies/readme_study.py mini9 --check    # exit 1 if a block is not what the results give
 
 The study block goes into the study's own README (``benchmarks/results/<suite>/README.md``) where it has
 the markers, else into the repository's README; the glance, into the repository's README.
@@ -34,7 +34,7 @@ from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
 from sb3_modt.files import atomic_write_text
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # A suite whose columns belong beside another study's: its datasets' rows of that budgeted suite at one
 # budget (same data, evaluation and machine) join its table, so that one table compares them all.
@@ -71,7 +71,7 @@ def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> st
     suite_name = suite.name
     lines = [
         f"<!-- study:{suite_name} -->",
-        f"<!-- written by `python benchmarks/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
+        f"<!-- written by `python benchmarks/studies/readme_study.py {suite_name}` from {relative}/results.jsonl -->",
         _status(frame, suite).strip(),
         "",
         _seeds(suite, frame),
@@ -126,7 +126,7 @@ def glance(suite: Suite, frame: pd.DataFrame, results: Path) -> str:
     differences = pd.read_csv(results / "differences.csv").set_index(["baseline", "algorithm", "updates"])
     lines = [
         f"<!-- glance:{suite.name} -->",
-        f"<!-- written by `python benchmarks/readme_study.py {suite.name}` -->",
+        f"<!-- written by `python benchmarks/studies/readme_study.py {suite.name}` -->",
         f"`{suite.name}`, {runs_phrase(len(main), len(suite.main_runs()))}; IQM over the "
         f"{len(complete_datasets(at_budget(main, budgets[-1]), datasets, algorithms))} datasets [95% CI]:",
         "",

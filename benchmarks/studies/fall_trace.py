@@ -6,8 +6,8 @@ per chosen parameter group the cosine of the action and auxiliary gradients and 
 them, the return head's error (reward units), the state head's error and the action's sensitivity to a
 10% higher return-to-go. Writes the same as ``trace.md`` beside the results (atomically).
 
-    python benchmarks/fall_trace.py
-    python benchmarks/fall_trace.py --out benchmarks/results/screen30 --groups embed_return block1.mlp
+    python benchmarks/studies/fall_trace.py
+    python benchmarks/studies/fall_trace.py --out benchmarks/results/screen30 --groups embed_return block1.mlp
 """
 
 from __future__ import annotations

@@ -10,8 +10,8 @@ timeouts, next_observations, infos/*, metadata/*) into a temporary folder, then 
 
 Targets (issue 3): load < 5 s, peak < 2x the arrays, one 256 x 20 batch < 5 ms.
 
-    python benchmarks/bench_loading.py                     # hopper-sized, float32 (medium, expert)
-    python benchmarks/bench_loading.py --dtype float64     # as D4RL's medium-replay files
+    python benchmarks/performance/bench_loading.py                     # hopper-sized, float32 (medium, expert)
+    python benchmarks/performance/bench_loading.py --dtype float64     # as D4RL's medium-replay files
 """
 
 from __future__ import annotations

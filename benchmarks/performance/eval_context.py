@@ -5,7 +5,7 @@ this script trains each (algorithm, dataset, seed) once at the ``mini`` suite's 
 the same model at every context length; rows go to a JSON-lines file as they finish (a rerun skips
 them), and a Markdown table of mean normalized score ± std over seeds is printed and written beside it.
 
-    nice -n 10 python benchmarks/eval_context.py --out benchmarks/results/mini/eval_context.jsonl
+    nice -n 10 python benchmarks/performance/eval_context.py --out benchmarks/results/mini/eval_context.jsonl
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
     text = table(rows, contexts)
     print(text)
     out.with_suffix(".md").write_text(
-        f"`python benchmarks/eval_context.py --out {out}` ({args.updates} updates, {args.episodes} episodes, "
+        f"`python benchmarks/performance/eval_context.py --out {out}` ({args.updates} updates, {args.episodes} episodes, "
         f"normalized score mean ± std over seeds, number of seeds in brackets)\n\n{text}\n"
     )
 

@@ -12,8 +12,8 @@ trains one MODT or MOTRDT (the ``mini`` suite's settings by default), then repor
   the rewards collected before ``t`` (with reward subtraction this is the prompt at every step; a fall
   shows the predicted returns drifting away from the prompt), averaged over the episodes still running.
 
-    python benchmarks/return_probe.py --dataset hopper-medium-expert-mini
-    python benchmarks/return_probe.py --algorithm MOTRDT --dataset halfcheetah-medium-expert-mini --updates 5000
+    python benchmarks/studies/return_probe.py --dataset hopper-medium-expert-mini
+    python benchmarks/studies/return_probe.py --algorithm MOTRDT --dataset halfcheetah-medium-expert-mini --updates 5000
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ Trains MO-DT (mini9's settings: 64/2/4, K=20, batch 64, lr 1e-3, warmup 200) on 
 return head have ``log sigma`` at ``aux_log_std_min`` (clamped: no gradient reaches sigma there). With the floor
 binding on every step, a Gaussian head's NLL is ``0.5 (x - μ)² / sigma_min² + const``: an MSE head.
 
-    python benchmarks/sigma_floor.py --updates 1000 --every 100
-    python benchmarks/sigma_floor.py --floor -5.0
+    python benchmarks/studies/sigma_floor.py --updates 1000 --every 100
+    python benchmarks/studies/sigma_floor.py --floor -5.0
 """
 
 from __future__ import annotations

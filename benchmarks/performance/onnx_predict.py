@@ -6,8 +6,8 @@ ratio compares timings made under the same machine load. Weights are freshly ini
 call does not depend on their values. Each contender first fills its context (K calls), then every
 call is timed on its own; the median and the 90th percentile per call are printed.
 
-    python benchmarks/onnx_predict.py --threads 1                 # MODT and DT, a minute or two
-    python benchmarks/onnx_predict.py --algorithms MOTRDT --calls 100
+    python benchmarks/performance/onnx_predict.py --threads 1                 # MODT and DT, a minute or two
+    python benchmarks/performance/onnx_predict.py --algorithms MOTRDT --calls 100
 
 ``onnx int8`` is the file ``export_onnx(model, path, precision="int8")`` writes (quantized weights: its
 actions are not the model's to 1e-4).

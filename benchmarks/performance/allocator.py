@@ -4,8 +4,8 @@ Each configuration runs in its own subprocess, as a real training run would (one
 the allocator's behaviour depends on what the process allocated before, so timing both inside one
 process (as ``perf.py --keep-freed-memory`` does, with every contender alive) understates the effect.
 
-    python benchmarks/allocator.py                    # MODT, fp32 and bf16, paper size, 1 thread
-    python benchmarks/allocator.py --algorithm MOTRDT --precisions bf16
+    python benchmarks/performance/allocator.py                    # MODT, fp32 and bf16, paper size, 1 thread
+    python benchmarks/performance/allocator.py --algorithm MOTRDT --precisions bf16
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ is trained in interleaved blocks of updates (rule by rule, round after round, so
 slows all of them alike), and the median milliseconds per update of each rule and its ratio to
 ``linear`` (the paper's single backward pass) are printed.
 
-    python benchmarks/aux_gradient_cost.py                      # mini9's size (64/2/4, batch 64)
-    python benchmarks/aux_gradient_cost.py --size paper --block 3 --rounds 3   # 256/4/4, batch 256
+    python benchmarks/performance/aux_gradient_cost.py                      # mini9's size (64/2/4, batch 64)
+    python benchmarks/performance/aux_gradient_cost.py --size paper --block 3 --rounds 3   # 256/4/4, batch 256
 """
 
 from __future__ import annotations

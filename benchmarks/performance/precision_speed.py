@@ -1,6 +1,6 @@
 """Time one training update in fp32 and in bf16 at a suite's settings, on this machine (one thread).
 
-    python benchmarks/precision_speed.py mini9 --algorithm MO-DT --dataset hopper-medium-mini
+    python benchmarks/performance/precision_speed.py mini9 --algorithm MO-DT --dataset hopper-medium-mini
 
 Whether ``precision="bf16"`` pays depends on the CPU: with bf16 instructions (AVX-512 BF16, AMX) it
 trains faster; without them (AVX2 only) PyTorch emulates its matrix products and it is slower. The

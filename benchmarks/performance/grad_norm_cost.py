@@ -5,7 +5,7 @@ updates, alternating ``grad_norm_interval`` between 0 (off) and 1 (a measure on 
 prints the median milliseconds per update of each, the cost of one measure, and what it adds to an
 update at the default interval of 100.
 
-    python benchmarks/grad_norm_cost.py --blocks 6 --block 50
+    python benchmarks/performance/grad_norm_cost.py --blocks 6 --block 50
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ the collector's ``thin_episodes`` (whole episodes, evenly spread in time), from 
 rather than the full replay (the training run's files are not kept). Each card records what was done
 under ``derived`` and gets its statistics recomputed; medium-expert's card is remade from its parts.
 
-    python benchmarks/shrink_embedded.py walker2d --steps 65000 --random-steps 20000
-    python benchmarks/shrink_embedded.py hopper --random-steps 20000   # random only
+    python benchmarks/data/shrink_embedded.py walker2d --steps 65000 --random-steps 20000
+    python benchmarks/data/shrink_embedded.py hopper --random-steps 20000   # random only
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from sb3_modt.data.collect.collection import load_arrays_of
 from sb3_modt.data.collect.replay import thin_episodes
 from sb3_modt.data.storage import load_arrays, save_concatenation_card, save_dataset
 
-EMBEDDED = Path(__file__).resolve().parents[1] / "sb3_modt" / "data" / "embedded"
+EMBEDDED = Path(__file__).resolve().parents[2] / "sb3_modt" / "data" / "embedded"
 FORMAT_FIELDS = ("format", "format_version", "data_file", "n_transitions", "n_episodes", "observation_dim")
 FORMAT_FIELDS += ("action_dim", "data_sha256")
 
@@ -94,7 +94,7 @@ def main() -> None:
     parser.add_argument("--suffix", default="-mini")
     parser.add_argument("--folder", type=Path, default=EMBEDDED, help="the datasets' folder (default: the embedded)")
     args = parser.parse_args()
-    command = "python benchmarks/shrink_embedded.py " + args.prefix
+    command = "python benchmarks/data/shrink_embedded.py " + args.prefix
     command += f" --steps {args.steps}" if args.steps else ""
     command += f" --random-steps {args.random_steps}" if args.random_steps else ""
     if args.random_steps:

@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
 # One-shot GPU check of sb3-modt's training speed (issue 7's GPU path), for when a CUDA machine is lent.
 #
-#   bash benchmarks/gpu_check.sh            # writes benchmarks/results/perf_gpu.md and prints it
+#   bash benchmarks/performance/gpu_check.sh            # writes benchmarks/results/perf_gpu.md and prints it
 #
 # 1. a CUDA training step of MODT and MOTRDT in fp32 and bf16, checked finite and against the CPU loss;
-# 2. benchmarks/perf.py on CUDA at the paper's size (embed 256, 4 layers, 4 heads, K=20, batch 256):
+# 2. benchmarks/performance/perf.py on CUDA at the paper's size (embed 256, 4 layers, 4 heads, K=20, batch 256):
 #    ms per update, updates/s, projected wall time of a 1e5-update run (target: under 15 min on one
 #    H100-class GPU), predict() for 1 and 16 envs, against Hugging Face's DecisionTransformerModel;
 # 3. a short paper-size MODT run of 500 updates in bf16 timed end to end through learn().
 # Needs torch with CUDA, and transformers for the reference (pip install -e .[bench]).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 PY=${PYTHON:-python}
 OUT=${OUT:-benchmarks/results}
 mkdir -p "$OUT"
@@ -54,9 +54,9 @@ for cls in (MODT, MOTRDT):
 PY
   echo '```'
   echo
-  echo "## 2. benchmarks/perf.py --device cuda"
+  echo "## 2. benchmarks/performance/perf.py --device cuda"
   echo
-  "$PY" benchmarks/perf.py --device cuda --threads 8 --eval-steps 200 --repeats 20 --warmup 5 --gradient-steps 5
+  "$PY" benchmarks/performance/perf.py --device cuda --threads 8 --eval-steps 200 --repeats 20 --warmup 5 --gradient-steps 5
   echo
   echo "## 3. learn(): 500 paper-size MODT updates, bf16"
   echo

@@ -4,8 +4,8 @@
 # root; each env is one resumable job (a killed run continues from its last checkpoint when the same
 # command runs again):
 #
-#     bash benchmarks/make_embedded.sh                # both envs, one after the other
-#     bash benchmarks/make_embedded.sh Walker2d-v5    # one env
+#     bash benchmarks/data/make_embedded.sh                # both envs, one after the other
+#     bash benchmarks/data/make_embedded.sh Walker2d-v5    # one env
 #
 # One training run per env serves every level; it lives in collect_work/ (gitignored).
 #
@@ -20,10 +20,10 @@
 #
 # Sizes (three envs under 60 MB): random 20k transitions, Hopper's other levels 100k, Walker2d's and
 # HalfCheetah's 65k. Hopper's random and Walker2d's sets were collected at 100k and cut with
-# benchmarks/shrink_embedded.py: a rollout level's first N transitions are exactly what --steps N
+# benchmarks/data/shrink_embedded.py: a rollout level's first N transitions are exactly what --steps N
 # writes, Walker2d's medium-replay was thinned a second time (see each card's "derived").
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 
 PYTHON=${PYTHON:-python}
 # The collect command runs torch on one thread; nice keeps a shared machine usable.

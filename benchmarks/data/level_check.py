@@ -1,8 +1,8 @@
 """Print how the embedded datasets meet D4RL's level definitions (the checks of tests/test_embedded_levels.py).
 
-    python benchmarks/level_check.py            # every env with embedded data
-    python benchmarks/level_check.py hopper
-    python benchmarks/level_check.py --datasets # also the README's table of every shipped dataset
+    python benchmarks/data/level_check.py            # every env with embedded data
+    python benchmarks/data/level_check.py hopper
+    python benchmarks/data/level_check.py --datasets # also the README's table of every shipped dataset
 
 Per env: medium's mean normalized return (target [20, 80]), the mean of medium-expert's better half of
 episodes (target >= medium + 20), medium-replay's 10th percentile (target < medium), and per dataset the

@@ -10,7 +10,7 @@
 4. with ``--compile``: the transformer's forward + backward at the paper's size in bf16, eager vs
    ``torch.compile`` (compiling takes a minute on 2 cores).
 
-    python benchmarks/kernel_timings.py [--compile] [--quick]
+    python benchmarks/performance/kernel_timings.py [--compile] [--quick]
 
 ``--quick`` times each kernel a few times at a batch of 16 instead of 256: a check that every section
 runs (the tests use it), not figures to write down.

@@ -23,9 +23,9 @@ before anything is timed. On a machine shared with other busy processes use ``--
 threads every parallel region waits until both are scheduled, and timings spread 3x.
 Needs the ``bench`` extra (``pip install sb3-modt[bench]``) for the reference.
 
-    python benchmarks/perf.py                       # everything, a few minutes on 2 CPU cores
-    python benchmarks/perf.py --quick               # smoke test: MODT only, fewer repetitions
-    python benchmarks/perf.py --device cuda         # on a GPU: also the projected time of a 1e5-update run
+    python benchmarks/performance/perf.py                       # everything, a few minutes on 2 CPU cores
+    python benchmarks/performance/perf.py --quick               # smoke test: MODT only, fewer repetitions
+    python benchmarks/performance/perf.py --device cuda         # on a GPU: also the projected time of a 1e5-update run
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ the last decile exceeds the first by more than the spread of the middle deciles 
 Latency is judged on each decile's 5th percentile, the figure least moved by other processes on a
 shared machine (the median and p99 are printed too); the load average is printed at start and end.
 
-    python benchmarks/soak.py                           # 100k predict calls x 16 envs, 5k updates
-    python benchmarks/soak.py --steps 20000 --updates 2000 --out benchmarks/results/soak.md
+    python benchmarks/performance/soak.py                           # 100k predict calls x 16 envs, 5k updates
+    python benchmarks/performance/soak.py --steps 20000 --updates 2000 --out benchmarks/results/soak.md
 """
 
 from __future__ import annotations
