@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> None:
     text = table(rows, contexts)
     print(text)
     out.with_suffix(".md").write_text(
-        f"`python benchmarks/performance/eval_context.py --out {out}` ({args.updates} updates, {args.episodes} episodes, "
+        f"`python benchmarks/performance/eval_context.py --out {out}` ({args.updates} updates, "
+        f"{args.episodes} episodes, "
         f"normalized score mean ± std over seeds, number of seeds in brackets)\n\n{text}\n"
     )
 

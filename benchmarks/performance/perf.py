@@ -31,7 +31,6 @@ Needs the ``bench`` extra (``pip install sb3-modt[bench]``) for the reference.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -130,12 +129,6 @@ def synchronize(device: str) -> None:
 
 def autocast(device: str, precision: str) -> th.autocast:
     return th.autocast(device_type=th.device(device).type, dtype=th.bfloat16, enabled=precision == "bf16")
-
-
-def legacy_autocast(args: Args, precision: str, model: Any) -> contextlib.AbstractContextManager:
-    """What ``predict`` runs under: nothing (the model's precision decides), or, for library versions
-    without ``compute_dtype``, the caller's autocast, their only way to act in bf16."""
-    return autocast(args.device, precision) if not hasattr(model, "compute_dtype") else contextlib.nullcontext()
 
 
 def synthetic_dataset(args: Args, n_episodes: int = 100, length: int = 1000) -> Any:
@@ -338,10 +331,8 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
     results: dict[str, list[float]] = {"ours": [], "reference": [], "reference_bf16_weights": []}
     rewards = np.zeros(n_envs, dtype=np.float32)
     state = None
-    legacy = legacy_autocast(args, precision, model)
-    with legacy:
-        for obs in observations:  # fill the context
-            _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
+    for obs in observations:  # fill the context (the model's precision decides how predict computes)
+        _, state = model.predict(obs, state=state, deterministic=True, reward=rewards)
     reference = Reference(args, precision) if args.reference else None
     variants = [False] if precision != "bf16" else [False, True]
     if reference is not None:  # the same K steps, as the network sees them
@@ -358,8 +349,7 @@ def time_predict(args: Args, precision: str, model: Any, n_envs: int) -> dict[st
             reference.act(inputs, bf16_weights)
     for call in range(args.predict_calls):
         start = time.perf_counter()
-        with legacy:
-            model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
+        model.predict(observations[call % len(observations)], state=state, deterministic=True, reward=rewards)
         synchronize(args.device)
         results["ours"].append(time.perf_counter() - start)
         if reference is not None:
@@ -382,12 +372,10 @@ def evaluation_speed(args: Args, precision: str, model: Any) -> float:
     observations, state = env.reset(), None
     episode_start = np.ones(16, dtype=bool)
     rewards = np.zeros(16, dtype=np.float32)
-    legacy = legacy_autocast(args, precision, model)
     start = time.perf_counter()  # the model's precision decides how predict computes
-    with legacy:
-        for _ in range(args.eval_steps):
-            actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
-            observations, rewards, episode_start, _ = env.step(actions)
+    for _ in range(args.eval_steps):
+        actions, state = model.predict(observations, state=state, episode_start=episode_start, reward=rewards)
+        observations, rewards, episode_start, _ = env.step(actions)
     elapsed = time.perf_counter() - start
     env.close()
     return 16 * args.eval_steps / elapsed

@@ -91,6 +91,9 @@ class BCPolicy(BasePolicy):
 class BC(OfflineAlgorithm):
     """Behaviour cloning (BC) and its filtered variant %BC.
 
+    %BC as in the Decision Transformer paper (Chen et al., 2021, https://arxiv.org/abs/2106.01345): BC on
+    the highest-return trajectories only.
+
     :param policy: ``"MlpPolicy"``
     :param env: optional evaluation env
     :param dataset: the offline trajectories

@@ -15,6 +15,8 @@ class CQL(_ValueBasedAlgorithm):
     """Conservative Q-Learning (Kumar, Zhou, Tucker and Levine, 2020), the SAC-based CQL(H), on torchrl's
     ``CQLLoss``.
 
+    Paper: https://arxiv.org/abs/2006.04779
+
     The defaults are the paper's Gym-MuJoCo settings; where torchrl's ``CQLLoss`` defaults differ, this
     class passes the paper's value:
 

@@ -16,6 +16,8 @@ from sb3_modt.data.dataset import TrajectoryDataset
 class IQL(_ValueBasedAlgorithm):
     """Implicit Q-Learning (Kostrikov, Nair and Levine, 2022) on torchrl's ``IQLLoss``.
 
+    Paper: https://arxiv.org/abs/2110.06169
+
     The defaults are the paper's MuJoCo locomotion settings; where torchrl's ``IQLLoss`` defaults differ,
     this class passes the paper's value:
 

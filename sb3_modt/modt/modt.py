@@ -53,9 +53,9 @@ class MODT(OfflineAlgorithm):
     """Multi-Objective Decision Transformer (MO-DT).
 
     Paper: Ghanem, Ciblat, Ghogho, "Multi-Objective Decision Transformers for Offline Reinforcement
-    Learning" (§4.1). A decision transformer trained to predict, besides the action, the next state and
-    the next return, each with a Gaussian head; at inference the next return is the model's own
-    prediction (§4.3), so no reward is needed to act.
+    Learning", https://arxiv.org/abs/2308.16379 (§4.1). A decision transformer trained to predict,
+    besides the action, the next state and the next return, each with a Gaussian head; at inference the
+    next return is the model's own prediction (§4.3), so no reward is needed to act.
 
     :param policy: the policy, ``"TransformerPolicy"``
     :param env: optional evaluation env (its spaces must match the dataset's)
@@ -449,6 +449,8 @@ class MODT(OfflineAlgorithm):
 class DT(MODT):
     """Decision Transformer (Chen et al., 2021) as a configuration of MO-DT: the paper's DT column.
 
+    Paper: https://arxiv.org/abs/2106.01345
+
     Deterministic (tanh) action head trained by MSE, action loss only, next return by reward
     subtraction at inference. Defaults follow Chen et al.'s MuJoCo settings: AdamW with learning
     rate 1e-4 and weight decay 1e-4, batch 64, embedding 128, 3 blocks, 1 attention head, a learned
@@ -481,6 +483,8 @@ class DT(MODT):
 
 class ODTO(DT):
     """ODT-O: the offline stage of Online Decision Transformer (Zheng et al., 2022), i.e. DT with a Gaussian policy.
+
+    Paper: https://arxiv.org/abs/2202.05607
 
     online-dt's tanh-squashed Gaussian action head trained by negative log-likelihood, action loss only,
     next return by reward subtraction at inference. Defaults follow Zheng et al.'s offline MuJoCo

@@ -22,6 +22,8 @@ from sb3_modt.modt.modt import MODT
 class MOTRDT(MODT):
     """Multi-Objective Trust Region Decision Transformer (MO-TRDT).
 
+    Paper: https://arxiv.org/abs/2308.16379 (§4.2: action space regions as extra tokens and the J_3 objective)
+
     Same arguments as :class:`~sb3_modt.MODT`, plus:
 
     :param n_bins: bins ``b`` per action dimension (3 in the paper)
