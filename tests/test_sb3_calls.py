@@ -86,6 +86,20 @@ def test_set_env_compares_spaces_by_shape_and_bounds_not_dtype() -> None:
         model.set_env(gym.make("Walker2d-v5"))
 
 
+def test_load_with_an_env_checks_its_spaces_as_set_env_does(tmp_path) -> None:
+    MODT("TransformerPolicy", dataset=hopper_like(), **TINY_KWARGS).save(tmp_path / "m")
+    loaded = MODT.load(tmp_path / "m.zip", env=gym.make("Hopper-v5"))  # float64 observations: the same space
+    assert loaded.get_env() is not None
+    # Same shapes as Hopper's, other action bounds: a shape-only check would let it through.
+    wider = gym.wrappers.RescaleAction(gym.make("Hopper-v5"), min_action=-2.0, max_action=2.0)
+    with pytest.raises(
+        ValueError, match=r"env: action space Box\(-2\.0, 2\.0, \(3,\), float32\) does not match .*m\.zip"
+    ):
+        MODT.load(tmp_path / "m.zip", env=wider)
+    with pytest.raises(ValueError, match=r"env: action space .* does not match the model's"):
+        loaded.set_env(wider)
+
+
 def test_discrete_actions_are_refused_at_the_dataset() -> None:
     arrays = toy_arrays(act_dim=1)
     arrays["actions"] = (arrays["actions"][:, 0] > 0).astype(np.int64)

@@ -506,12 +506,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Attach ``env`` (as SB3's ``set_env``), its spaces compared by kind, shape and bounds, not dtype; any
         number of envs (``predict`` acts on any batch)."""
         env = self._wrap_env(env, self.verbose)  # type: ignore[arg-type]
-        for what, mine, theirs in (
-            ("observation", self.observation_space, env.observation_space),
-            ("action", self.action_space, env.action_space),
-        ):
-            if not spaces_match(mine, theirs):
-                raise ValueError(f"env: {what} space {theirs} does not match the model's {mine}")
+        self._check_env_spaces(env)
         self.n_envs, self.env = env.num_envs, env
         if force_reset:
             self._last_obs = None  # type: ignore[assignment]
@@ -687,7 +682,7 @@ class OfflineAlgorithm(BaseAlgorithm):
             if env is None:
                 model.n_envs = 1
             else:
-                model._check_env_spaces(env, name)
+                model._check_env_spaces(model.env, name)  # type: ignore[arg-type]
             model.dataset_info = dict(data.get("dataset_info") or {})
             if dataset is not None:
                 model._adopt_dataset(dataset)
@@ -792,11 +787,13 @@ class OfflineAlgorithm(BaseAlgorithm):
                 f"{stored_bytes} bytes of tensors; the file is corrupt or its settings were altered"
             )
 
-    def _check_env_spaces(self, env: GymEnv, name: str) -> None:
-        assert self.env is not None
+    def _check_env_spaces(self, env: VecEnv, name: str | None = None) -> None:
+        """Refuse ``env`` unless its spaces match the model's by kind, shape and bounds (:func:`spaces_match`);
+        ``load(env=...)`` and ``set_env`` share this rule (``name``: the model file, for the message)."""
         for what, mine, theirs in (
-            ("observation", self.observation_space, self.env.observation_space),
-            ("action", self.action_space, self.env.action_space),
+            ("observation", self.observation_space, env.observation_space),
+            ("action", self.action_space, env.action_space),
         ):
-            if mine.shape != theirs.shape:
-                raise ValueError(f"env: {what} shape {theirs.shape} does not match the model's {mine.shape} ({name})")
+            if not spaces_match(mine, theirs):
+                where = f" ({name})" if name else ""
+                raise ValueError(f"env: {what} space {theirs} does not match the model's {mine}{where}")
