@@ -1,5 +1,5 @@
 # A smoke test of the harness (seconds): 2 datasets x 2 algorithms x 2 seeds, a few updates, 1 episode.
-# The scores mean nothing; tests/test_benchmark.py runs this file on synthetic data through both backends.
+# The scores mean nothing; tests/test_benchmark_runner.py runs this file on synthetic data through both backends.
 name: tiny
 description: Smoke test of the harness; the scores mean nothing.
 seeds: 2
