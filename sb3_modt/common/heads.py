@@ -108,6 +108,18 @@ class GaussianHead(nn.Module):
         mean, _ = self(hidden)
         return self._bound(mean)
 
+    def entropy(self, hidden: th.Tensor) -> th.Tensor:
+        """The action distribution's entropy per step (B, K), reduced over dimensions as the NLL is.
+
+        The Gaussian's in closed form; through ``tanh`` it is that minus ``E[log(1 - tanh(u)^2)]``'s
+        absolute value, estimated from one reparameterized draw ``u`` (gradients flow through it)."""
+        mean, log_std = self(hidden)
+        per_dim = log_std + 0.5 * math.log(2 * math.pi * math.e)
+        if self.likelihood == "tanh":
+            drawn = mean + th.randn_like(mean) * log_std.exp()
+            per_dim = per_dim + th.log1p(-th.tanh(drawn).pow(2) + ACTION_EPS)
+        return per_dim.sum(dim=-1) if self.reduction == "sum" else per_dim.mean(dim=-1)
+
     def sample(self, hidden: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
         """A draw of the head's distribution; ``noise`` is the standard normal draw to use (default: a fresh one)."""
         mean, log_std = self(hidden)

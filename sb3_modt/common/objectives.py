@@ -118,7 +118,7 @@ def weighted_loss(
 
 def action_and_aux(weights: dict[str, float], terms: dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
     """The weighted action objective ``λ0 J_DT`` and the weighted sum of the auxiliary ones."""
-    aux = sum(weights[name] * term for name, term in terms.items() if name != ACTION_OBJECTIVE)
+    aux = sum(weights[name] * term for name, term in terms.items() if name != ACTION_OBJECTIVE and name in weights)
     return weights[ACTION_OBJECTIVE] * terms[ACTION_OBJECTIVE], aux  # type: ignore[return-value]
 
 
@@ -132,6 +132,7 @@ def objective_gradients(
     return {
         name: th.autograd.grad(weights[name] * term, list(shared), retain_graph=True, allow_unused=True)
         for name, term in terms.items()
+        if name in weights  # the objectives; online fine-tuning's entropy term is logged beside them
     }
 
 

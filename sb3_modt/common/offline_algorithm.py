@@ -709,6 +709,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             raise ValueError(
                 f"{name}: the stored tensors do not fit a {cls.__name__} with these settings ({error})"
             ) from error
+        try:
+            model._restore_extra(data)
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{name}: the stored {type(model).__name__} state is not readable ({error!r})") from error
         # The sampler's position: applied now, or kept until set_dataset() attaches the data.
         model._pending_sampler_rng = data.get("sampler_rng")
         try:
@@ -764,6 +768,9 @@ class OfflineAlgorithm(BaseAlgorithm):
                 f"{name}: this file holds a model with the policy {policy.get('__module__')}.{found.group(1)} (made by "
                 f"another SB3 algorithm), not a {cls.__name__}, whose policies are {sorted(ours)}"
             )
+
+    def _restore_extra(self, data: dict[str, Any]) -> None:
+        """Restore what a subclass added to :meth:`_json_data` (nothing here)."""
 
     def _restore_sampler_rng(self) -> None:
         pending = getattr(self, "_pending_sampler_rng", None)

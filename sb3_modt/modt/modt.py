@@ -8,12 +8,12 @@ with the state and return objectives switched off.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_modt.common import objectives as objective_fns
 from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine
@@ -27,6 +27,11 @@ from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, defaul
 
 RETURN_MODES = ("predicted", "subtract")
 # The policy's keywords that the algorithm sets from its own arguments of the same name.
+if TYPE_CHECKING:
+    from sb3_modt.common.online import OnlineState
+
+SelfMODT = TypeVar("SelfMODT", bound="MODT")
+
 POLICY_SETTINGS = (
     "context_len", "n_bins", "action_head", "head", "state_from", "action_likelihood", "nll_reduction",
     "aux_log_std_min", "reward_scale",
@@ -208,6 +213,7 @@ class MODT(OfflineAlgorithm):
         self.reward_scale = reward_scale
         self.return_mode = return_mode
         self.target_return = target_return
+        self._online: OnlineState | None = None  # set by learn_online
         if _init_setup_model:
             self._setup_model()
 
@@ -273,9 +279,98 @@ class MODT(OfflineAlgorithm):
         prepared = self.policy.prepare(batch)
         # The auxiliary rows' gradient into the shared layers, as aux_gradient and aux_anneal_updates say.
         aux_weight = 0.0 if self.aux_gradient == "detached" else anneal_weight(self._n_updates, self.aux_anneal_updates)
-        return objective_fns.weighted_loss(
-            self.policy, self.objective_table(), self._hidden(prepared), prepared, aux_weight
+        hidden = self._hidden(prepared)
+        loss, terms = objective_fns.weighted_loss(self.policy, self.objective_table(), hidden, prepared, aux_weight)
+        if self._online is not None:  # online fine-tuning: ODT's entropy bonus, weighted by the learned temperature
+            head: Any = self.policy.action_head
+            entropy = masked_mean(head.entropy(hidden[ACTION_OBJECTIVE]), prepared["mask"])
+            self._online.last_entropy = entropy.detach()
+            loss = loss - self._online.temperature.value * entropy
+            terms["entropy"] = entropy
+        return loss, terms
+
+    def _after_update(self) -> None:
+        if self._online is not None and self._online.last_entropy is not None:
+            self._online.temperature.update(self._online.last_entropy)
+
+    # ------------------------------------------------------------------ online fine-tuning
+    def _json_data(self) -> dict[str, Any]:
+        data = super()._json_data()
+        if self._online is not None:  # the online phase's settings and temperature (the buffer is not saved)
+            data["online"] = self._online.to_json()
+        return data
+
+    def _restore_extra(self, data: dict[str, Any]) -> None:
+        if data.get("online") is not None:
+            from sb3_modt.common.online import OnlineState
+
+            self._online = OnlineState.from_json(data["online"])
+
+    def learn_online(
+        self: SelfMODT,
+        total_timesteps: int,
+        env: GymEnv | str | None = None,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+        n_envs: int = 1,
+        **settings: Any,
+    ) -> SelfMODT:
+        """Fine-tune online for ``total_timesteps`` env steps, Zheng et al.'s Online Decision Transformer procedure
+        (:mod:`sb3_modt.common.online`): rollouts of the sampled policy, hindsight-relabelled trajectories
+        in a buffer seeded with the offline data's best, ``updates_per_rollout`` updates after each rollout
+        with ODT's entropy bonus and learned temperature.
+
+        ``learn`` stays the offline phase (its timesteps are gradient updates); this is SB3's online
+        ``learn``: ``total_timesteps`` counts env steps over all envs, callbacks are called once per env
+        step (``EvalCallback``, ``CheckpointCallback``, ``StopTrainingOnRewardThreshold`` work as in PPO or
+        SAC), and the logger writes ``rollout/ep_rew_mean``, ``rollout/ep_len_mean``, ``time/fps`` and
+        ``train/...`` (``train/entropy``, ``train/temperature``) after every ``log_interval`` rounds.
+
+        :param env: a VecEnv, an env, an env id, or None for the model's env (else its dataset's env id)
+        :param n_envs: envs to make when ``env`` is an id or None
+        :param settings: :class:`~sb3_modt.common.online.OnlineSettings` (``target_return``, ``buffer_size``,
+            ``updates_per_rollout``, ``episodes_per_rollout``, ``init_temperature``, ``temperature_lr``,
+            ``target_entropy``), for the first call; later calls continue with the model's
+        """
+        from sb3_modt.common import online as online_fns
+        from sb3_modt.evaluation import make_vec_env
+
+        if self.dataset is None:
+            raise ValueError("dataset: online fine-tuning seeds its buffer with the offline data; pass dataset=")
+        if self.aux_gradient in SEPARATING:
+            raise ValueError(
+                f"aux_gradient: {self.aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "
+                "its entropy term to the summed loss and supports 'linear' and 'detached'"
+            )
+        if self.action_head != "gaussian":
+            raise ValueError(
+                f"action_head: {self.action_head!r} has no entropy; online fine-tuning (ODT) needs the Gaussian head"
+            )
+        if env is None:
+            env = self.env if self.env is not None else self.env_id
+            if env is None:
+                raise ValueError("env: the model has no env and its dataset names none; pass env=")
+        vec_env = (
+            make_vec_env(env, n_envs, seed=self.seed) if isinstance(env, str) else self._wrap_env(env, self.verbose)
         )
+        self._check_env_spaces(vec_env)
+        if self._online is None:
+            options = online_fns.OnlineSettings(**settings)
+            if options.target_entropy is None:
+                per_step = self.action_space.shape[0] if self.nll_reduction == "sum" else 1  # type: ignore[index]
+                options.target_entropy = -float(per_step)
+            temperature = online_fns.Temperature(
+                options.init_temperature, options.temperature_lr, options.target_entropy
+            )
+            self._online = online_fns.OnlineState(options, temperature)
+        elif settings:
+            raise ValueError(f"settings: {sorted(settings)} were set by the first learn_online call; they stay")
+        online_fns.finetune(self, total_timesteps, vec_env, callback, log_interval, tb_log_name, reset_num_timesteps,
+                            progress_bar)  # fmt: skip
+        return self
 
     def _backward(self, loss: th.Tensor, terms: dict[str, th.Tensor]) -> None:
         """``loss.backward()``, or for the rules that reconcile them (``aux_gradient``), the action objective's
