@@ -21,7 +21,7 @@ import pathlib
 import re
 import time
 import warnings
-from collections import defaultdict
+from collections import defaultdict, deque
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -424,15 +424,20 @@ class OfflineAlgorithm(BaseAlgorithm):
         reset_num_timesteps: bool = True,
         tb_log_name: str | None = None,
         progress_bar: bool = False,
+        online: bool = False,
     ) -> tuple[int, BaseCallback]:
         """SB3's set-up without the env reset: offline training never steps an env.
 
         The tensorboard run folder is ``<algorithm>_<n>`` (``MODT_1``) as SB3's algorithms name theirs, unless
-        ``learn`` is given a ``tb_log_name`` (``"run"`` gives ``run_1``).
+        ``learn`` is given a ``tb_log_name`` (``"run"`` gives ``run_1``). ``online`` (``learn_online``: the
+        rollouts step ``self.env``) keeps SB3's episode statistics and gives the callbacks the real env.
         """
         if tb_log_name is None:
-            tb_log_name = type(self).__name__
+            tb_log_name = type(self).__name__ + ("_online" if online else "")
         self.start_time = time.time_ns()
+        if online and (reset_num_timesteps or self.ep_info_buffer is None):
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
         if reset_num_timesteps:
             self.num_timesteps = 0
         else:
@@ -441,6 +446,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._num_timesteps_at_start = self.num_timesteps
         if not self._custom_logger:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        if online:  # one callback call per env step, num_envs steps each, as in SB3's online algorithms
+            self._learning = False
+            return total_timesteps, self._init_callback(callback, progress_bar)
         _refuse_episode_callbacks(callback)
         self._learning = True
         with warnings.catch_warnings():

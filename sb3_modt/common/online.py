@@ -111,9 +111,8 @@ class TrajectoryBuffer:
         stored rewards (hindsight relabelling)."""
         if not self.trajectories:
             raise ValueError("buffer: no trajectory to train on")
-        episodes = [{key: value for key, value in t.items() if key != "next_observations"} for t in self.trajectories]
         return TrajectoryDataset.from_episodes(
-            episodes,
+            self.trajectories,
             observation_space=like.observation_space,
             action_space=like.action_space,
             env_id=like.env_id,
@@ -260,8 +259,6 @@ def finetune(
     progress_bar: bool = False,
 ) -> None:
     """The online loop of :meth:`sb3_modt.MODT.learn_online` (its docstring says what each argument does)."""
-    from stable_baselines3.common.utils import configure_logger
-
     online: OnlineState = model._online
     settings = online.settings
     if online.buffer is None:
@@ -271,35 +268,15 @@ def finetune(
         context = model.policy.new_context(env.num_envs, float(target), model.eval_context_len)
         online.rollouts = Rollouts(env, context)
     model.env, model.n_envs = env, env.num_envs
-    model.start_time = time.time_ns()
-    if reset_num_timesteps or model.ep_info_buffer is None:
-        model.ep_info_buffer = deque(maxlen=model._stats_window_size)
-        model.ep_success_buffer = deque(maxlen=model._stats_window_size)
-    if reset_num_timesteps:
-        model.num_timesteps = 0
-    else:
-        total_timesteps += model.num_timesteps
-    model._total_timesteps = total_timesteps
-    model._num_timesteps_at_start = model.num_timesteps
-    if not model._custom_logger:
-        name = tb_log_name or f"{type(model).__name__}_online"
-        model._logger = configure_logger(model.verbose, model.tensorboard_log, name, reset_num_timesteps)
-    model._learning = False  # callbacks see the real env: one call per env step, num_envs steps each
-    callback = model._init_callback(callback, progress_bar)
+    total_timesteps, callback = model._setup_learn(
+        total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar, online=True
+    )
     callback.on_training_start(locals(), globals())
-    returns = np.zeros(env.num_envs)
-    lengths = np.zeros(env.num_envs, dtype=np.int64)
     rounds, stop = 0, False
 
     def on_step(infos: list[dict[str, Any]], dones: np.ndarray) -> bool:
         nonlocal stop
         model.num_timesteps += env.num_envs
-        rewards = online.rollouts.rewards  # type: ignore[union-attr]
-        returns[:] += rewards
-        lengths[:] += 1
-        for i in map(int, np.flatnonzero(dones)):
-            model.ep_info_buffer.append({"r": float(returns[i]), "l": int(lengths[i])})
-            returns[i], lengths[i] = 0.0, 0
         callback.update_locals({"infos": infos, "dones": dones})
         if not callback.on_step():
             stop = True
@@ -311,6 +288,9 @@ def finetune(
         if not episodes:
             break
         online.buffer.extend(episodes)
+        model.ep_info_buffer.extend(
+            {"r": float(np.sum(e["rewards"], dtype=np.float64)), "l": len(e["rewards"])} for e in episodes
+        )
         rng = model.sampler.rng if model.sampler is not None else None
         model.sampler = model._make_sampler(online.buffer.dataset(model.dataset))
         if rng is not None:
