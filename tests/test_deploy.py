@@ -18,6 +18,7 @@ from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
 from sb3_modt.cli import main as cli_main
 from sb3_modt.data import TrajectoryDataset
 from sb3_modt.deploy import OnnxContext, OnnxPolicy, export_onnx
+from sb3_modt.deploy.export import OPSET
 
 pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
@@ -195,7 +196,9 @@ def test_bad_files(exported: dict, tmp_path: pathlib.Path) -> None:
         OnnxPolicy(tmp_path / "missing.onnx")
     node = helper.make_node("Identity", ["x"], ["y"])
     value = lambda name: helper.make_tensor_value_info(name, TensorProto.FLOAT, [1])  # noqa: E731
-    other = helper.make_model(helper.make_graph([node], "other", [value("x")], [value("y")]))
+    graph = helper.make_graph([node], "other", [value("x")], [value("y")])
+    # A released opset (the exporter's): onnx's default can be newer than onnxruntime's, which would fail first.
+    other = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
     onnx.save(other, str(tmp_path / "other.onnx"))
     with pytest.raises(ValueError, match=r"not written by sb3_modt\.deploy\.export_onnx"):
         OnnxPolicy(tmp_path / "other.onnx")

@@ -53,8 +53,8 @@ def test_collected_trajectories_are_relabelled_with_the_returns_they_achieved(ho
     prompt = 7200.0
     rollouts = Rollouts(env, model.policy.new_context(2, prompt))
     steps = []
-    episodes = rollouts.collect(model, 3, lambda infos, dones: steps.append(len(dones)) or True)
-    assert len(episodes) >= 3
+    episodes, _ = rollouts.collect(model, 3, lambda infos, dones: steps.append(len(dones)) or True, seed=0)
+    assert len(episodes) == 3
     assert sum(steps) == 2 * len(steps) and len(steps) >= max(len(e["rewards"]) for e in episodes)  # once per step
     buffer = TrajectoryBuffer(10)
     buffer.extend(episodes)
@@ -145,3 +145,58 @@ def test_what_online_fine_tuning_refuses(hopper) -> None:
         _model(MODT, hopper, aux_gradient="project").learn_online(10)
     with pytest.raises(ValueError, match="updates_per_rollout: expected a number >= 1, got 0"):
         _model(ODTO, hopper).learn_online(10, updates_per_rollout=0)
+
+
+def _parameters(model: MODT) -> list[th.Tensor]:
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+def test_a_model_saved_mid_round_with_its_buffer_resumes_the_same_run(hopper, tmp_path) -> None:
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    settings = {"buffer_size": 6, "updates_per_rollout": 3}
+    whole = _model(MODT, hopper)
+    checkpoints = CheckpointCallback(save_freq=50, save_path=str(tmp_path), save_replay_buffer=True)
+    whole.learn_online(140, n_envs=1, callback=checkpoints, **settings)
+    saved = MODT.load(tmp_path / "rl_model_50_steps.zip", dataset=hopper)
+    round_start = saved._online.resume_at
+    assert round_start is not None and round_start < 50  # saved inside a round
+    saved.load_replay_buffer(tmp_path / "rl_model_replay_buffer_50_steps.pkl")
+    steps = _Steps()
+    saved.learn_online(140 - 50, reset_num_timesteps=False, callback=steps)
+    assert steps.seen[0] == round_start + 1  # the interrupted round is played again from its start
+    assert saved.num_timesteps == whole.num_timesteps and saved._n_updates == whole._n_updates
+    for mine, theirs in zip(_parameters(saved), _parameters(whole), strict=True):
+        th.testing.assert_close(mine, theirs, rtol=0, atol=0)
+    assert saved._online.temperature.value == whole._online.temperature.value
+    assert [len(t["rewards"]) for t in saved.replay_buffer.trajectories] == [
+        len(t["rewards"]) for t in whole.replay_buffer.trajectories
+    ]
+
+
+def test_resuming_without_the_buffer_warns_that_the_run_differs(hopper, tmp_path) -> None:
+    model = _model(ODTO, hopper)
+    model.learn_online(1000, n_envs=1, callback=_Steps(stop_at=25), **ONLINE)
+    model.save(tmp_path / "online")
+    loaded = ODTO.load(tmp_path / "online.zip", dataset=hopper)
+    with pytest.warns(UserWarning, match="without its trajectory buffer"):
+        loaded.learn_online(10, reset_num_timesteps=False)
+
+
+def test_the_buffer_file_round_trips_and_bad_files_are_named(hopper, tmp_path) -> None:
+    buffer = TrajectoryBuffer.seeded(hopper, 4)
+    buffer.save(tmp_path / "buffer.npz")
+    again = TrajectoryBuffer.load(tmp_path / "buffer.npz")
+    assert again.trajectories.maxlen == 4 and len(again) == 4
+    for mine, theirs in zip(again.trajectories, buffer.trajectories, strict=True):
+        for key in ("observations", "actions", "rewards"):
+            np.testing.assert_array_equal(mine[key], theirs[key])
+        assert mine["terminated"] == theirs["terminated"]
+    (tmp_path / "other.npz").write_bytes(b"not a buffer")
+    with pytest.raises(ValueError, match=r"other\.npz: cannot read a trajectory buffer"):
+        TrajectoryBuffer.load(tmp_path / "other.npz")
+    np.savez(tmp_path / "arrays.npz", observations=np.zeros(3))
+    with pytest.raises(ValueError, match=r"arrays\.npz: not a trajectory buffer \(missing \['actions'"):
+        TrajectoryBuffer.load(tmp_path / "arrays.npz")
+    with pytest.raises(ValueError, match="replay_buffer: there is none to save before learn_online"):
+        _model(ODTO, hopper).save_replay_buffer(tmp_path / "none.npz")

@@ -6,13 +6,22 @@ read in the paper and written here in this package's terms:
 1. a **trajectory buffer** holds the ``buffer_size`` most recent trajectories; before the first rollout
    it is filled with the offline data's best ones (highest return first to stay);
 2. each round **rolls out** the stochastic policy (a sample of the action head, not its mode) in the
-   env(s), prompted with an online target return, until ``episodes_per_rollout`` episodes end;
+   env(s), prompted with an online target return, from a seeded reset of every env until
+   ``episodes_per_rollout`` episodes end (ODT's rounds: one episode per env by default; an episode still
+   running when the round's count is reached is dropped);
 3. every collected trajectory enters the buffer **relabelled in hindsight**: its returns-to-go are the
    returns it achieved (the buffer stores rewards; :class:`~sb3_modt.data.TrajectoryDataset` computes
    ``g_t`` from them), never the prompts it was played with;
 4. the model then trains ``updates_per_rollout`` updates on windows of the buffer, its action objective
    regularized by the policy's entropy with a learned **temperature** (a dual variable keeping the
    entropy above ``target_entropy``, by default ``-dim(A)``), which the offline objective lacks.
+
+**Exact resume.** Nothing but the rollouts changes while a round collects, and the rollouts draw from
+streams of their own (the reset seeds and the action noise), so a model saved at any step of a round
+(``CheckpointCallback``) holds everything the round started from: loaded with its buffer
+(:meth:`~sb3_modt.MODT.load_replay_buffer`), ``learn_online(..., reset_num_timesteps=False)`` replays
+that round from its start and goes on as the uninterrupted run did (on CPU; CUDA's generators are not
+saved).
 
 For MO-DT and MO-TRDT the same windows train every objective: the state and return heads learn the
 env's own transitions and the achieved returns, and rollouts act as ``return_mode`` says (MO-DT's
@@ -21,10 +30,12 @@ default, ``"predicted"``: the next prompt is the return head's prediction, §4.3
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import math
 import sys
 import time
+import warnings
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -34,6 +45,7 @@ import numpy as np
 import torch as th
 
 from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.files import PathLike, atomic_write
 
 
 @dataclass
@@ -44,7 +56,8 @@ class OnlineSettings:
         ``target_return``)
     :param buffer_size: trajectories the buffer keeps (ODT's replay size: 1000)
     :param updates_per_rollout: gradient updates after each rollout (ODT: 300)
-    :param episodes_per_rollout: episodes a rollout collects over the envs (ODT: 1)
+    :param episodes_per_rollout: episodes a rollout collects over the envs (default: one per env, as ODT's
+        rounds do)
     :param init_temperature: the temperature before fine-tuning (ODT: 0.1)
     :param temperature_lr: Adam's learning rate for the log temperature (ODT: 1e-4)
     :param target_entropy: the entropy floor (default ``-dim(A)``, per dimension ``-1`` when the action
@@ -54,14 +67,14 @@ class OnlineSettings:
     target_return: float | None = None
     buffer_size: int = 1000
     updates_per_rollout: int = 300
-    episodes_per_rollout: int = 1
+    episodes_per_rollout: int | None = None
     init_temperature: float = 0.1
     temperature_lr: float = 1e-4
     target_entropy: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("buffer_size", "updates_per_rollout", "episodes_per_rollout"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected a number >= 1, got {getattr(self, name)}")
         if not self.init_temperature > 0:
             raise ValueError(f"init_temperature: expected a positive number, got {self.init_temperature}")
@@ -105,6 +118,37 @@ class TrajectoryBuffer:
     def extend(self, trajectories: Iterable[dict[str, Any]]) -> None:
         for trajectory in trajectories:
             self.add(trajectory)
+
+    def save(self, path: PathLike) -> None:
+        """Write the trajectories, oldest first, to one ``.npz`` file (atomically)."""
+        if not self.trajectories:
+            raise ValueError("buffer: there is no trajectory to save")
+        trajectories = list(self.trajectories)
+        arrays: dict[str, Any] = {
+            key: np.concatenate([t[key] for t in trajectories]) for key in ("observations", "actions", "rewards")
+        }
+        arrays["lengths"] = np.asarray([len(t["rewards"]) for t in trajectories], dtype=np.int64)
+        arrays["terminated"] = np.asarray([bool(t.get("terminated", False)) for t in trajectories])
+        arrays["capacity"] = np.asarray(self.trajectories.maxlen, dtype=np.int64)
+        atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
+
+    @classmethod
+    def load(cls, path: PathLike) -> TrajectoryBuffer:
+        """A buffer as :meth:`save` wrote it."""
+        try:
+            with np.load(path) as stored:
+                arrays = {key: stored[key] for key in stored.files}
+        except (OSError, ValueError) as error:
+            raise ValueError(f"{path}: cannot read a trajectory buffer ({error})") from error
+        needed = {"observations", "actions", "rewards", "lengths", "terminated", "capacity"}
+        if not needed <= set(arrays):
+            raise ValueError(f"{path}: not a trajectory buffer (missing {sorted(needed - set(arrays))})")
+        buffer = cls(int(arrays["capacity"]))
+        ends = np.cumsum(arrays["lengths"])
+        for start, end, terminated in zip(ends - arrays["lengths"], ends, arrays["terminated"], strict=True):
+            buffer.add({key: arrays[key][start:end] for key in ("observations", "actions", "rewards")}
+                       | {"terminated": bool(terminated)})  # fmt: skip
+        return buffer
 
     def dataset(self, like: TrajectoryDataset) -> TrajectoryDataset:
         """The buffer as a dataset with ``like``'s spaces, env and reference scores; returns-to-go from the
@@ -179,41 +223,40 @@ def _empty_episode() -> dict[str, list[Any]]:
 
 @dataclass
 class Rollouts:
-    """Rollouts of a model's sampled actions in a VecEnv, carried from one round to the next: the episodes
-    still running when a round ends go on in the next one (the env is not reset between rounds)."""
+    """Rounds of a model's sampled actions in a VecEnv; each round starts from a (seeded) reset of every env."""
 
     env: Any
     context: Any  # the DecisionContext predict carries; its target return is the online prompt
-    observations: np.ndarray | None = None
-    episode_start: np.ndarray | None = None
-    rewards: np.ndarray | None = None
-    running: list[dict[str, list[Any]]] = field(default_factory=list)
 
-    def collect(self, model: Any, n_episodes: int, on_step: Any) -> list[dict[str, Any]]:
-        """Step the envs until ``n_episodes`` episodes end, or ``on_step(infos, dones)`` (called after every
-        env step: SB3's callbacks) returns False. Returns the finished episodes, actions as the env took
-        them and rewards as achieved."""
+    def collect(
+        self, model: Any, n_episodes: int, on_step: Any, seed: int | None = None, noise: th.Tensor | None = None
+    ) -> tuple[list[dict[str, Any]], th.Tensor]:
+        """Reset the envs (with ``seed``, as ``VecEnv.seed`` spreads it) and step them until ``n_episodes``
+        episodes end, or ``on_step(infos, dones)`` (called after every env step: SB3's callbacks) returns
+        False. The actions' noise comes from the torch generator state ``noise`` (default: the global one's)
+        and nothing else; returns the finished episodes (actions as the env took them, rewards as achieved)
+        and the noise state after the round."""
         n = self.env.num_envs
-        if self.observations is None:
-            self.observations = self.env.reset()
-            self.episode_start, self.rewards = np.ones(n, dtype=bool), np.zeros(n, dtype=np.float32)
-            self.running = [_empty_episode() for _ in range(n)]
+        if seed is not None:
+            self.env.seed(seed)
+        observations, rewards = self.env.reset(), np.zeros(n, dtype=np.float32)
+        episode_start, running = np.ones(n, dtype=bool), [_empty_episode() for _ in range(n)]
+        noise = th.get_rng_state() if noise is None else noise
         finished: list[dict[str, Any]] = []
         while len(finished) < n_episodes:
-            actions, self.context = model.predict(
-                self.observations,
-                state=self.context,
-                episode_start=self.episode_start,
-                deterministic=False,
-                reward=self.rewards,
-            )
-            next_observations, rewards, dones, infos = self.env.step(actions)
+            with th.random.fork_rng(devices=[]):  # the callbacks' draws do not move the actions' stream
+                th.set_rng_state(noise)
+                actions, self.context = model.predict(
+                    observations, state=self.context, episode_start=episode_start, deterministic=False, reward=rewards
+                )
+                noise = th.get_rng_state()
+            next_observations, step_rewards, dones, infos = self.env.step(actions)
             for i in range(n):
-                self.running[i]["observations"].append(np.asarray(self.observations[i], dtype=np.float32))
-                self.running[i]["actions"].append(np.asarray(actions[i], dtype=np.float32))
-                self.running[i]["rewards"].append(float(rewards[i]))
+                running[i]["observations"].append(np.asarray(observations[i], dtype=np.float32))
+                running[i]["actions"].append(np.asarray(actions[i], dtype=np.float32))
+                running[i]["rewards"].append(float(step_rewards[i]))
             for i in map(int, np.flatnonzero(dones)):
-                episode = self.running[i]
+                episode = running[i]
                 finished.append(
                     {
                         "observations": np.stack(episode["observations"]),
@@ -222,30 +265,63 @@ class Rollouts:
                         "terminated": not bool(infos[i].get("TimeLimit.truncated", False)),
                     }
                 )
-                self.running[i] = _empty_episode()
-            self.observations, self.rewards = next_observations, np.asarray(rewards, dtype=np.float32)
-            self.episode_start = np.asarray(dones, dtype=bool)
+                running[i] = _empty_episode()
+            observations, rewards = next_observations, np.asarray(step_rewards, dtype=np.float32)
+            episode_start = np.asarray(dones, dtype=bool)
             if not on_step(infos, dones):
                 break
-        return finished
+        return finished[:n_episodes], noise
+
+
+def _tensor_text(tensor: th.Tensor) -> str:
+    return base64.b64encode(tensor.numpy().tobytes()).decode()
+
+
+def _text_tensor(text: str) -> th.Tensor:
+    return th.from_numpy(np.frombuffer(base64.b64decode(text), dtype=np.uint8).copy())
 
 
 @dataclass
 class OnlineState:
-    """What a model holds while it fine-tunes online (saved with it: settings and temperature)."""
+    """What a model holds while it fine-tunes online. Saved with it: the settings, the temperature, and the
+    round in progress as it started (its first env step, the reset seeds' generator and the actions' noise
+    state), so that a model saved mid-round resumes at that round's start; the buffer is saved apart
+    (:meth:`TrajectoryBuffer.save`)."""
 
     settings: OnlineSettings
     temperature: Temperature
+    seeds: np.random.Generator = field(default_factory=np.random.default_rng)
+    noise: th.Tensor = field(default_factory=th.get_rng_state)
+    round_start: dict[str, Any] | None = None
     buffer: TrajectoryBuffer | None = None
     rollouts: Rollouts | None = None
     last_entropy: th.Tensor | None = None
+    resume_at: int | None = None  # loaded mid-round: the env step the round started at
+
+    def begin_round(self, num_timesteps: int) -> int:
+        """Record the round's starting point; returns its reset seed."""
+        self.round_start = {
+            "num_timesteps": int(num_timesteps),
+            "seeds": self.seeds.bit_generator.state,
+            "noise": _tensor_text(self.noise),
+        }
+        return int(self.seeds.integers(2**31 - 1))
 
     def to_json(self) -> dict[str, Any]:
-        return {"settings": dataclasses.asdict(self.settings), "temperature": self.temperature.state()}
+        return {
+            "settings": dataclasses.asdict(self.settings),
+            "temperature": self.temperature.state(),
+            "round_start": self.round_start,
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> OnlineState:
-        return cls(OnlineSettings(**data["settings"]), Temperature.from_state(data["temperature"]))
+        state = cls(OnlineSettings(**data["settings"]), Temperature.from_state(data["temperature"]))
+        started = data.get("round_start")
+        if started is not None:  # go back to the start of the round the model was saved in
+            state.seeds.bit_generator.state = started["seeds"]
+            state.noise, state.resume_at = _text_tensor(started["noise"]), int(started["num_timesteps"])
+        return state
 
 
 def finetune(
@@ -262,16 +338,28 @@ def finetune(
     online: OnlineState = model._online
     settings = online.settings
     if online.buffer is None:
+        if online.resume_at is not None:
+            warnings.warn(
+                "resuming online fine-tuning without its trajectory buffer (load_replay_buffer): the buffer "
+                "restarts from the offline data's best trajectories, so the run differs from the interrupted one",
+                stacklevel=3,
+            )
         online.buffer = TrajectoryBuffer.seeded(model.dataset, settings.buffer_size)
     if online.rollouts is None or online.rollouts.env is not env:
         target = settings.target_return if settings.target_return is not None else model.target_return
         context = model.policy.new_context(env.num_envs, float(target), model.eval_context_len)
         online.rollouts = Rollouts(env, context)
     model.env, model.n_envs = env, env.num_envs
+    replayed = 0
+    if online.resume_at is not None and not reset_num_timesteps:
+        replayed = model.num_timesteps - online.resume_at  # the steps of the interrupted round, taken again
+        model.num_timesteps = online.resume_at
+    online.resume_at = None
     total_timesteps, callback = model._setup_learn(
-        total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar, online=True
+        total_timesteps + replayed, callback, reset_num_timesteps, tb_log_name, progress_bar, online=True
     )
     callback.on_training_start(locals(), globals())
+    n_episodes = settings.episodes_per_rollout or env.num_envs
     rounds, stop = 0, False
 
     def on_step(infos: list[dict[str, Any]], dones: np.ndarray) -> bool:
@@ -284,7 +372,8 @@ def finetune(
 
     while model.num_timesteps < total_timesteps and not stop:
         model._update_current_progress_remaining(model.num_timesteps, total_timesteps)
-        episodes = online.rollouts.collect(model, settings.episodes_per_rollout, on_step)
+        seed = online.begin_round(model.num_timesteps)
+        episodes, online.noise = online.rollouts.collect(model, n_episodes, on_step, seed, online.noise)
         if not episodes:
             break
         online.buffer.extend(episodes)

@@ -10,16 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch as th
-from torch import nn
+from torch import Tensor, nn
 
 from sb3_modt.common import kernels
 from sb3_modt.common.kernels import at_positions, dropout, dropout_add
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU, "tanh": nn.Tanh}
 
-KV = tuple[th.Tensor, th.Tensor]  # one block's keys and values, each (B, nh, T, hs)
+KV = tuple[Tensor, Tensor]  # one block's keys and values, each (B, nh, T, hs)
 KVCache = list[KV]
+MaybeTensor = Tensor | None  # an attention mask or query positions, when given
 
 
 @dataclass
@@ -56,12 +56,8 @@ class CausalSelfAttention(nn.Module):
         self.attn_dropout = nn.Dropout(config.dropout)
 
     def forward(
-        self,
-        x: th.Tensor,
-        past: KV | None = None,
-        attn_mask: th.Tensor | None = None,
-        query: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, KV]:
+        self, x: Tensor, past: KV | None = None, attn_mask: MaybeTensor = None, query: MaybeTensor = None
+    ) -> tuple[Tensor, KV]:
         """Attention before the residual dropout, and the keys and values; with ``query`` (positions) only
         those tokens attend: (B, Q, C) out, the keys and values of every token still cached."""
         batch, length, channels = x.shape
@@ -85,7 +81,7 @@ class MLP(nn.Module):
             nn.Linear(4 * config.embed_dim, config.embed_dim),
         )
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
+    def forward(self, x: Tensor) -> Tensor:
         first, activation, second = self.net
         return second(kernels.activate(activation, first(x)))  # (B, T, C) via (B, T, 4C)
 
@@ -100,12 +96,8 @@ class Block(nn.Module):
         self.resid_dropout = nn.Dropout(config.dropout)
 
     def forward(
-        self,
-        x: th.Tensor,
-        past: KV | None = None,
-        attn_mask: th.Tensor | None = None,
-        query: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, KV]:
+        self, x: Tensor, past: KV | None = None, attn_mask: MaybeTensor = None, query: MaybeTensor = None
+    ) -> tuple[Tensor, KV]:
         attended, kv = self.attn(self.ln_1(x), past, attn_mask, query)  # (B, T, C), or (B, Q, C) with query
         x = dropout_add(at_positions(x, query), attended, self.resid_dropout)  # x + dropout(attn(ln_1(x)))
         return dropout_add(x, self.mlp(self.ln_2(x)), self.resid_dropout), kv  # x + dropout(mlp(ln_2(x)))
@@ -121,18 +113,13 @@ class CausalTransformer(nn.Module):
         self.blocks = nn.ModuleList([Block(config) for _ in range(config.n_layer)])
         self.ln_f = nn.LayerNorm(config.embed_dim)
         self.apply(gpt2_init)
-        # GPT-2's scaled init of the residual projections keeps the residual stream's variance in check.
-        for name, parameter in self.named_parameters():
-            if name.endswith("proj.weight") or name.endswith("net.2.weight"):
+        for name, parameter in self.named_parameters():  # GPT-2's scaled init of the residual projections
+            if name.endswith(("proj.weight", "net.2.weight")):
                 nn.init.normal_(parameter, mean=0.0, std=0.02 / (2 * config.n_layer) ** 0.5)
 
     def forward(
-        self,
-        tokens: th.Tensor,
-        past: KVCache | None = None,
-        attn_mask: th.Tensor | None = None,
-        query: th.Tensor | None = None,
-    ) -> tuple[th.Tensor, KVCache]:
+        self, tokens: Tensor, past: KVCache | None = None, attn_mask: MaybeTensor = None, query: MaybeTensor = None
+    ) -> tuple[Tensor, KVCache]:
         """``tokens`` (B, T, C) -> hidden states (B, T, C) and the per-block key/value cache.
 
         With ``past`` the tokens continue a cached sequence, and ``attn_mask`` (B, 1, T, T_past + T), True

@@ -28,7 +28,8 @@ from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, defaul
 RETURN_MODES = ("predicted", "subtract")
 # The policy's keywords that the algorithm sets from its own arguments of the same name.
 if TYPE_CHECKING:
-    from sb3_modt.common.online import OnlineState
+    from sb3_modt.common.online import OnlineState, TrajectoryBuffer
+    from sb3_modt.files import PathLike
 
 SelfMODT = TypeVar("SelfMODT", bound="MODT")
 
@@ -365,12 +366,34 @@ class MODT(OfflineAlgorithm):
             temperature = online_fns.Temperature(
                 options.init_temperature, options.temperature_lr, options.target_entropy
             )
-            self._online = online_fns.OnlineState(options, temperature)
+            noise = th.Generator().manual_seed(self.seed).get_state() if self.seed is not None else th.get_rng_state()
+            self._online = online_fns.OnlineState(options, temperature, np.random.default_rng(self.seed), noise)
         elif settings:
             raise ValueError(f"settings: {sorted(settings)} were set by the first learn_online call; they stay")
         online_fns.finetune(self, total_timesteps, vec_env, callback, log_interval, tb_log_name, reset_num_timesteps,
                             progress_bar)  # fmt: skip
         return self
+
+    @property
+    def replay_buffer(self) -> TrajectoryBuffer | None:
+        """Online fine-tuning's trajectory buffer (None before :meth:`learn_online`); SB3's name, so that
+        ``CheckpointCallback(save_replay_buffer=True)`` saves it beside each checkpoint."""
+        return self._online.buffer if self._online is not None else None
+
+    def save_replay_buffer(self, path: PathLike) -> None:
+        """Write the trajectory buffer to ``path`` (``.npz`` content, whatever the suffix), as SB3's off-policy
+        algorithms do with theirs; with the model file it resumes fine-tuning exactly."""
+        if self.replay_buffer is None:
+            raise ValueError("replay_buffer: there is none to save before learn_online")
+        self.replay_buffer.save(path)
+
+    def load_replay_buffer(self, path: PathLike) -> None:
+        """Read a trajectory buffer that :meth:`save_replay_buffer` wrote, for the next :meth:`learn_online`."""
+        from sb3_modt.common.online import TrajectoryBuffer
+
+        if self._online is None:
+            raise ValueError(f"{path}: this model has not fine-tuned online; load the model saved with the buffer")
+        self._online.buffer = TrajectoryBuffer.load(path)
 
     def _backward(self, loss: th.Tensor, terms: dict[str, th.Tensor]) -> None:
         """``loss.backward()``, or for the rules that reconcile them (``aux_gradient``), the action objective's
