@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ import pytest
 import torch as th
 import yaml
 
-from sb3_modt import BC, MODT, MOTRDT
+from sb3_modt import BC, MODT, MOTRDT, ODTO
 from sb3_modt.cli import main as cli
 from sb3_modt.data import TrajectoryDataset
 from sb3_modt.data.storage import save_dataset
@@ -293,7 +294,7 @@ def test_params_overrides_reach_the_model(trained_run: Path) -> None:
     assert model.target_return == 7200  # the paper's Hopper prompt, from the env
 
 
-@pytest.mark.parametrize("n", ["0", "-5", "many"])
+@pytest.mark.parametrize("n", ["-5", "many"])
 def test_a_number_of_updates_that_is_not_positive_is_refused(
     n: str, data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -334,6 +335,56 @@ def test_trained_agent_continues_from_the_saved_step_count(trained_run: Path) ->
     assert latest_run_id(logs / "motrdt", "hopper-toy") == 2
     model = MOTRDT.load(logs / "motrdt" / "hopper-toy_2" / "hopper-toy.zip")
     assert model.num_timesteps == 8 and model._n_updates == 8
+
+
+ONLINE_PARAMS = ['online_kwargs:"dict(buffer_size=6, updates_per_rollout=2)"']
+
+
+def test_online_steps_fine_tune_after_the_offline_updates_in_rl_zoos_layout(data_dir: Path, tmp_path: Path) -> None:
+    argv = ["train", "--algo", "odto", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "4", "--seed", "0"]
+    argv += ["--eval-freq", "-1", "--eval-episodes", "1", "--verbose", "0", "--online-steps", "60"]
+    argv += ["--online-eval-freq", "25", "--online-save-freq", "30", "--save-replay-buffer", *TINY_PARAMS]
+    assert cli([*argv, *ONLINE_PARAMS]) == 0
+    run = tmp_path / "odto" / "hopper-toy_1"
+    assert {"hopper-toy.zip", "hopper-toy_offline.zip", "replay_buffer.pkl", "online"} <= {
+        p.name for p in run.iterdir()
+    }
+    online = {path.name for path in (run / "online").iterdir()}
+    assert {
+        "evaluations.npz",
+        "best_model.zip",
+        "rl_model_30_steps.zip",
+        "rl_model_replay_buffer_30_steps.pkl",
+    } <= online
+    evaluations = np.load(run / "online" / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == [25, 50, 60]  # env steps, and after the last
+    offline, tuned = ODTO.load(run / "hopper-toy_offline.zip"), ODTO.load(run / "hopper-toy.zip")
+    assert offline._n_updates == 4 and offline._online is None
+    assert tuned.num_timesteps == 60 and tuned._n_updates > 4 and tuned._online.settings.buffer_size == 6
+    # -i with the buffer beside the model: the online phase goes on (-n 0: no offline updates)
+    argv = ["train", "--algo", "odto", "--dataset", "hopper-toy", "-f", str(tmp_path), "-n", "0", "--seed", "0"]
+    argv += ["--verbose", "0", "--online-steps", "20", "--online-eval-freq", "-1", "-i", str(run / "hopper-toy.zip")]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert cli([*argv, *TINY_PARAMS]) == 0
+    assert not [w for w in caught if "without its trajectory buffer" in str(w.message)]  # replay_buffer.pkl read
+    again = ODTO.load(tmp_path / "odto" / "hopper-toy_2" / "hopper-toy.zip")
+    assert again.num_timesteps == 80 and again._n_updates > tuned._n_updates
+
+
+def test_online_steps_are_refused_where_they_cannot_run(
+    data_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["train", "--dataset", "hopper-toy", "-f", str(tmp_path), "--verbose", "0", *TINY_PARAMS]
+    assert cli([*base, "--algo", "dt", "-n", "2", "--online-steps", "10"]) == 2
+    assert "--online-steps: DT (action_head 'deterministic') cannot fine-tune online" in capsys.readouterr().err
+    assert cli([*base, "--algo", "odto", "-n", "0"]) == 2
+    assert "0 gradient updates and no online steps: nothing to train" in capsys.readouterr().err
+    assert cli([*base, "--algo", "odto", "-n", "2", "-params", 'online_kwargs:"dict(bufer_size=3)"']) == 2
+    assert "key 'online_kwargs.bufer_size': unknown online setting (did you mean 'buffer_size'?)" in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "dt").exists() and not (tmp_path / "odto").exists()
 
 
 def test_bc10_trains_on_the_top_tenth_of_trajectories(data_dir: Path, tmp_path: Path) -> None:

@@ -35,10 +35,25 @@ def _positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of updates, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number of updates > 0, got {value}")
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {value}")
     return value
+
+
+def _count(unit: str) -> Any:
+    """An argparse type for a whole number of ``unit`` >= 0."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number of {unit}, got {text!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"expected a number of {unit} >= 0, got {value}")
+        return value
+
+    return parse
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -58,9 +73,26 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-n",
         "--n-timesteps",
-        type=_positive_int,
+        type=_count("updates"),
         default=None,
-        help="gradient updates, instead of the config's n_timesteps",
+        help="gradient updates, instead of the config's n_timesteps (0 with -i: only the online phase)",
+    )
+    online = parser.add_argument_group("online fine-tuning (ODT-O, MO-DT, MO-TRDT; counted in env steps)")
+    online.add_argument(
+        "--online-steps",
+        type=_count("env steps"),
+        default=None,
+        help="env steps of online fine-tuning after the offline updates, instead of the config's online_timesteps",
+    )
+    online.add_argument("--online-n-envs", type=_positive_int, default=1, help="envs the rollouts run in")
+    online.add_argument(
+        "--online-eval-freq", type=int, default=10_000, help="evaluate every n env steps and after the last"
+    )
+    online.add_argument(
+        "--online-save-freq", type=int, default=-1, help="checkpoint (with the buffer) every n env steps"
+    )
+    online.add_argument(
+        "--save-replay-buffer", action="store_true", help="save the trajectory buffer at the end (replay_buffer.pkl)"
     )
     parser.add_argument(
         "--seed", type=int, default=-1, help="random seed (negative: a random one, recorded in args.yml)"

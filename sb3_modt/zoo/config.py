@@ -6,7 +6,10 @@ constructor keywords, plus three keys the runner reads itself:
 
 - ``n_timesteps``: gradient updates (``!!float 1e5`` style: YAML 1.1 reads ``1e5`` without a dot as text);
 - ``policy``: the policy alias (``TransformerPolicy``, ``MlpPolicy`` for BC, IQL and CQL);
-- ``env``: the Gymnasium id of the evaluation env; every dataset entry must name one.
+- ``env``: the Gymnasium id of the evaluation env; every dataset entry must name one;
+- ``online_timesteps`` and ``online_kwargs`` (algorithms with ``learn_online``): env steps of online
+  fine-tuning after the offline updates (0, the default: none), and its settings
+  (:class:`~sb3_modt.common.online.OnlineSettings`).
 
 ``policy_kwargs`` may be a string, evaluated as rl-zoo evaluates it, with ``nn`` (``torch.nn``) in
 scope; ``learning_rate: lin_<x>`` decays linearly from ``x`` to 0 (the algorithms take that string).
@@ -22,6 +25,7 @@ and the key.
 from __future__ import annotations
 
 import ast
+import dataclasses
 import difflib
 import json
 import os
@@ -47,7 +51,7 @@ ALGOS: dict[str, type[OfflineAlgorithm]] = zoo_algorithms()
 CONFIG_DIR_ENV = "SB3_MODT_ZOO_CONFIGS"
 DEFAULT_ENTRY = "default"
 # Keys the runner reads; everything else in an entry goes to the constructor.
-RUNNER_KEYS = ("n_timesteps", "policy", "env")
+RUNNER_KEYS = ("n_timesteps", "policy", "env", "online_timesteps", "online_kwargs")
 # Constructor arguments the runner sets from its flags (or that a file cannot hold).
 RUNNER_SET = RUNTIME_ARGUMENTS
 # Policy arguments the algorithm passes itself (from its own keywords or from the dataset).
@@ -145,7 +149,28 @@ def configurable_keys(cls: type) -> dict[str, _Param]:
     keys["n_timesteps"] = _Param("n_timesteps", "int")
     keys["policy"] = _Param("policy", "str")
     keys["env"] = _Param("env", "str")
+    if hasattr(cls, "learn_online"):
+        keys["online_timesteps"] = _Param("online_timesteps", "int")
+        keys["online_kwargs"] = _Param("online_kwargs", "dict")
     return keys
+
+
+def _check_online_kwargs(value: Any) -> tuple[str | None, str | None]:
+    """``(key, problem)`` of the first thing wrong in an ``online_kwargs`` mapping, else ``(None, None)``."""
+    from sb3_modt.common.online import OnlineSettings
+
+    known = [f.name for f in dataclasses.fields(OnlineSettings)]
+    for key in value:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            return str(key), f"unknown online setting{hint}; known: {known}"
+    try:
+        OnlineSettings(**value)
+    except (TypeError, ValueError) as error:
+        sub_key, sep, problem = str(error).partition(": ")
+        return (sub_key, problem) if sep and sub_key in known else (None, str(error))
+    return None, None
 
 
 def _split_union(annotation: str) -> list[str]:
@@ -309,6 +334,8 @@ class Hyperparams:
     :param policy: the policy alias
     :param env: the evaluation env id (None only when the dataset has no entry and ``default`` names none)
     :param kwargs: the constructor keywords, ``policy_kwargs`` evaluated
+    :param online_timesteps: env steps of online fine-tuning after the offline phase (0: none)
+    :param online_kwargs: the online phase's settings (``learn_online``'s keywords)
     """
 
     algo: str
@@ -320,10 +347,33 @@ class Hyperparams:
     policy: str
     env: str | None
     kwargs: dict[str, Any] = field(default_factory=dict)
+    online_timesteps: int = 0
+    online_kwargs: dict[str, Any] = field(default_factory=dict)
 
     @property
     def algorithm_class(self) -> type[OfflineAlgorithm]:
         return ALGOS[self.algo]
+
+
+def _check_value(file: str | os.PathLike[str], entry: str, key: str, annotation: str, value: Any) -> Any:
+    """``value`` as the constructor or the runner takes it, or a ConfigError naming the key."""
+    if key == "online_kwargs" and isinstance(value, str):  # a "dict(...)" string, as policy_kwargs may be
+        try:
+            value = eval_kwargs_string(value)
+        except Exception as error:
+            raise ConfigError(file, entry, key, f"cannot evaluate {value!r}: {error}") from error
+    ok, coerced = _coerce(annotation, value)
+    if not ok:
+        raise ConfigError(file, entry, key, _type_problem(annotation, value))
+    if key == "online_kwargs":
+        sub_key, problem = _check_online_kwargs(coerced)
+        if problem is not None:
+            raise ConfigError(file, entry, f"online_kwargs.{sub_key}" if sub_key else key, problem)
+    if key == "learning_rate" and isinstance(coerced, str):
+        problem = _check_lin_schedule(coerced)
+        if problem is not None:
+            raise ConfigError(file, entry, key, problem)
+    return coerced
 
 
 def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Mapping[str, Any]) -> Hyperparams:
@@ -345,19 +395,14 @@ def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Map
                 raise ConfigError(file, entry, f"policy_kwargs.{sub_key}" if sub_key else key, problem)
             checked[key] = kwargs
             continue
-        ok, coerced = _coerce(keys[key].annotation, value)
-        if not ok:
-            raise ConfigError(file, entry, key, _type_problem(keys[key].annotation, value))
-        if key == "learning_rate" and isinstance(coerced, str):
-            problem = _check_lin_schedule(coerced)
-            if problem is not None:
-                raise ConfigError(file, entry, key, problem)
-        checked[key] = coerced
+        checked[key] = _check_value(file, entry, key, keys[key].annotation, value)
     for key in ("n_timesteps", "policy"):
         if key not in checked:
             raise ConfigError(file, entry, key, f"missing (set it in {DEFAULT_ENTRY!r} or in the entry)")
     if checked["n_timesteps"] < 1:
         raise ConfigError(file, entry, "n_timesteps", f"must be >= 1 gradient update, got {checked['n_timesteps']}")
+    if checked.get("online_timesteps", 0) < 0:
+        raise ConfigError(file, entry, "online_timesteps", f"must be >= 0 env steps, got {checked['online_timesteps']}")
     if checked["policy"] not in cls.policy_aliases:
         raise ConfigError(
             file,
@@ -380,6 +425,8 @@ def check_entry(algo: str, file: str | os.PathLike[str], entry: str, values: Map
         policy=checked["policy"],
         env=checked.get("env"),
         kwargs=kwargs,
+        online_timesteps=int(checked.get("online_timesteps", 0)),
+        online_kwargs=dict(checked.get("online_kwargs") or {}),
     )
 
 

@@ -12,6 +12,16 @@ gradient update (``-n``, ``--eval-freq``, ``--save-freq`` count updates). A run 
         <dataset>/args.yml         the command-line arguments (rl-zoo's args.yml)
         <dataset>/command.txt      the command line
 
+With online fine-tuning (``--online-steps`` or the entry's ``online_timesteps``; ODT-O, MO-DT, MO-TRDT),
+the offline model is kept as ``<dataset>_offline.zip``, ``<dataset>.zip`` is the fine-tuned one, and the
+online phase, whose unit is the env step as in rl-zoo, writes its own folder::
+
+        online/evaluations.npz     every --online-eval-freq env steps and after the last
+        online/best_model.zip
+        online/rl_model_<N>_steps.zip, online/rl_model_replay_buffer_<N>_steps.pkl   (--online-save-freq)
+        replay_buffer.pkl          the trajectory buffer at the end (--save-replay-buffer); ``-i`` reads
+                                   the one beside the model it continues, as rl-zoo does
+
 ``<dataset>`` is the dataset name with ``:`` and ``/`` replaced by ``-`` (``d4rl-hopper-medium-v2``).
 Besides every ``--eval-freq`` updates, the model is also evaluated after its last update, so that
 ``evaluations.npz`` always ends with the final model's score (the paper reports final scores).
@@ -37,6 +47,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
+from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.data import load_dataset
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.evaluation import OfflineEvalCallback, make_vec_env
@@ -113,6 +124,7 @@ def train(args: argparse.Namespace) -> Path:
         hyperparams, env=env_id, raw=dict(sorted({**hyperparams.raw, "env": env_id}.items()))
     )
 
+    online_steps = _online_steps(args, hyperparams)
     name = run_name(args.dataset)
     log_path = Path(args.log_folder) / args.algo
     run_id = f"{latest_run_id(log_path, name) + 1}{f'_{os.urandom(4).hex()}' if args.uuid else ''}"
@@ -132,6 +144,50 @@ def train(args: argparse.Namespace) -> Path:
         print(f"Log path: {save_path}")
 
     n_timesteps = args.n_timesteps if args.n_timesteps is not None else hyperparams.n_timesteps
+    if n_timesteps > 0:
+        _learn_offline(model, args, env_id, save_path, n_timesteps, continue_training)
+    if online_steps > 0:
+        model.save(save_path / f"{name}_offline.zip", include_optimizer=True)
+        _finetune(model, hyperparams, args, env_id, save_path, online_steps)
+    if args.verbose:
+        print(f"Saving to {save_path}")
+    model.save(save_path / f"{name}.zip", include_optimizer=True)
+    if getattr(args, "save_replay_buffer", False) and getattr(model, "replay_buffer", None) is not None:
+        model.save_replay_buffer(save_path / "replay_buffer.pkl")  # type: ignore[attr-defined]
+    return save_path
+
+
+def _online_steps(args: argparse.Namespace, hyperparams: Hyperparams) -> int:
+    """The online phase's env steps (the flag over the entry), checked against the algorithm and ``-n``."""
+    flag = getattr(args, "online_steps", None)
+    steps = flag if flag is not None else hyperparams.online_timesteps
+    cls = hyperparams.algorithm_class
+    head = hyperparams.kwargs.get(
+        "action_head", getattr(constructor_parameters(cls).get("action_head"), "default", None)
+    )
+    if steps > 0 and (not hasattr(cls, "learn_online") or head != "gaussian"):
+        problem = (
+            f"{cls.__name__}{f' (action_head {head!r})' if head else ''} cannot fine-tune online: ODT's procedure "
+            "needs a transformer with a Gaussian "
+            "action head (ODT-O, MO-DT, MO-TRDT)"
+        )
+        if flag is not None:
+            raise ConfigError("--online-steps", None, None, problem)
+        raise ConfigError(hyperparams.file, hyperparams.entry, "online_timesteps", problem)
+    n_timesteps = args.n_timesteps if args.n_timesteps is not None else hyperparams.n_timesteps
+    if n_timesteps == 0 and steps == 0:
+        raise ConfigError("-n", None, "n_timesteps", "0 gradient updates and no online steps: nothing to train")
+    return int(steps)
+
+
+def _learn_offline(
+    model: OfflineAlgorithm,
+    args: argparse.Namespace,
+    env_id: str,
+    save_path: Path,
+    n_timesteps: int,
+    continue_training: bool,
+) -> None:
     callbacks, eval_env = _callbacks(args, env_id, save_path)
     learn_kwargs: dict[str, Any] = {}
     if args.log_interval > -1:
@@ -152,10 +208,54 @@ def train(args: argparse.Namespace) -> Path:
     finally:
         if eval_env is not None:
             eval_env.close()
-    if args.verbose:
-        print(f"Saving to {save_path}")
-    model.save(save_path / f"{name}.zip", include_optimizer=True)
-    return save_path
+
+
+def _finetune(
+    model: Any, hyperparams: Hyperparams, args: argparse.Namespace, env_id: str, save_path: Path, steps: int
+) -> None:
+    """The online phase: ``learn_online`` over ``--online-n-envs`` envs, its evaluations and checkpoints
+    (counted in env steps, as rl-zoo counts them) in ``<run>/online/``. A model that was fine-tuning
+    (``-i``) goes on where it was saved, with the buffer beside it when there is one."""
+    folder, n_envs = save_path / "online", max(getattr(args, "online_n_envs", 1), 1)
+    callbacks: list[BaseCallback] = []
+    if getattr(args, "online_save_freq", -1) > 0:
+        every = max(args.online_save_freq // n_envs, 1)
+        callbacks.append(
+            CheckpointCallback(every, str(folder), "rl_model", save_replay_buffer=True, verbose=args.verbose)
+        )
+    eval_env = None
+    if getattr(args, "online_eval_freq", -1) > 0:
+        eval_env = make_vec_env(env_id, args.n_eval_envs, seed=args.seed)
+        every = max(args.online_eval_freq // n_envs, 1)
+        callbacks.append(
+            FinalEvalCallback(
+                eval_env,
+                n_eval_episodes=args.eval_episodes,
+                eval_freq=every,
+                log_path=str(folder),
+                best_model_save_path=str(folder),
+                deterministic=True,
+                verbose=args.verbose,
+            )
+        )
+    resuming = model._online is not None
+    if resuming and args.trained_agent and (Path(args.trained_agent).parent / "replay_buffer.pkl").is_file():
+        model.load_replay_buffer(Path(args.trained_agent).parent / "replay_buffer.pkl")
+    try:
+        model.learn_online(
+            steps,
+            env=make_vec_env(env_id, n_envs, seed=args.seed),
+            callback=callbacks,
+            tb_log_name=f"{type(model).__name__}_online",
+            reset_num_timesteps=not resuming,
+            progress_bar=args.progress,
+            **({} if resuming else hyperparams.online_kwargs),
+        )
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if eval_env is not None:
+            eval_env.close()
 
 
 def _callbacks(args: argparse.Namespace, env_id: str, save_path: Path) -> tuple[list[BaseCallback], Any]:
