@@ -112,7 +112,7 @@ def recorded_attention(transformer: CausalTransformer) -> Iterator[list[list[th.
 
     def hook(record: list[th.Tensor]) -> Callable[..., None]:
         def recompute(module: CausalSelfAttention, args: tuple[Any, ...], output: Any) -> None:
-            x, past, attn_mask, query = (*args, None, None, None)[:4]
+            x, (past, attn_mask, query) = args[0], (*args[1:], None, None, None)[:3]
             if query is not None:
                 raise ValueError("recorded_attention: records full sequences (no query positions)")
             batch, length, _ = x.shape

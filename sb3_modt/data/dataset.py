@@ -336,7 +336,10 @@ class TrajectoryDataset:
         episode_indices = np.asarray(episode_indices, dtype=np.int64)
         if len(episode_indices) == 0:
             raise ValueError("subset: no episodes selected")
-        rows = np.concatenate([np.arange(self.episode_starts[i], self.episode_ends[i]) for i in episode_indices])
+        spans = zip(
+            self.episode_starts[episode_indices].tolist(), self.episode_ends[episode_indices].tolist(), strict=True
+        )
+        rows = np.concatenate([np.arange(start, end) for start, end in spans])
         return TrajectoryDataset(
             self.observations[rows],
             self.actions[rows],

@@ -40,7 +40,7 @@ def replay_transitions(run: _TrainingRun, up_to_step: int) -> dict[str, np.ndarr
                     following[t] = terminal_obs
             ends = np.flatnonzero(done[:, env_index]) + 1
             start = 0
-            for end in list(ends) + ([length] if not len(ends) or ends[-1] != length else []):
+            for end in [int(e) for e in ends] + ([length] if not len(ends) or ends[-1] != length else []):
                 piece = {
                     "observations": [obs[start:end]],
                     "actions": [chunk["actions"][start:end, env_index]],
