@@ -13,7 +13,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from sb3_modt.benchmark.suite import Run
+from sb3_modt.benchmark.suite import ONLINE, Run
 
 logger = logging.getLogger(__name__)
 
@@ -26,11 +26,18 @@ def model_path(out_dir: str | os.PathLike[str], run: Run) -> Path:
     return Path(out_dir) / MODELS_DIR / f"{safe}__{run.key}.zip"
 
 
+def _counter(state: Mapping[str, Any]) -> str:
+    """The state's name for the model's ``num_timesteps``: env steps in the online phase, else updates."""
+    return "steps" if state.get("phase") == ONLINE else "updates"
+
+
 class RunCheckpoint:
     """Where a run in progress keeps its state, so that a stopped suite resumes the run where it was saved
     last instead of from scratch: the model with its optimizer, random streams and sampler
-    (``save(include_optimizer=True)``, which continues exactly) and a JSON of the scores and times so
-    far, in ``<out_dir>/runs/checkpoints/``; both written atomically, the JSON last.
+    (``save(include_optimizer=True)``, which continues exactly), in the online phase its trajectory buffer
+    (``save_replay_buffer``; the model file holds where the round in progress started), and a JSON of the
+    scores and times so far (with ``phase: online`` in the online phase), in ``<out_dir>/runs/checkpoints/``;
+    all written atomically, the JSON last.
 
     :param out_dir: the suite's output folder
     :param run: the run
@@ -39,31 +46,37 @@ class RunCheckpoint:
     def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
         stem = Path(out_dir) / MODELS_DIR / "checkpoints" / model_path(out_dir, run).stem
         self.model_file, self.state_file = stem.with_suffix(".zip"), stem.with_suffix(".json")
+        self.buffer_file = stem.with_suffix(".buffer.npz")
 
     def save(self, model: Any, state: dict[str, Any]) -> None:
         from sb3_modt.files import atomic_write_json
 
         self.state_file.unlink(missing_ok=True)  # a model newer than its JSON is never read with it
         model.save(self.model_file, include_optimizer=True)
-        atomic_write_json(self.state_file, {**state, "updates": model.num_timesteps}, indent=None)
+        if getattr(model, "replay_buffer", None) is not None:
+            model.save_replay_buffer(self.buffer_file)
+        atomic_write_json(self.state_file, {**state, _counter(state): model.num_timesteps}, indent=None)
 
     def load(self, cls: Any, dataset: Any, device: str) -> tuple[Any, dict[str, Any]] | None:
-        """The model and state saved last, or None (nothing saved, or unreadable: the run starts over)."""
+        """The model (with its buffer in the online phase) and state saved last, or None (nothing saved, or
+        unreadable: the run starts over)."""
         if not (self.state_file.is_file() and self.model_file.is_file()):
             return None
         try:
             state = json.loads(self.state_file.read_text())
             model = cls.load(self.model_file, dataset=dataset, device=device)
+            if state.get("phase") == ONLINE:
+                model.load_replay_buffer(self.buffer_file)
         except (OSError, ValueError) as error:
             logger.warning("%s: not resumable (%s); the run starts over", self.model_file, error)
             return None
-        if model.num_timesteps != state.get("updates"):
-            logger.warning("%s: saved at another update than its state file; the run starts over", self.model_file)
+        if model.num_timesteps != state.get(_counter(state)):
+            logger.warning("%s: saved at another step than its state file; the run starts over", self.model_file)
             return None
         return model, state
 
     def remove(self) -> None:
-        for path in (self.state_file, self.model_file):
+        for path in (self.state_file, self.model_file, self.buffer_file):
             path.unlink(missing_ok=True)
 
 

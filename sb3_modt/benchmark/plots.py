@@ -1,5 +1,6 @@
 """Figures of a suite: the performance profile (fraction of runs above each normalized score, with its
-bootstrap band) and the bar plot of an ablation, the budget curve. Matplotlib is imported when a figure is drawn."""
+bootstrap band) and the bar plot of an ablation, the budget curve, the online curve. Matplotlib is imported when a
+figure is drawn."""
 
 from __future__ import annotations
 
@@ -143,6 +144,36 @@ def plot_budget_curve(aggregates: pd.DataFrame, path: str | os.PathLike[str], ti
     axis.set_title(title)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8)
+    figure.tight_layout()
+    path = save_figure(figure, path)
+    plt.close(figure)
+    return path
+
+
+def plot_online_curve(
+    points: pd.DataFrame, path: str | os.PathLike[str], datasets: Sequence[str], title: str = ""
+) -> Path:
+    """Normalized score against env steps of online fine-tuning, one panel per dataset, one line per algorithm:
+    the mean over seeds with a ± std band; step 0 is the offline phase's final score.
+
+    :param points: ``dataset, algorithm, seed, steps, normalized_mean`` (``online.curve_points``)
+    """
+    plt = _pyplot()
+    shown = [d for d in datasets if (points["dataset"] == d).any()]
+    figure, axes = plt.subplots(1, max(len(shown), 1), figsize=(4.0 * max(len(shown), 1), 3.6), squeeze=False)
+    for axis, dataset in zip(axes[0], shown, strict=False):
+        rows = points[(points["dataset"] == dataset) & points["normalized_mean"].notna()]
+        for algorithm in dict.fromkeys(rows["algorithm"]):
+            curve = rows[rows["algorithm"] == algorithm].groupby("steps")["normalized_mean"]
+            mean, std = curve.mean(), curve.std(ddof=1).fillna(0.0)
+            (line,) = axis.plot(mean.index, mean.to_numpy(), marker="o", label=algorithm)
+            axis.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.15, linewidth=0)
+        axis.set_title(_short(dataset), fontsize=9)
+        axis.set_xlabel("env steps online (0: offline)")
+        axis.grid(alpha=0.3)
+    axes[0][0].set_ylabel("normalized score (mean ± std over seeds)")
+    axes[0][0].legend(frameon=False, fontsize=8)
+    figure.suptitle(title, fontsize=10)
     figure.tight_layout()
     path = save_figure(figure, path)
     plt.close(figure)

@@ -11,6 +11,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_modt.benchmark.budgets import render_budgets
+from sb3_modt.benchmark.online import online_section, render_online
 from sb3_modt.benchmark.plots import plot_bars, plot_performance_profile
 from sb3_modt.benchmark.reported import reported_scores
 from sb3_modt.benchmark.results import RESULTS_FILE
@@ -82,7 +83,8 @@ def render_suite(
 
     ``table.{md,tex,csv}``, ``aggregates.{md,csv}``, ``performance_profile.png``, ``results.csv`` (the
     rows, flat), per ablation ``ablation_<name>.{md,tex,csv,png}``, for a suite with budgets
-    ``table_<updates>.md``, ``budgets.{md,csv}`` and ``budget_curve.png``; ``report.md`` gathers them.
+    ``table_<updates>.md``, ``budgets.{md,csv}`` and ``budget_curve.png``, for a suite with an online phase
+    and online rows ``online.{md,tex,csv}`` and ``online_curve.png``; ``report.md`` gathers them.
     """
     out = Path(out_dir)
     frame = load_results(out / RESULTS_FILE)
@@ -167,6 +169,9 @@ def render_suite(
             ablation_scores, out / f"{stem}.png", f"{suite.name}: ablation {ablation.name}"
         )
         sections += [f"\n## Ablation: {ablation.name}\n\n", written[f"{stem}.md"].read_text()]
+    online_files = render_online(suite, frame, out)
+    written.update(online_files)
+    sections.append(online_section(suite, online_files))
     if (out / "attention.md").is_file():
         sections += ["\n## Attention (per block)\n\n", (out / "attention.md").read_text()]
     write("report.md", "".join(sections))
@@ -189,6 +194,8 @@ def _status(frame: pd.DataFrame, suite: Suite) -> str:
     parts = [("main table", suite.main_runs())] + [
         (f"ablation {a.name}", suite.ablation_runs(a)) for a in suite.ablations
     ]
+    if suite.online is not None:
+        parts.append(("online", suite.online_runs()))
     if len(parts) > 1 and done < len(runs):  # which parts are missing
         counts = [f"{name} {sum(r.key in finished for r in part)} of {len(part)}" for name, part in parts]
         text = text[:-1] + f" ({'; '.join(counts)})."

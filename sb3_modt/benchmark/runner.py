@@ -28,8 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from sb3_modt.benchmark.claims import RunCheckpoint, RunClaim, model_path
+from sb3_modt.benchmark.online import OFFLINE_PREFIX, finetune_run
 from sb3_modt.benchmark.results import RESULTS_FILE, ResultsFile, machine_info, pending_runs
-from sb3_modt.benchmark.suite import Run, Suite, algorithm_classes, default_policy
+from sb3_modt.benchmark.suite import ONLINE, Run, Suite, algorithm_classes, default_policy
 
 logger = logging.getLogger(__name__)
 
@@ -127,6 +128,35 @@ def _training_callback(
     return TrainingCallback()
 
 
+def _learn_offline(
+    run: Run,
+    model: Any,
+    evaluate_model: Callable[[Any], dict[str, Any]],
+    checkpoint: RunCheckpoint | None,
+    resumed: dict[str, Any] | None,
+    spent: Callable[[], dict[str, Any]],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The offline phase: ``run.updates`` updates (from ``resumed``, a saved state, where there is one), the
+    budgets evaluated on the way; returns the row's training fields (``budget_scores``, ``train_time_s``,
+    ``updates_per_s``) and the final policy's evaluation."""
+    callback = _training_callback(run, evaluate_model, checkpoint, resumed, spent)
+    if resumed is None:
+        model.learn(run.updates, callback=callback)
+    else:
+        model.learn(run.updates - model.num_timesteps, callback=callback, reset_num_timesteps=False)
+    fields: dict[str, Any] = {}
+    if run.budgets:
+        fields["budget_scores"] = callback.scores
+        final = dict(callback.scores[-1])
+        fields["train_time_s"] = final.pop("train_time_s")
+        final.pop("updates")
+    else:
+        fields["train_time_s"] = callback.train_time_s
+        final = evaluate_model(model)
+    fields["updates_per_s"] = run.updates / max(fields["train_time_s"], 1e-9)
+    return fields, final
+
+
 def run_one(
     run: Run, out_dir: str | os.PathLike[str] | None = None, threads: int | None = None, device: str = "cpu"
 ) -> dict[str, Any]:
@@ -181,6 +211,7 @@ def _train_run(run: Run, out_dir: str | os.PathLike[str] | None, threads: int | 
         return {
             "started_at": row["started_at"],
             "resumed_at": row.get("resumed_at", []),
+            **({"online_resumed_at": row["online_resumed_at"]} if "online_resumed_at" in row else {}),
             "wall_time_s": before["wall_time_s"] + time.time() - started,
             "cpu_time_s": before["cpu_time_s"] + time.process_time() - cpu_started,
         }
@@ -205,26 +236,31 @@ def _train_run(run: Run, out_dir: str | os.PathLike[str] | None, threads: int | 
         resumed: dict[str, Any] | None = None
         if saved is not None:
             model, resumed = saved
-            logger.info("%s: resuming at update %d of %d", run.run_id, model.num_timesteps, run.updates)
             row["started_at"] = resumed.get("started_at", row["started_at"])
-            row["resumed_at"] = [*resumed.get("resumed_at", []), model.num_timesteps]
             before.update({name: float(resumed.get(name, 0.0)) for name in before})
         else:
             model = cls(default_policy(run.class_name), dataset=dataset, seed=run.seed, device=device, **run.kwargs)
-        callback = _training_callback(run, evaluate_model, checkpoint, resumed, spent)
-        if resumed is None:
-            model.learn(run.updates, callback=callback)
+        online_resumed = resumed if resumed is not None and resumed.get("phase") == ONLINE else None
+        if online_resumed is not None:  # saved in the online phase: the offline phase's record was saved with it
+            logger.info("%s: resuming at env step %d online", run.run_id, model.num_timesteps)
+            if online_resumed.get("resumed_at"):
+                row["resumed_at"] = online_resumed["resumed_at"]
+            row["online_resumed_at"] = [*online_resumed.get("online_resumed_at", []), model.num_timesteps]
+            offline: dict[str, Any] = dict(online_resumed["offline"])
+            final: dict[str, Any] = {}
         else:
-            model.learn(run.updates - model.num_timesteps, callback=callback, reset_num_timesteps=False)
-        if run.budgets:
-            row["budget_scores"] = callback.scores
-            final = dict(callback.scores[-1])
-            row["train_time_s"] = final.pop("train_time_s")
-            final.pop("updates")
-        else:
-            row["train_time_s"] = callback.train_time_s
-            final = evaluate_model(model)
-        row["updates_per_s"] = run.updates / max(row["train_time_s"], 1e-9)
+            if resumed is not None:
+                logger.info("%s: resuming at update %d of %d", run.run_id, model.num_timesteps, run.updates)
+                row["resumed_at"] = [*resumed.get("resumed_at", []), model.num_timesteps]
+            offline, final = _learn_offline(run, model, evaluate_model, checkpoint, resumed, spent)
+        if run.online is not None:  # the offline phase's final scores are kept as offline_<field>
+            offline.update({f"{OFFLINE_PREFIX}{name}": value for name, value in final.items()})
+            fields, final = finetune_run(
+                run, model, evaluate_model, checkpoint, online_resumed,
+                lambda: {"phase": ONLINE, "offline": offline, **spent()},
+            )  # fmt: skip
+            offline.update(fields)
+        row.update(offline)
         if run.save_model and out_dir is not None:
             path = model_path(out_dir, run)
             model.save(path)

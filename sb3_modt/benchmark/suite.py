@@ -25,15 +25,27 @@ entries map straight onto constructor keywords::
     attention: {dataset: hopper-medium-mini, algorithms: [DT, MO-DT], seed: 0}
     resources: {cpus_per_run: 1, gpus_per_run: 0}   # what one Ray task asks for
     reported: paper               # show the paper's Table 1 beside the measured one (d4rl suite)
+    online:                       # optional: fine-tune online after the offline phase (part "online")
+      algorithms: [ODT-O, MO-DT]  # columns with an online phase (default: every column that can)
+      steps: 20000                # env steps of fine-tuning
+      budgets: [5000, 20000]      # env steps at which the fine-tuned policy is evaluated (the last = steps)
+      n_envs: 1                   # envs the rollouts run in
+      settings: {updates_per_rollout: 300}   # OnlineSettings keywords (sb3_modt/common/online.py)
+
+An ``online`` phase adds one run per dataset, online algorithm and seed (setting ``"online"``): it trains
+offline exactly as the main run of its column, then fine-tunes with ``learn_online``; its row holds
+both scores, and ``online.md`` reports the offline score, the online score and the gain per dataset.
 
 Every run has a ``key``: a hash of what determines its result (dataset, class, resolved keywords,
 seed, updates, evaluation episodes). Results are stored by key, so an ablation setting that equals
 the main configuration reuses the main run, and changing ``--updates`` never mixes old and new rows.
+An online run's key is its offline phase's (the main run's key, its ``offline_key``) plus the online phase.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import hashlib
 import json
@@ -60,6 +72,8 @@ from sb3_modt.common.signatures import constructor_parameters
 DEFAULT_SETTING = "default"
 # The main table's name among a suite's parts (`sb3-modt benchmark --only main balance`).
 MAIN = "main"
+# The online phase's name among a suite's parts (`--only online`), and its runs' setting label.
+ONLINE = "online"
 # Suite folder of a source checkout; a bare suite name is looked up here and in ./benchmarks/suites.
 SUITES_DIR = Path(__file__).resolve().parents[2] / "benchmarks" / "suites"
 
@@ -78,6 +92,7 @@ _TOP_KEYS = {
     "attention",
     "resources",
     "reported",
+    "online",
 }
 _REPORTED_TABLES = ("paper",)
 
@@ -193,6 +208,32 @@ class DatasetSpec:
 
 
 @dataclass(frozen=True)
+class OnlineSpec:
+    """A suite's online phase: which columns fine-tune after their offline phase, and how.
+
+    :param algorithms: the column labels with an online phase
+    :param steps: env steps of fine-tuning (``learn_online``'s ``total_timesteps``)
+    :param budgets: env steps at which the fine-tuned policy is evaluated (ascending, the last is ``steps``)
+    :param n_envs: envs the rollouts run in
+    :param settings: :class:`~sb3_modt.common.online.OnlineSettings` keywords
+    """
+
+    algorithms: tuple[str, ...]
+    steps: int
+    budgets: tuple[int, ...]
+    n_envs: int = 1
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def identity(self) -> dict[str, Any]:
+        """What names the online phase in a run's key: its steps, budgets, envs and every setting (the given
+        ones over :class:`~sb3_modt.common.online.OnlineSettings`' defaults, so a changed default gives new keys)."""
+        from sb3_modt.common.online import OnlineSettings
+
+        settings = dataclasses.asdict(OnlineSettings(**self.settings))
+        return {"steps": self.steps, "budgets": list(self.budgets), "n_envs": self.n_envs, "settings": settings}
+
+
+@dataclass(frozen=True)
 class Run:
     """One training run and its evaluation: the unit the runner executes and the results file stores.
 
@@ -209,6 +250,7 @@ class Run:
     :param save_model: keep the trained model (attention maps need it)
     :param budgets: updates at which the same training is also evaluated (ascending, the last is ``updates``);
         empty: only the final policy
+    :param online: the online phase that follows the offline one (setting ``"online"``), or None
     """
 
     suite: str
@@ -223,6 +265,7 @@ class Run:
     setting: str = DEFAULT_SETTING
     save_model: bool = False
     budgets: tuple[int, ...] = ()
+    online: OnlineSpec | None = None
 
     def labels(self) -> dict[str, Any]:
         """The fields that name this run in a result row."""
@@ -239,6 +282,7 @@ class Run:
             "eval_episodes": self.eval_episodes,
             "kwargs": self.kwargs,
             **({"budgets": list(self.budgets)} if self.budgets else {}),
+            **({"offline_key": self.offline_key, "online": self.online.identity()} if self.online else {}),
         }
 
     @functools.cached_property
@@ -249,7 +293,16 @@ class Run:
         are the same run, an ablation setting equal to the main configuration shares its row, and a
         release that changes a default gives new keys, so a resumed suite never reuses stale rows.
         Computed once per run object (it reads the dataset's files); :meth:`Suite.runs` makes new ones.
+        An online run's key adds its online phase to its :attr:`offline_key`.
         """
+        if self.online is None:
+            return self.offline_key
+        identity = {"offline": self.offline_key, "online": self.online.identity()}
+        return hashlib.sha1(_stable_json(identity).encode()).hexdigest()[:16]
+
+    @functools.cached_property
+    def offline_key(self) -> str:
+        """The key of the offline phase alone: the main run's key, for an online run of its column."""
         identity = {
             "dataset": self.dataset.identity(),
             "class": self.class_name,
@@ -306,6 +359,7 @@ class Suite:
     :param reported: ``"paper"`` to print the paper's Table 1 beside the measured table
     :param description: free text
     :param path: the file it came from
+    :param online: the online phase after the offline one, if any
     """
 
     name: str
@@ -322,6 +376,7 @@ class Suite:
     description: str = ""
     path: Path | None = None
     budgets: list[int] = field(default_factory=list)
+    online: OnlineSpec | None = None
 
     # ------------------------------------------------------------------ overrides
     def with_overrides(
@@ -416,9 +471,22 @@ class Suite:
             for label, overrides in ablation.settings.items()
         ]
 
+    def online_runs(self) -> list[Run]:
+        """The online phase's runs, each the main run of its column followed by fine-tuning, seed by seed."""
+        if self.online is None:
+            return []
+        return [
+            dataclasses.replace(self.make_run(dataset, algorithm, seed), setting=ONLINE, save_model=False,
+                                online=self.online)
+            for seed in self.seeds
+            for dataset in self.datasets
+            for algorithm in self.online.algorithms
+        ]  # fmt: skip
+
     def parts(self) -> list[str]:
-        """What :meth:`runs` can select: :data:`MAIN` (the main table) and the ablation groups' names."""
-        return [MAIN, *(ablation.name for ablation in self.ablations)]
+        """What :meth:`runs` can select: :data:`MAIN` (the main table), the ablation groups' names and
+        :data:`ONLINE` (the online phase) where the suite has one."""
+        return [MAIN, *(ablation.name for ablation in self.ablations), *([ONLINE] if self.online else [])]
 
     def check_parts(self, names: Collection[str]) -> list[str]:
         """``names`` if they are all :meth:`parts` of this suite (and at least one), else a :class:`SuiteError`
@@ -434,8 +502,8 @@ class Suite:
     def runs(self, ablations: bool = True, only: Collection[str] | None = None) -> list[Run]:
         """Every run of the suite; a run whose key already appeared (same configuration) is listed once.
 
-        :param ablations: also the ablation groups' runs
-        :param only: just these parts (:meth:`parts`: ``"main"`` and/or ablation names), for example
+        :param ablations: also the ablation groups' and the online phase's runs
+        :param only: just these parts (:meth:`parts`: ``"main"``, ablation names, ``"online"``), for example
             ``["balance"]`` to add one ablation to a finished main table
         """
         selected = set(self.parts() if only is None else self.check_parts(only))
@@ -446,6 +514,8 @@ class Suite:
                 run for ablation in self.ablations if ablation.name in selected for run in self.ablation_runs(ablation)
             ]
             expanded += sorted(extra, key=lambda run: run.seed)
+            if ONLINE in selected:
+                expanded += self.online_runs()
         unique: dict[str, Run] = {}
         for run in expanded:
             if run.key in unique:
@@ -556,6 +626,7 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
     reported = data.get("reported")
     if reported is not None and reported not in _REPORTED_TABLES:
         raise SuiteError(f"{where}: reported: {reported!r} is not one of {list(_REPORTED_TABLES)}")
+    online = _online(f"{where}: online", data.get("online"), algorithms)
     return Suite(
         name=name,
         datasets=datasets,
@@ -571,6 +642,7 @@ def parse_suite(data: Any, where: str = "suite", path: Path | None = None) -> Su
         description=str(data.get("description") or ""),
         path=path,
         budgets=budgets,
+        online=online,
     )
 
 
@@ -668,12 +740,12 @@ def _seeds(where: str, value: Any) -> list[int]:
     return list(range(_positive_int(where, value)))
 
 
-def _budgets(where: str, value: Any) -> list[int]:
+def _budgets(where: str, value: Any, counts: str = "update counts") -> list[int]:
     if value is None:
         return []
     budgets = [_positive_int(where, v) for v in _list(where, value)]
     if not budgets or budgets != sorted(set(budgets)):
-        raise SuiteError(f"{where}: expected distinct update counts in ascending order, got {value!r}")
+        raise SuiteError(f"{where}: expected distinct {counts} in ascending order, got {value!r}")
     return budgets
 
 
@@ -691,6 +763,10 @@ def _dataset(where: str, entry: Any) -> DatasetSpec:
 def _ablation(where: str, name: str, entry: Any, algorithms: Mapping[str, Any], datasets: list[str]) -> Ablation:
     if name == MAIN:
         raise SuiteError(f"{where}: {MAIN!r} names the main table (`--only {MAIN}`); give the ablation another name")
+    if name == ONLINE:
+        raise SuiteError(
+            f"{where}: {ONLINE!r} names the online phase (`--only {ONLINE}`); give the ablation another name"
+        )
     if (
         not isinstance(entry, Mapping)
         or set(entry) - {"algorithms", "settings", "seeds", "datasets"}
@@ -743,3 +819,52 @@ def _attention(where: str, entry: Any, algorithms: Mapping[str, Any], datasets: 
         _non_negative_int(f"{where}.seed", entry.get("seed", 0)),
         _positive_int(f"{where}.contexts", entry.get("contexts", 64)),
     )
+
+
+def online_problem(class_name: str, kwargs: Mapping[str, Any]) -> str | None:
+    """Why a column of ``class_name`` with ``kwargs`` cannot fine-tune online, else None."""
+    if not hasattr(algorithm_class(class_name), "learn_online"):
+        return f"{class_name} has no online fine-tuning (learn_online: ODTO, MODT, MOTRDT)"
+    from sb3_modt.common.online import fine_tuning_problem
+
+    settings = {**constructor_defaults(class_name), **kwargs}
+    return fine_tuning_problem(settings["action_head"], settings["aux_gradient"])
+
+
+_ONLINE_KEYS = ("algorithms", "steps", "budgets", "n_envs", "settings")
+
+
+def _online(where: str, entry: Any, algorithms: Mapping[str, Any]) -> OnlineSpec | None:
+    if entry is None:
+        return None
+    if not isinstance(entry, Mapping) or set(entry) - set(_ONLINE_KEYS) or "steps" not in entry:
+        raise SuiteError(f"{where}: expected {{{', '.join(f'{k}:' for k in _ONLINE_KEYS)}}} with steps, got {entry!r}")
+    problems = {label: online_problem(e["class"], e["kwargs"]) for label, e in algorithms.items()}
+    if entry.get("algorithms") is None:
+        chosen = [label for label, problem in problems.items() if problem is None]
+        if not chosen:
+            raise SuiteError(f"{where}.algorithms: no column of this suite can fine-tune online ({problems})")
+    else:
+        chosen = [str(a) for a in _list(f"{where}.algorithms", entry["algorithms"])]
+        unknown = sorted(set(chosen) - set(algorithms))
+        if unknown or not chosen or len(set(chosen)) != len(chosen):
+            raise SuiteError(
+                f"{where}.algorithms: expected distinct algorithms of this suite ({list(algorithms)}), got {chosen!r}"
+            )
+        for label in chosen:
+            if problems[label] is not None:
+                raise SuiteError(f"{where}.algorithms: {label} cannot fine-tune online: {problems[label]}")
+    steps = _positive_int(f"{where}.steps", entry["steps"])
+    budgets = _budgets(f"{where}.budgets", entry.get("budgets"), "env step counts") or [steps]
+    if budgets[-1] != steps:
+        raise SuiteError(f"{where}.budgets: the last budget ({budgets[-1]}) must equal steps ({steps})")
+    n_envs = _positive_int(f"{where}.n_envs", entry.get("n_envs", 1))
+    settings = entry.get("settings") or {}
+    if not isinstance(settings, Mapping):
+        raise SuiteError(f"{where}.settings: expected a mapping of OnlineSettings keywords, got {settings!r}")
+    from sb3_modt.common.online import settings_problem
+
+    key, problem = settings_problem(settings)
+    if problem is not None:
+        raise SuiteError(f"{where}.settings{f'.{key}' if key else ''}: {problem}")
+    return OnlineSpec(tuple(chosen), steps, tuple(budgets), n_envs, dict(settings))

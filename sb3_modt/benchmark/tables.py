@@ -168,6 +168,12 @@ def render_latex(
 ) -> str:
     """A LaTeX ``tabular`` (booktabs) through pandas: ``mean $\\pm$ std``, the best of each row in ``\\textbf``."""
     cells = _with_reported(_cells(table, digits, ("\\textbf{", "}"), " $\\pm$ "), reported, digits)
+    return render_latex_cells(cells, caption, label)
+
+
+def render_latex_cells(cells: pd.DataFrame, caption: str | None = None, label: str | None = None) -> str:
+    """A LaTeX ``tabular`` (booktabs) of cells already written as LaTeX, rows as datasets; labels escaped."""
+    cells = cells.copy()
     cells.index = [_latex_escape(str(i)) for i in cells.index]
     cells.columns = [_latex_escape(str(c)) for c in cells.columns]
     cells.index.name = "dataset"

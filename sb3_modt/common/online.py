@@ -32,18 +32,20 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import difflib
 import math
 import sys
 import time
 import warnings
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch as th
 
+from sb3_modt.common.aux_gradients import SEPARATING
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.files import PathLike, atomic_write
 
@@ -80,6 +82,36 @@ class OnlineSettings:
             raise ValueError(f"init_temperature: expected a positive number, got {self.init_temperature}")
         if not self.temperature_lr > 0:
             raise ValueError(f"temperature_lr: expected a positive number, got {self.temperature_lr}")
+
+
+def settings_problem(value: Mapping[str, Any]) -> tuple[str | None, str | None]:
+    """``(key, problem)`` of the first thing wrong in a mapping of :class:`OnlineSettings` keywords (a config's
+    ``online_kwargs``, a suite's ``online.settings``), else ``(None, None)``."""
+    known = [f.name for f in dataclasses.fields(OnlineSettings)]
+    for key in value:
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            return str(key), f"unknown online setting{hint}; known: {known}"
+    try:
+        OnlineSettings(**value)
+    except (TypeError, ValueError) as error:
+        sub_key, sep, problem = str(error).partition(": ")
+        return (sub_key, problem) if sep and sub_key in known else (None, str(error))
+    return None, None
+
+
+def fine_tuning_problem(action_head: str, aux_gradient: str) -> str | None:
+    """Why a transformer with this action head and auxiliary-gradient rule cannot fine-tune online, else None:
+    ODT's entropy term needs the Gaussian head, and it is added to one summed loss."""
+    if aux_gradient in SEPARATING:
+        return (
+            f"aux_gradient: {aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "
+            "its entropy term to the summed loss and supports 'linear' and 'detached'"
+        )
+    if action_head != "gaussian":
+        return f"action_head: {action_head!r} has no entropy; online fine-tuning (ODT) needs the Gaussian head"
+    return None
 
 
 class TrajectoryBuffer:

@@ -341,15 +341,9 @@ class MODT(OfflineAlgorithm):
 
         if self.dataset is None:
             raise ValueError("dataset: online fine-tuning seeds its buffer with the offline data; pass dataset=")
-        if self.aux_gradient in SEPARATING:
-            raise ValueError(
-                f"aux_gradient: {self.aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "
-                "its entropy term to the summed loss and supports 'linear' and 'detached'"
-            )
-        if self.action_head != "gaussian":
-            raise ValueError(
-                f"action_head: {self.action_head!r} has no entropy; online fine-tuning (ODT) needs the Gaussian head"
-            )
+        problem = online_fns.fine_tuning_problem(self.action_head, self.aux_gradient)
+        if problem is not None:
+            raise ValueError(problem)
         if env is None:
             env = self.env if self.env is not None else self.env_id
             if env is None:

@@ -25,7 +25,6 @@ and the key.
 from __future__ import annotations
 
 import ast
-import dataclasses
 import difflib
 import json
 import os
@@ -41,6 +40,7 @@ from torch import nn
 
 from sb3_modt.algorithms import RUNTIME_ARGUMENTS, zoo_algorithms
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
+from sb3_modt.common.online import settings_problem
 from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.modt.modt import POLICY_SETTINGS
 
@@ -153,24 +153,6 @@ def configurable_keys(cls: type) -> dict[str, _Param]:
         keys["online_timesteps"] = _Param("online_timesteps", "int")
         keys["online_kwargs"] = _Param("online_kwargs", "dict")
     return keys
-
-
-def _check_online_kwargs(value: Any) -> tuple[str | None, str | None]:
-    """``(key, problem)`` of the first thing wrong in an ``online_kwargs`` mapping, else ``(None, None)``."""
-    from sb3_modt.common.online import OnlineSettings
-
-    known = [f.name for f in dataclasses.fields(OnlineSettings)]
-    for key in value:
-        if key not in known:
-            close = difflib.get_close_matches(str(key), known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            return str(key), f"unknown online setting{hint}; known: {known}"
-    try:
-        OnlineSettings(**value)
-    except (TypeError, ValueError) as error:
-        sub_key, sep, problem = str(error).partition(": ")
-        return (sub_key, problem) if sep and sub_key in known else (None, str(error))
-    return None, None
 
 
 def _split_union(annotation: str) -> list[str]:
@@ -366,7 +348,7 @@ def _check_value(file: str | os.PathLike[str], entry: str, key: str, annotation:
     if not ok:
         raise ConfigError(file, entry, key, _type_problem(annotation, value))
     if key == "online_kwargs":
-        sub_key, problem = _check_online_kwargs(coerced)
+        sub_key, problem = settings_problem(coerced)
         if problem is not None:
             raise ConfigError(file, entry, f"online_kwargs.{sub_key}" if sub_key else key, problem)
     if key == "learning_rate" and isinstance(coerced, str):

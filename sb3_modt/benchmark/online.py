@@ -1,0 +1,239 @@
+"""A suite's online phase (its ``online`` key): fine-tuning each online run after its offline phase, and the
+tables and figure of what fine-tuning added.
+
+- :func:`finetune_run` is the runner's second phase: ``learn_online`` on the dataset's env, the policy
+  evaluated after each of the phase's budgets (env steps) as the offline phase evaluates it, the run
+  saved as it goes (model, trajectory buffer and state, :class:`~sb3_modt.benchmark.claims.RunCheckpoint`)
+  so that a stopped suite resumes it exactly.
+- :func:`render_online` writes ``online.{md,tex,csv}`` (per dataset and online algorithm: the offline
+  score, the online score and the gain, each mean ± std over seeds) and ``online_curve.png``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sb3_modt.benchmark.claims import RunCheckpoint
+from sb3_modt.benchmark.plots import plot_online_curve
+from sb3_modt.benchmark.suite import OnlineSpec, Run, Suite
+from sb3_modt.benchmark.tables import TOTAL, ScoreTable, label_runs, render_latex_cells, score_table
+from sb3_modt.files import atomic_write_text
+
+logger = logging.getLogger(__name__)
+
+# Env steps between two saves of a run's online phase (besides one at each online budget but the last).
+ONLINE_CHECKPOINT_EVERY = 1000
+# The offline phase's final evaluation, in an online run's row: each of its fields under this prefix.
+OFFLINE_PREFIX = "offline_"
+
+
+# ---------------------------------------------------------------------------------------------- running
+def _online_callback(
+    spec: OnlineSpec,
+    evaluate_model: Callable[[Any], dict[str, Any]],
+    checkpoint: RunCheckpoint | None,
+    resumed: dict[str, Any] | None,
+    state: Callable[[], dict[str, Any]],
+) -> Any:
+    """An SB3 callback of ``learn_online`` that evaluates the policy when the env steps reach each budget of
+    ``spec``, saves the run every :data:`ONLINE_CHECKPOINT_EVERY` env steps and at each budget but the last,
+    and counts the fine-tuning time without those pauses. ``state()`` is what a save adds besides the
+    online scores (the phase, the offline record, the times); ``resumed`` is a saved state.
+
+    A run resumed mid-round replays that round from its start: the budgets it evaluated already are not
+    evaluated again (the model does not change within a round, so they would score the same)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class OnlineCallback(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.scores: list[dict[str, Any]] = list((resumed or {}).get("online_scores", []))
+            self.train_time_s = float((resumed or {}).get("online_train_time_s", 0.0))
+            self._since = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            steps, n_envs = self.model.num_timesteps, self.training_env.num_envs
+            done = {int(entry["steps"]) for entry in self.scores}
+            reached = [b for b in spec.budgets if b <= steps and b not in done]
+            periodic = steps // ONLINE_CHECKPOINT_EVERY > (steps - n_envs) // ONLINE_CHECKPOINT_EVERY
+            save = checkpoint is not None and steps < spec.steps and (bool(reached) or periodic)
+            if reached or save:
+                self.train_time_s += time.perf_counter() - self._since
+                for budget in reached:
+                    scores = evaluate_model(self.model)
+                    self.scores.append({"steps": budget, "train_time_s": self.train_time_s, **scores})
+                    logger.info("online step %d of %d: normalized score %.1f", steps, spec.steps,
+                                scores["normalized_mean"])  # fmt: skip
+                if checkpoint is not None and save:
+                    checkpoint.save(
+                        self.model, {**state(), "online_scores": self.scores, "online_train_time_s": self.train_time_s}
+                    )
+                self._since = time.perf_counter()
+            return True
+
+    return OnlineCallback()
+
+
+def finetune_run(
+    run: Run,
+    model: Any,
+    evaluate_model: Callable[[Any], dict[str, Any]],
+    checkpoint: RunCheckpoint | None,
+    resumed: dict[str, Any] | None,
+    state: Callable[[], dict[str, Any]],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fine-tune ``model`` (trained offline for ``run``) online as ``run.online`` says, on
+    ``make_vec_env(<the dataset's env>, n_envs, seed=run.seed)``; from ``resumed`` (a saved state, the model
+    and its buffer loaded from the same save) it goes on where that save was made.
+
+    :return: the row's online fields (``online_scores``: one ``{"steps", "train_time_s", <evaluation>}`` per
+        budget; ``online_train_time_s``, ``online_steps_per_s``) and the last budget's evaluation
+    """
+    from sb3_modt.evaluation import make_vec_env
+
+    spec = run.online
+    if spec is None:
+        raise ValueError(f"{run.run_id}: the run has no online phase")
+    env = make_vec_env(model.env_id, spec.n_envs, seed=run.seed)
+    callback = _online_callback(spec, evaluate_model, checkpoint, resumed, state)
+    try:
+        if resumed is None:
+            model.learn_online(spec.steps, env=env, callback=callback, **spec.settings)
+        else:
+            model.learn_online(spec.steps - model.num_timesteps, env=env, callback=callback, reset_num_timesteps=False)
+    finally:
+        env.close()
+    final = dict(callback.scores[-1])
+    train_time_s = final.pop("train_time_s")
+    final.pop("steps")
+    fields = {
+        "online_scores": callback.scores,
+        "online_train_time_s": train_time_s,
+        "online_steps_per_s": spec.steps / max(train_time_s, 1e-9),
+    }
+    return fields, final
+
+
+# ---------------------------------------------------------------------------------------------- tables
+@dataclass
+class OnlineTable:
+    """What fine-tuning added, per dataset (rows, and ``Total``) and online algorithm (columns): the offline
+    phase's final score, the online phase's last score, and their difference per seed; each a
+    :class:`~sb3_modt.benchmark.tables.ScoreTable` (mean ± std over seeds, the Total as the main table's)."""
+
+    offline: ScoreTable
+    online: ScoreTable
+    gain: ScoreTable
+
+
+def online_rows(frame: pd.DataFrame, suite: Suite) -> pd.DataFrame:
+    """The suite's online runs found in ``frame`` (a results file's rows), labelled, with their ``gain``."""
+    rows = label_runs(frame, suite.online_runs())
+    if rows.empty or f"{OFFLINE_PREFIX}normalized_mean" not in rows:
+        return rows.iloc[:0].assign(gain=pd.Series(dtype=float))
+    return rows.assign(gain=rows["normalized_mean"] - rows[f"{OFFLINE_PREFIX}normalized_mean"])
+
+
+def online_table(rows: pd.DataFrame, datasets: Sequence[str], algorithms: Sequence[str]) -> OnlineTable:
+    """:class:`OnlineTable` of :func:`online_rows`."""
+    return OnlineTable(
+        score_table(rows, datasets, algorithms, value=f"{OFFLINE_PREFIX}normalized_mean"),
+        score_table(rows, datasets, algorithms, value="normalized_mean"),
+        score_table(rows, datasets, algorithms, value="gain"),
+    )
+
+
+PARTS = ("offline", "online", "gain")
+
+
+def _cells(table: OnlineTable, pm: str, digits: int = 1) -> pd.DataFrame:
+    """``mean ± std`` per row and ``<algorithm> <part>`` column, the gain signed; ``-`` where there is none."""
+    columns = {f"{a} {part}": (a, part) for a in table.online.mean.columns for part in PARTS}
+    cells = pd.DataFrame("-", index=table.online.mean.index, columns=list(columns))
+    for name, (algorithm, part) in columns.items():
+        scores: ScoreTable = getattr(table, part)
+        sign = "+" if part == "gain" else ""
+        for row in cells.index:
+            mean, std = scores.mean.loc[row, algorithm], scores.std.loc[row, algorithm]
+            if not pd.isna(mean):
+                cells.loc[row, name] = f"{mean:{sign}.{digits}f}" + ("" if pd.isna(std) else f"{pm}{std:.{digits}f}")
+    return cells
+
+
+def render_online_markdown(table: OnlineTable) -> str:
+    """The online table as Markdown: per algorithm its offline, online and gain columns."""
+    cells = _cells(table, " ± ")
+    lines = ["| dataset | " + " | ".join(cells.columns) + " |", "|---|" + "---:|" * len(cells.columns)]
+    for row in cells.index:
+        label = f"**{row}**" if row == TOTAL else str(row)
+        lines.append("| " + " | ".join([label, *cells.loc[row].tolist()]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def online_csv(table: OnlineTable) -> str:
+    """The online table in long form: ``dataset, algorithm`` and, per part, its ``mean, std, n``."""
+    records = []
+    for row in table.online.mean.index:
+        for algorithm in table.online.mean.columns:
+            record: dict[str, Any] = {"dataset": row, "algorithm": algorithm}
+            for part in PARTS:
+                scores: ScoreTable = getattr(table, part)
+                record[f"{part}_mean"] = scores.mean.loc[row, algorithm]
+                record[f"{part}_std"] = scores.std.loc[row, algorithm]
+                record[f"{part}_n"] = int(scores.count.loc[row, algorithm])
+            records.append(record)
+    return pd.DataFrame(records).to_csv(index=False, float_format="%.4f")
+
+
+def curve_points(rows: pd.DataFrame) -> pd.DataFrame:
+    """``dataset, algorithm, seed, steps, normalized_mean`` per online run and evaluation: the offline
+    final score at step 0, then each online budget's."""
+    points = []
+    for _, row in rows.iterrows():
+        base = {"dataset": row["dataset"], "algorithm": row["algorithm"], "seed": row["seed"]}
+        points.append({**base, "steps": 0, "normalized_mean": row[f"{OFFLINE_PREFIX}normalized_mean"]})
+        for entry in row.get("online_scores") or []:
+            points.append({**base, "steps": int(entry["steps"]), "normalized_mean": entry.get("normalized_mean")})
+    return pd.DataFrame(points, columns=["dataset", "algorithm", "seed", "steps", "normalized_mean"])
+
+
+def render_online(suite: Suite, frame: pd.DataFrame, out_dir: str | os.PathLike[str]) -> dict[str, Path]:
+    """Write ``online.{md,tex,csv}`` and ``online_curve.png`` from the suite's online rows in ``frame``
+    (nothing when there is none); returns what was written."""
+    rows = online_rows(frame, suite)
+    if suite.online is None or rows.empty:
+        return {}
+    out = Path(out_dir)
+    datasets = [d.name for d in suite.datasets]
+    table = online_table(rows, datasets, list(suite.online.algorithms))
+    caption = f"{suite.name}: D4RL-normalized score before and after {suite.online.steps:,} env steps online"
+    return {
+        "online.md": atomic_write_text(out / "online.md", render_online_markdown(table)),
+        "online.tex": atomic_write_text(out / "online.tex", render_latex_cells(_cells(table, " $\\pm$ "), caption)),
+        "online.csv": atomic_write_text(out / "online.csv", online_csv(table)),
+        "online_curve.png": plot_online_curve(
+            curve_points(rows), out / "online_curve.png", datasets, f"{suite.name}: score against env steps online"
+        ),
+    }
+
+
+def online_section(suite: Suite, written: dict[str, Path]) -> str:
+    """The report's section on the online phase (empty before any online run finished)."""
+    if suite.online is None or "online.md" not in written:
+        return ""
+    spec = suite.online
+    return (
+        f"\n## Online fine-tuning ({spec.steps:,} env steps over {spec.n_envs} env(s) after the offline phase)\n\n"
+        "Offline: the offline phase's final score; online: the score after the last online budget; gain: online "
+        "- offline per seed (mean ± std over seeds).\n\n"
+        + written["online.md"].read_text()
+        + "\n![online curve](online_curve.png)\n"
+    )

@@ -1,0 +1,216 @@
+"""A suite's online phase (suite.py's ``online`` key, benchmark/online.py): its runs and keys, the runner's
+fine-tuning with exact resume, the online table and curve, and its price (benchmarks/suite_cost.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+# Shared fixtures: pytest finds them by name in this module; the redundant alias marks the import as used.
+from benchmark_helpers import tiny_data as tiny_data
+
+from sb3_modt.benchmark import ResultsFile, parse_suite, render_suite, run_suite
+from sb3_modt.benchmark.suite import ONLINE, SuiteError, load_suite
+from sb3_modt.benchmark.tables import TOTAL
+
+ONLINE_PHASE = {"algorithms": ["MO-TRDT"], "steps": 60, "budgets": [30, 60], "n_envs": 1,
+                "settings": {"buffer_size": 6, "updates_per_rollout": 2}}  # fmt: skip
+
+
+def _online_data(tiny_data: dict, **online: object) -> dict:
+    data = {**tiny_data, "seeds": 1, "updates": 4, "budgets": [2, 4], "ablations": {}, "attention": None}
+    return {**data, "datasets": tiny_data["datasets"][:1], "online": {**ONLINE_PHASE, **online}}
+
+
+# ---------------------------------------------------------------------------------------------- the suite key
+def test_the_online_key_adds_a_part_of_runs_that_train_offline_as_the_main_runs(tiny_data: dict) -> None:
+    suite = parse_suite(dict(tiny_data, online={"steps": 100}))
+    plain = parse_suite(tiny_data)
+    assert suite.online is not None
+    assert suite.online.algorithms == ("MO-TRDT",) and suite.online.budgets == (100,)  # DT cannot: left out
+    assert suite.parts() == ["main", "n_bins", ONLINE] and plain.parts() == ["main", "n_bins"]
+    # The main table's and the ablation's keys are those of the suite without the online key.
+    assert [r.key for r in suite.runs(only=["main", "n_bins"])] == [r.key for r in plain.runs()]
+    online = suite.runs(only=[ONLINE])
+    main = {(r.dataset.name, r.algorithm, r.seed): r for r in suite.main_runs()}
+    assert len(online) == len(suite.datasets) * len(suite.seeds)
+    for run in online:
+        twin = main[(run.dataset.name, run.algorithm, run.seed)]
+        assert run.setting == ONLINE and run.run_id == f"{run.dataset.name}/MO-TRDT/online/seed{run.seed}"
+        assert (run.kwargs, run.updates, run.budgets, run.eval_episodes) == (
+            twin.kwargs, twin.updates, twin.budgets, twin.eval_episodes)  # fmt: skip
+        assert run.offline_key == twin.key != run.key
+        assert run.labels()["offline_key"] == twin.key and run.labels()["online"]["steps"] == 100
+    assert len(suite.runs(ablations=False)) == len(plain.runs(ablations=False))  # --no-ablations: the main table
+    longer = parse_suite(dict(tiny_data, online={"steps": 200}))
+    assert not {r.key for r in longer.online_runs()} & {r.key for r in online}
+
+
+def test_the_online_key_resolves_settings_against_their_defaults(tiny_data: dict) -> None:
+    implicit = parse_suite(dict(tiny_data, online={"steps": 50}))
+    explicit = parse_suite(dict(tiny_data, online={"steps": 50, "budgets": [50], "settings": {"buffer_size": 1000}}))
+    assert [r.key for r in implicit.online_runs()] == [r.key for r in explicit.online_runs()]
+
+
+def test_committed_rows_keep_their_keys() -> None:
+    """Every committed row of mini9 is a run of the suite file: adding the online key changed no key."""
+    suite = load_suite("mini9")
+    rows = ResultsFile(Path(__file__).resolve().parents[1] / "benchmarks/results/mini9/results.jsonl").rows()
+    assert rows and {row["key"] for row in rows} <= {run.key for run in suite.runs()}
+
+
+def test_online33_trains_offline_as_mini9s_main_runs() -> None:
+    mini9, study = load_suite("mini9"), load_suite("online33")
+    keys = {(r.dataset.name, r.algorithm, r.seed): r.key for r in mini9.main_runs()}
+    assert study.online is not None and set(study.online.algorithms) == {"ODT-O", "MO-DT", "MO-TRDT"}
+    assert all(run.key == keys[(run.dataset.name, run.algorithm, run.seed)] for run in study.main_runs())
+    runs = study.runs(only=[ONLINE])
+    assert len(runs) == 27 and all(run.offline_key == keys[(run.dataset.name, run.algorithm, run.seed)] for run in runs)
+
+
+@pytest.mark.parametrize(
+    ("online", "message"),
+    [
+        ({"steps": 10, "algorithms": ["DT"]}, r"online\.algorithms: DT cannot fine-tune online: action_head: "
+                                              r"'deterministic' has no entropy"),
+        ({"steps": 10, "algorithms": ["PPO"]}, r"online\.algorithms: expected distinct algorithms of this suite"),
+        ({"steps": 10, "budgets": [5, 8]}, r"online\.budgets: the last budget \(8\) must equal steps \(10\)"),
+        ({"steps": 10, "budgets": [8, 5, 10]}, r"online\.budgets: expected distinct env step counts in ascending"),
+        ({"steps": 0}, r"online\.steps: must be >= 1, got 0"),
+        ({"steps": 10, "n_envs": 0}, r"online\.n_envs: must be >= 1, got 0"),
+        ({"steps": 10, "sttings": {}}, r"online: expected \{algorithms:, steps:, budgets:, n_envs:, settings:\}"),
+        ({"steps": 10, "settings": {"buffer": 3}}, r"online\.settings\.buffer: unknown online setting \(did you mean "
+                                                   r"'buffer_size'\?\)"),
+        ({"steps": 10, "settings": {"updates_per_rollout": 0}}, r"online\.settings\.updates_per_rollout: expected a "
+                                                                r"number >= 1, got 0"),
+    ],
+)  # fmt: skip
+def test_a_bad_online_key_is_refused_naming_the_file_and_key(tiny_data: dict, online: dict, message: str) -> None:
+    with pytest.raises(SuiteError, match=rf"^tiny\.yml: {message}"):
+        parse_suite(dict(tiny_data, online=online), where="tiny.yml")
+
+
+def test_a_column_that_cannot_fine_tune_is_named_with_why(tiny_data: dict) -> None:
+    bc = dict(tiny_data, algorithms={"BC": {"class": "BC"}}, ablations={}, attention=None)
+    with pytest.raises(SuiteError, match=r"online\.algorithms: BC cannot fine-tune online: BC has no online"):
+        parse_suite(dict(bc, online={"steps": 10, "algorithms": ["BC"]}))
+    with pytest.raises(SuiteError, match=r"online\.algorithms: no column of this suite can fine-tune online"):
+        parse_suite(dict(bc, online={"steps": 10}))
+    projected = dict(tiny_data, algorithms={"MO-TRDT": {"class": "MOTRDT", "kwargs": {"aux_gradient": "project"}}})
+    with pytest.raises(SuiteError, match=r"MO-TRDT cannot fine-tune online: aux_gradient: 'project' separates"):
+        parse_suite(dict(projected, ablations={}, attention=None, online={"steps": 10, "algorithms": ["MO-TRDT"]}))
+    with pytest.raises(SuiteError, match=r"'online' names the online phase"):
+        parse_suite(dict(tiny_data, ablations={"online": tiny_data["ablations"]["n_bins"]}))
+
+
+# ---------------------------------------------------------------------------------------------- the runner
+def test_an_online_run_stopped_mid_fine_tuning_resumes_to_the_uninterrupted_row(
+    tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from sb3_modt.benchmark import online, runner
+
+    monkeypatch.setattr(online, "ONLINE_CHECKPOINT_EVERY", 20)  # saves at env steps 20, 30 (a budget) and 40
+    suite = parse_suite(_online_data(tiny_data))
+    assert run_suite(suite, tmp_path / "whole", only=[ONLINE], workers=1, threads=1, progress=False)["ok"] == 1
+    (whole,) = ResultsFile(tmp_path / "whole" / "results.jsonl").rows()
+    assert whole["status"] == "ok", whole.get("error")
+
+    saved, save = [], runner.RunCheckpoint.save
+
+    def save_then_stop(self, model, state) -> None:
+        save(self, model, state)
+        saved.append((state.get("phase", "offline"), model.num_timesteps))
+        if state.get("phase") == ONLINE and model.num_timesteps == 40:
+            raise KeyboardInterrupt  # stopped after a save, past the first online budget
+
+    monkeypatch.setattr(runner.RunCheckpoint, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        run_suite(suite, tmp_path / "parts", only=[ONLINE], workers=1, threads=1, progress=False)
+    assert saved == [("offline", 2), ("online", 20), ("online", 30), ("online", 40)]
+    folder = tmp_path / "parts" / "runs" / "checkpoints"
+    assert len(list(folder.glob("*.buffer.npz"))) == 1 and json.loads(next(folder.glob("*.json")).read_text())[
+        "steps"] == 40  # fmt: skip
+    monkeypatch.setattr(runner.RunCheckpoint, "save", save)
+    with caplog.at_level("INFO", logger=runner.__name__):
+        run_suite(suite, tmp_path / "parts", only=[ONLINE], workers=1, threads=1, progress=False)
+    assert "syn-0/MO-TRDT/online/seed0: resuming at env step 40 online" in caplog.messages
+    assert not any(folder.iterdir())  # a finished run leaves no checkpoint
+    (parts,) = ResultsFile(tmp_path / "parts" / "results.jsonl").rows()
+    assert parts["status"] == "ok", parts.get("error")
+    assert parts["online_resumed_at"] == [40] and "online_resumed_at" not in whole
+    for name in ("normalized_mean", "return_mean", "offline_normalized_mean", "offline_return_mean", "grad_norms"):
+        assert parts[name] == whole[name], name
+    assert [(e["steps"], e["return_mean"]) for e in parts["online_scores"]] == [
+        (e["steps"], e["return_mean"]) for e in whole["online_scores"]]  # fmt: skip
+    assert [e["steps"] for e in whole["online_scores"]] == [30, 60]
+    assert whole["return_mean"] == whole["online_scores"][-1]["return_mean"]
+    assert whole["offline_return_mean"] == whole["budget_scores"][-1]["return_mean"]  # the offline phase's final
+    assert whole["offline_key"] == suite.main_runs()[1].key and whole["setting"] == ONLINE
+    # The offline phase is the main run's: its score is the main run's row's.
+    run_suite(suite, tmp_path / "whole", only=["main"], workers=1, threads=1, progress=False)
+    rows = ResultsFile(tmp_path / "whole" / "results.jsonl").rows()
+    main = {r["algorithm"]: r for r in rows if r["setting"] != ONLINE}
+    assert main["MO-TRDT"]["return_mean"] == whole["offline_return_mean"]
+    written = render_suite(suite, tmp_path / "whole", reps=50)
+    for name in ("online.md", "online.tex", "online.csv", "online_curve.png"):
+        assert name in written and written[name].is_file(), name
+    report = (tmp_path / "whole" / "report.md").read_text()
+    assert "## Online fine-tuning (60 env steps over 1 env(s)" in report
+    assert "| syn-0 |" in written["online.md"].read_text()
+
+
+def test_a_suite_without_online_rows_writes_no_online_table(tiny_data: dict, tmp_path: Path) -> None:
+    suite = parse_suite(_online_data(tiny_data))
+    run_suite(suite, tmp_path, only=["main"], workers=1, threads=1, progress=False)
+    written = render_suite(suite, tmp_path, reps=50)
+    assert not any(name.startswith("online") for name in written)
+    assert "(main table 2 of 2; online 0 of 1)" in (tmp_path / "report.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------------- the table
+def _hand_written_online(suite) -> pd.DataFrame:
+    """Online rows: (dataset, seed) -> (offline, online) normalized scores of the suite's one online column."""
+    scores = {("syn-0", 0): (10.0, 30.0), ("syn-0", 1): (20.0, 20.0), ("syn-0", 2): (30.0, 70.0),
+              ("syn-1", 0): (50.0, 40.0), ("syn-1", 1): (60.0, 80.0), ("syn-1", 2): (70.0, 90.0)}  # fmt: skip
+    rows = []
+    for run in suite.online_runs():
+        offline, online = scores[(run.dataset.name, run.seed)]
+        rows.append({"key": run.key, "status": "ok", "normalized_mean": online, "offline_normalized_mean": offline,
+                     "online_scores": [{"steps": 30, "normalized_mean": (offline + online) / 2},
+                                       {"steps": 60, "normalized_mean": online}]})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_the_online_table_gives_offline_online_and_gain_per_dataset(tiny_data: dict, tmp_path: Path) -> None:
+    from sb3_modt.benchmark.online import curve_points, online_rows, online_table, render_online_markdown
+
+    suite = parse_suite({**_online_data(tiny_data), "datasets": tiny_data["datasets"], "seeds": 3})
+    rows = online_rows(_hand_written_online(suite), suite)
+    table = online_table(rows, ["syn-0", "syn-1"], ["MO-TRDT"])
+    assert table.offline.mean.loc["syn-0", "MO-TRDT"] == pytest.approx(20.0)
+    assert table.online.mean.loc["syn-0", "MO-TRDT"] == pytest.approx(40.0)
+    # gains per seed: syn-0 +20, 0, +40 (mean 20, std 20); syn-1 -10, +20, +20 (mean 10, std sqrt(300))
+    assert table.gain.mean.loc["syn-0", "MO-TRDT"] == pytest.approx(20.0)
+    assert table.gain.std.loc["syn-0", "MO-TRDT"] == pytest.approx(20.0)
+    assert table.gain.std.loc["syn-1", "MO-TRDT"] == pytest.approx(300**0.5)
+    # Total: the sum of the per-dataset means; its std over the per-seed totals (gains +10, +20, +60)
+    assert table.offline.mean.loc[TOTAL, "MO-TRDT"] == pytest.approx(80.0)
+    assert table.gain.mean.loc[TOTAL, "MO-TRDT"] == pytest.approx(30.0)
+    assert table.gain.std.loc[TOTAL, "MO-TRDT"] == pytest.approx(pd.Series([10.0, 20.0, 60.0]).std())
+    markdown = render_online_markdown(table)
+    assert "| dataset | MO-TRDT offline | MO-TRDT online | MO-TRDT gain |" in markdown
+    assert "| syn-0 | 20.0 ± 10.0 | 40.0 ± 26.5 | +20.0 ± 20.0 |" in markdown
+    assert "| **Total** | 80.0 ± 20.0 | 110.0 ± 45.8 | +30.0 ± 26.5 |" in markdown
+    points = curve_points(rows)
+    assert sorted(points["steps"].unique()) == [0, 30, 60] and len(points) == 18
+    assert points[(points["steps"] == 0) & (points["dataset"] == "syn-1")]["normalized_mean"].mean() == 60.0
+    from sb3_modt.benchmark.online import render_online
+
+    written = render_online(suite, _hand_written_online(suite), tmp_path)
+    csv = pd.read_csv(written["online.csv"])
+    total = csv[(csv["dataset"] == TOTAL) & (csv["algorithm"] == "MO-TRDT")].iloc[0]
+    assert total["gain_mean"] == pytest.approx(30.0) and total["online_n"] == 3
+    assert "+20.0 $\\pm$ 20.0" in written["online.tex"].read_text()
