@@ -214,3 +214,40 @@ def test_the_online_table_gives_offline_online_and_gain_per_dataset(tiny_data: d
     total = csv[(csv["dataset"] == TOTAL) & (csv["algorithm"] == "MO-TRDT")].iloc[0]
     assert total["gain_mean"] == pytest.approx(30.0) and total["online_n"] == 3
     assert "+20.0 $\\pm$ 20.0" in written["online.tex"].read_text()
+
+
+# ---------------------------------------------------------------------------------------------- the price
+def _suite_cost():
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "suite_cost.py"
+    spec = importlib.util.spec_from_file_location("suite_cost", script)
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def test_suite_cost_prices_the_online_phase_from_env_steps(
+    tiny_data: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import yaml
+
+    cost = _suite_cost()
+    suite = parse_suite(_online_data(tiny_data))
+    (run,) = suite.online_runs()
+    # 0.1 s per update, 0.01 s per evaluation env step measured over 10 envs; the data's episodes last 100 steps:
+    # 60 env steps in 1 env are 0.6 rounds of one episode, 2 updates each; two evaluations of one 1000-step episode.
+    rollout = 60 * 0.01 * (cost.PREDICT_FIXED_ENVS + 1) / (cost.PREDICT_FIXED_ENVS / 10 + 1)
+    assert cost.online_seconds(run, 0.1, 0.01, 100.0, 1000) == pytest.approx(0.6 * 2 * 0.1 + rollout + 2 * 1000 * 0.01)
+    assert cost.rollout_step_cost(0.01, cost.MEASURED_EVAL_ENVS) == pytest.approx(0.01)
+    assert cost.online_seconds(suite.main_runs()[1], 0.1, 0.01, 100.0, 1000) == 0.0
+    measured = {"status": "ok", "class": "MOTRDT", "updates": 1000, "cpu_time_s": 110.0, "eval_time_s": 10.0,
+                "eval_episodes": 10, "episode_length_mean": 100.0}  # fmt: skip
+    folder = tmp_path / "measured"
+    ResultsFile(folder / "results.jsonl").append(measured)
+    ResultsFile(folder / "results.jsonl").append({**measured, "cpu_time_s": 9999.0, "online": {"steps": 60}})
+    assert cost.measured_costs([folder]) == {"MOTRDT": (pytest.approx(0.1), pytest.approx(0.01))}  # online rows aside
+    (tmp_path / "suite.yml").write_text(yaml.safe_dump(_online_data(tiny_data)))
+    cost.main([str(tmp_path / "suite.yml"), "--only", ONLINE, "--from", str(folder), "--out", str(tmp_path / "out")])
+    printed = capsys.readouterr().out
+    assert "1 pending run(s)" in printed and "each dataset's mean episode length (syn-0 100 steps" in printed

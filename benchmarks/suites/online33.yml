@@ -1,6 +1,15 @@
-# Issue 33's study: ODT-O, MO-DT and MO-TRDT at mini9's settings, offline 5,000 updates (each run evaluated
-# after 1k, 2.5k and 5k updates, as mini9's: the offline phase's keys are mini9's main runs'), then fine-tuned
-# online (PRICE_PLACEHOLDER).
+# Issue 33's study: ODT-O, MO-DT and MO-TRDT at mini9's settings (its defaults, budgets, eval_episodes and
+# eval_envs, so each online run's offline phase is the mini9 main run of its cell: same key, its `offline_key`),
+# offline 5,000 updates, then 10,000 env steps of online fine-tuning in 1 env (ODT's procedure, 100 updates
+# after each one-episode round), evaluated after 2,500, 5,000 and 10,000 env steps; 3 datasets x 3 seeds.
+# Priced for a 2-core CPU machine at 8.4 core-hours (4.2 h wall on 2 workers) for the 27 online runs, offline
+# phases included (4.3 core-h of it online; the rounds are estimated with each dataset's mean episode length,
+# so policies that survive longer cost less):
+#   python benchmarks/suite_cost.py online33 --only online --from benchmarks/results/mini9
+# Run the online part alone: the main part's runs are mini9's, measured in benchmarks/results/mini9 (without
+# --only they are trained again, about 4 core-hours more). Resumable: stop it at any time, the same command
+# continues.
+#   nice -n 10 sb3-modt benchmark online33 --only online --threads 1 --out benchmarks/results/online33
 name: online33
 description: >
   ODT-O, MO-DT and MO-TRDT on hopper-medium-mini, hopper-medium-replay-mini and walker2d-medium-replay-mini
@@ -27,7 +36,7 @@ algorithms:
   MO-TRDT: {class: MOTRDT}
 online:
   algorithms: [ODT-O, MO-DT, MO-TRDT]
-  steps: 20000
-  budgets: [5000, 10000, 20000]
+  steps: 10000
+  budgets: [2500, 5000, 10000]
   n_envs: 1
-  settings: {updates_per_rollout: 300}
+  settings: {updates_per_rollout: 100}

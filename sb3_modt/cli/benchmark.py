@@ -69,7 +69,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         default=None,
         metavar="PART",
-        help="run only these parts of the suite: main (the main table) and/or ablation names, e.g. --only balance",
+        help="run only these parts of the suite: main (the main table), ablation names and/or online (its online "
+        "phase), e.g. --only balance",
     )
     parser.add_argument(
         "--tables-only", action="store_true", help="run nothing; render the tables from the results file"
@@ -178,7 +179,8 @@ def _dry_run(suite: Suite, out: Path, ablations: bool, args: argparse.Namespace,
     for run in todo:
         holder = RunClaim(out, run).live_holder()
         held = f"  (in progress: {holder.get('host')} pid {holder.get('pid')})" if holder else ""
-        print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}{held}")
+        online = f" online_steps={run.online.steps}" if run.online is not None else ""
+        print(f"{run.key}  {run.run_id}  updates={run.updates} episodes={run.eval_episodes}{online}{held}")
     if args.backend == "ray":
         cpus, gpus = suite.resources["cpus_per_run"], suite.resources["gpus_per_run"]
         threads = args.threads or max(1, int(cpus))
