@@ -106,6 +106,24 @@ def test_a_column_that_cannot_fine_tune_is_named_with_why(tiny_data: dict) -> No
         parse_suite(dict(tiny_data, ablations={"online": tiny_data["ablations"]["n_bins"]}))
 
 
+def test_the_command_line_selects_the_online_part(
+    tiny_data: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import yaml
+
+    from sb3_modt.cli import main as cli
+
+    (tmp_path / "online.yml").write_text(yaml.safe_dump(_online_data(tiny_data)))
+    (tmp_path / "plain.yml").write_text(yaml.safe_dump({**_online_data(tiny_data), "online": None}))
+    out = ["--out", str(tmp_path / "out"), "--dry-run"]
+    assert cli(["benchmark", str(tmp_path / "online.yml"), "--only", ONLINE, *out]) == 0
+    printed = capsys.readouterr().out
+    assert "syn-0/MO-TRDT/online/seed0  updates=4 episodes=1 online_steps=60" in printed
+    assert "1 of 1 run(s) pending" in printed
+    assert cli(["benchmark", str(tmp_path / "plain.yml"), "--only", ONLINE, *out]) == 2
+    assert "--only: ['online'] are not parts of suite tiny; its parts are ['main']" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------------------------- the runner
 def test_an_online_run_stopped_mid_fine_tuning_resumes_to_the_uninterrupted_row(
     tiny_data: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture

@@ -37,6 +37,7 @@ OFFLINE_PREFIX = "offline_"
 
 # ---------------------------------------------------------------------------------------------- running
 def _online_callback(
+    run: Run,
     spec: OnlineSpec,
     evaluate_model: Callable[[Any], dict[str, Any]],
     checkpoint: RunCheckpoint | None,
@@ -70,7 +71,7 @@ def _online_callback(
                 for budget in reached:
                     scores = evaluate_model(self.model)
                     self.scores.append({"steps": budget, "train_time_s": self.train_time_s, **scores})
-                    logger.info("online step %d of %d: normalized score %.1f", steps, spec.steps,
+                    logger.info("%s: online step %d of %d, normalized score %.1f", run.run_id, steps, spec.steps,
                                 scores["normalized_mean"])  # fmt: skip
                 if checkpoint is not None and save:
                     checkpoint.save(
@@ -92,7 +93,9 @@ def finetune_run(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fine-tune ``model`` (trained offline for ``run``) online as ``run.online`` says, on
     ``make_vec_env(<the dataset's env>, n_envs, seed=run.seed)``; from ``resumed`` (a saved state, the model
-    and its buffer loaded from the same save) it goes on where that save was made.
+    and its buffer loaded from the same save) it goes on where that save was made. Each budget scores the
+    policy that acted up to it, as SB3's ``EvalCallback`` does (the last one too: ``learn_online`` then
+    still trains on the episodes of the round it stopped in, which no score sees).
 
     :return: the row's online fields (``online_scores``: one ``{"steps", "train_time_s", <evaluation>}`` per
         budget; ``online_train_time_s``, ``online_steps_per_s``) and the last budget's evaluation
@@ -103,7 +106,7 @@ def finetune_run(
     if spec is None:
         raise ValueError(f"{run.run_id}: the run has no online phase")
     env = make_vec_env(model.env_id, spec.n_envs, seed=run.seed)
-    callback = _online_callback(spec, evaluate_model, checkpoint, resumed, state)
+    callback = _online_callback(run, spec, evaluate_model, checkpoint, resumed, state)
     try:
         if resumed is None:
             model.learn_online(spec.steps, env=env, callback=callback, **spec.settings)
