@@ -160,14 +160,17 @@ def plot_online_curve(
     """
     plt = _pyplot()
     shown = [d for d in datasets if (points["dataset"] == d).any()]
+    algorithms = list(dict.fromkeys(points["algorithm"]))  # one colour per algorithm in every panel
     figure, axes = plt.subplots(1, max(len(shown), 1), figsize=(4.0 * max(len(shown), 1), 3.6), squeeze=False)
     for axis, dataset in zip(axes[0], shown, strict=False):
         rows = points[(points["dataset"] == dataset) & points["normalized_mean"].notna()]
-        for algorithm in dict.fromkeys(rows["algorithm"]):
+        for index, algorithm in enumerate(algorithms):
             curve = rows[rows["algorithm"] == algorithm].groupby("steps")["normalized_mean"]
+            if not len(curve):
+                continue
             mean, std = curve.mean(), curve.std(ddof=1).fillna(0.0)
-            (line,) = axis.plot(mean.index, mean.to_numpy(), marker="o", label=algorithm)
-            axis.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.15, linewidth=0)
+            axis.plot(mean.index, mean.to_numpy(), marker="o", color=f"C{index}", label=algorithm)
+            axis.fill_between(mean.index, mean - std, mean + std, color=f"C{index}", alpha=0.15, linewidth=0)
         axis.set_title(_short(dataset), fontsize=9)
         axis.set_xlabel("env steps online (0: offline)")
         axis.grid(alpha=0.3)
