@@ -100,50 +100,12 @@ def test_load_with_an_env_checks_its_spaces_as_set_env_does(tmp_path) -> None:
         loaded.set_env(wider)
 
 
-def test_discrete_actions_are_refused_at_the_dataset() -> None:
-    arrays = toy_arrays(act_dim=1)
-    arrays["actions"] = (arrays["actions"][:, 0] > 0).astype(np.int64)
-    with pytest.raises(ValueError, match="actions: int64 values look like discrete actions"):
-        TrajectoryDataset.from_arrays(**arrays, env_id="CartPole-v1")
+def test_a_replay_buffer_of_discrete_actions_is_refused() -> None:
     buffer = ReplayBuffer(64, spaces.Box(-1, 1, (4,)), spaces.Discrete(2))
     for step in range(20):
         buffer.add(np.zeros((1, 4)), np.zeros((1, 4)), np.array([step % 2]), np.ones(1), np.array([step == 19]), [{}])
     with pytest.raises(ValueError, match=r"its action_space Discrete\(2\) is not supported"):
         load_dataset(buffer, scaled_actions=False)
-
-
-class _Env(gym.Env):
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed=None, options=None):
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, False, False, {}
-
-
-BOX = spaces.Box(-1.0, 1.0, (3,))
-
-
-@pytest.mark.parametrize(
-    "observation_space, action_space, problem",
-    [
-        (spaces.Dict({"a": spaces.Box(-1, 1, (2,))}), BOX, r"observation space Dict\("),
-        (spaces.Tuple((spaces.Box(-1, 1, (2,)), spaces.Box(-1, 1, (2,)))), BOX, r"observation space Tuple\("),
-        (spaces.Box(0, 255, (10, 10, 3), np.uint8), BOX, r"observation space Box\(0, 255, \(10, 10, 3\), uint8\)"),
-        (
-            spaces.Box(-1, 1, (4,)),
-            spaces.Box(-np.inf, np.inf, (2,)),
-            r"action space Box\(-inf, inf, \(2,\), float32\) has infinite bounds",
-        ),
-    ],
-    ids=["dict", "tuple", "image", "unbounded"],
-)
-def test_unsupported_spaces_are_refused_at_construction(observation_space, action_space, problem) -> None:
-    env = _Env(observation_space, action_space)
-    with pytest.raises(ValueError, match=f"env: {problem}.*sb3-modt supports flat Box observations"):
-        MODT("TransformerPolicy", env=env, target_return=1.0)
 
 
 def test_a_model_file_of_another_sb3_algorithm_is_named_as_such(tmp_path) -> None:

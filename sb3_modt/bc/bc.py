@@ -1,8 +1,8 @@
 """Behaviour cloning and %BC, the paper's non-transformer baselines, in the same offline framework.
 
-BC regresses the dataset's actions on its states with an MLP (MSE, tanh output). %BC (Chen et al.,
-2021) does the same on the highest-return fraction of the trajectories: the paper's 10%BC is
-``BC(..., top_fraction=0.1)``.
+BC regresses the dataset's actions on its states with an MLP (MSE, tanh output); a discrete action is
+classified instead (a categorical head, cross-entropy). %BC (Chen et al., 2021) does the same on the
+highest-return fraction of the trajectories: the paper's 10%BC is ``BC(..., top_fraction=0.1)``.
 """
 
 from __future__ import annotations
@@ -16,17 +16,19 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
-from sb3_modt.common.heads import masked_mean
+from sb3_modt.common.actions import ActionCoding
+from sb3_modt.common.heads import CategoricalHead, masked_mean
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.transformer import ACTIVATIONS
 from sb3_modt.data.dataset import TrajectoryDataset
 
 
 class BCPolicy(BasePolicy):
-    """An MLP from normalized states to actions in ``[-1, 1]``.
+    """An MLP from normalized states to actions in ``[-1, 1]`` (Box, a tanh output), or to a categorical
+    distribution over a discrete action (:class:`~sb3_modt.common.heads.CategoricalHead` after the hidden layers).
 
     :param observation_space: observation space
-    :param action_space: Box action space
+    :param action_space: Box, Discrete or MultiDiscrete action space
     :param lr_schedule: learning-rate schedule
     :param net_arch: hidden layer widths
     :param activation: nonlinearity
@@ -44,7 +46,7 @@ class BCPolicy(BasePolicy):
     def __init__(
         self,
         observation_space: spaces.Space,
-        action_space: spaces.Box,
+        action_space: spaces.Box | spaces.Discrete | spaces.MultiDiscrete,
         lr_schedule: Schedule,
         net_arch: list[int] | tuple[int, ...] = (256, 256),
         activation: str = "relu",
@@ -61,7 +63,8 @@ class BCPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
         )
-        obs_dim, act_dim = int(np.prod(observation_space.shape or ())), int(np.prod(action_space.shape))
+        obs_dim = int(np.prod(observation_space.shape or ()))
+        self.action_coding = ActionCoding.from_space(action_space)
         self._kwargs = {"net_arch": list(net_arch), "activation": activation, "dropout": dropout}
         self.register_buffer(
             "state_mean", th.as_tensor(np.zeros(obs_dim) if state_mean is None else state_mean, dtype=th.float32)
@@ -74,18 +77,31 @@ class BCPolicy(BasePolicy):
         for hidden in net_arch:
             layers += [nn.Linear(width, hidden), ACTIVATIONS[activation](), nn.Dropout(dropout)]
             width = hidden
-        layers += [nn.Linear(width, act_dim), nn.Tanh()]
+        self.action_head: CategoricalHead | None = None
+        if self.action_coding.discrete:
+            self.action_head = CategoricalHead(width, self.action_coding.nvec)
+        else:
+            layers += [nn.Linear(width, self.action_coding.width), nn.Tanh()]
         self.net = nn.Sequential(*layers)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), **self._kwargs}
 
-    def forward(self, observations: th.Tensor) -> th.Tensor:  # type: ignore[override]
-        return self.net((observations - self.state_mean) / self.state_std)
+    def features(self, observations: th.Tensor) -> th.Tensor:
+        """The MLP's output: Box actions in ``[-1, 1]``, or the last hidden layer that the categorical head reads."""
+        return self.net((observations - self.state_mean) / self.state_std)  # type: ignore[no-any-return]
+
+    def forward(self, observations: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
+        """Coded actions (:mod:`sb3_modt.common.actions`): Box actions in ``[-1, 1]``; a discrete action's one-hot
+        code, the most likely one or (``deterministic=False``) a draw."""
+        features = self.features(observations)
+        if self.action_head is None:
+            return features
+        return self.action_head.mode(features) if deterministic else self.action_head.sample(features)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
-        return self(observation.float())
+        return self(observation.float(), deterministic)
 
 
 class BC(OfflineAlgorithm):
@@ -153,6 +169,12 @@ class BC(OfflineAlgorithm):
         return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
 
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """The MSE of the Box actions, or the cross-entropy of the discrete ones (one-hot targets)."""
+        head = self.policy.action_head
+        if head is not None:
+            features = self.policy.features(batch["observations"][:, 0])  # (B, hidden)
+            action_nll = head.loss(features, batch["actions"][:, 0], batch["mask"][:, 0])
+            return action_nll, {"action_nll": action_nll}
         predicted = self.policy(batch["observations"][:, 0])  # (B, act_dim)
         action_mse = masked_mean((predicted - batch["actions"][:, 0]).pow(2).mean(dim=-1, keepdim=True), batch["mask"])
         return action_mse, {"action_mse": action_mse}
@@ -165,6 +187,10 @@ class BC(OfflineAlgorithm):
         deterministic: bool = True,
         reward: Any = None,
     ) -> tuple[np.ndarray, None]:
-        """Actions for one observation or a batch; BC is memoryless, so ``state`` stays None."""
+        """Actions for one observation or a batch; BC is memoryless, so ``state`` stays None.
+
+        ``deterministic`` matters for a discrete action only (the most likely one, or a draw); a Box action is
+        the MLP's point prediction.
+        """
         with th.inference_mode():
-            return self._predict_memoryless(observation, self.policy)
+            return self._predict_memoryless(observation, lambda obs: self.policy(obs, deterministic))

@@ -68,7 +68,7 @@ class DecisionContext:
     """Last ``K`` steps of ``n_envs`` episodes, left-aligned: row ``i`` holds ``length[i]`` steps.
 
     All quantities are stored as the network sees them: observations normalized, returns scaled by
-    ``reward_scale``, actions scaled to ``[-1, 1]``.
+    ``reward_scale``, actions coded (scaled to ``[-1, 1]``, or one-hot: :mod:`sb3_modt.common.actions`).
     """
 
     observations: np.ndarray  # (n, K, obs_dim)
@@ -139,7 +139,7 @@ class DecisionContext:
         regions: np.ndarray | None = None,
         next_return: np.ndarray | None = None,
     ) -> None:
-        """Record the step's executed actions (scaled to ``[-1, 1]``), their region codes (MO-TRDT), and the
+        """Record the step's executed actions (coded as the network reads them), their region codes (MO-TRDT), and the
         return the next step conditions on where the model predicted it."""
         rows = np.arange(self.n_envs)
         self.actions[rows, slot] = actions

@@ -7,6 +7,7 @@ and ``mode(hidden)`` (the point prediction used at inference).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import torch as th
@@ -170,6 +171,59 @@ class BernoulliHead(nn.Module):
     def mode(self, hidden: th.Tensor) -> th.Tensor:
         """Bits thresholded at probability 0.5 (the paper's inference rule)."""
         return (self.logits(hidden) > 0.0).float()
+
+
+class CategoricalHead(nn.Module):
+    """One categorical distribution per entry of a discrete action (``Discrete``: one entry, ``MultiDiscrete``:
+    one per entry), trained by cross-entropy: the negative log-likelihood of the dataset's action.
+
+    Its targets and its draws are one-hot codes side by side, width ``sum(nvec)``
+    (:mod:`sb3_modt.common.actions`). A draw is the Gumbel-max trick, ``argmax(logits + noise)`` with
+    standard Gumbel ``noise``, so that zero noise gives the mode and an exported graph samples from a
+    noise input as the Gaussian head does.
+
+    :param nvec: the number of choices of each entry
+    :param reduction: ``"sum"`` (the log-likelihood of the whole action) or ``"mean"`` of the entries' NLLs
+    """
+
+    def __init__(self, embed_dim: int, nvec: Sequence[int], reduction: str = "sum") -> None:
+        super().__init__()
+        _check_choice("reduction", reduction, REDUCTIONS)
+        self.nvec = tuple(int(n) for n in nvec)
+        self.linear = nn.Linear(embed_dim, sum(self.nvec))
+        self.reduction = reduction
+
+    def logits(self, hidden: th.Tensor) -> th.Tensor:
+        """The entries' logits side by side (..., sum(nvec))."""
+        return self.linear(hidden).float()
+
+    def nll(self, hidden: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """Per-step cross-entropy (B, K) of the one-hot ``target`` (B, K, sum(nvec)), reduced over entries."""
+        entries = zip(self.logits(hidden).split(self.nvec, dim=-1), target.float().split(self.nvec, dim=-1))
+        per_entry = th.stack([-(code * F.log_softmax(logits, dim=-1)).sum(dim=-1) for logits, code in entries], -1)
+        return per_entry.sum(dim=-1) if self.reduction == "sum" else per_entry.mean(dim=-1)
+
+    def loss(self, hidden: th.Tensor, target: th.Tensor, mask: th.Tensor) -> th.Tensor:
+        return masked_mean(self.nll(hidden, target), mask)
+
+    def _one_hot(self, scores: th.Tensor) -> th.Tensor:
+        """The one-hot code of each entry's highest score."""
+        parts = scores.split(self.nvec, dim=-1)
+        return th.cat([F.one_hot(part.argmax(dim=-1), n) for part, n in zip(parts, self.nvec)], dim=-1).float()
+
+    def mode(self, hidden: th.Tensor) -> th.Tensor:
+        """Each entry's most likely choice (argmax of the logits), one-hot."""
+        return self._one_hot(self.logits(hidden))
+
+    def sample(self, hidden: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
+        """A draw, one-hot; ``noise`` is the standard Gumbel draw to use (default: a fresh one)."""
+        logits = self.logits(hidden)
+        noise = -th.empty_like(logits).exponential_().log() if noise is None else noise
+        return self._one_hot(logits + noise)
+
+    def index(self, coded: th.Tensor) -> th.Tensor:
+        """Each entry's index (..., len(nvec)) in a one-hot code (..., sum(nvec))."""
+        return th.stack([part.argmax(dim=-1) for part in coded.split(self.nvec, dim=-1)], dim=-1)
 
 
 def make_head(

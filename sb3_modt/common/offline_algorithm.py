@@ -29,13 +29,14 @@ import numpy as np
 import stable_baselines3
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.context import check_observation
 from sb3_modt.common.objectives import MEASURE_PREFIXES
 from sb3_modt.common.save_util import (
@@ -106,16 +107,41 @@ def _refuse_episode_callbacks(callback: MaybeCallback) -> None:
             )
 
 
-def check_spaces(where: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-    """Refuse, naming the space, what sb3-modt cannot train on: it takes flat ``Box`` observations (1-D) and
-    ``Box`` actions with finite bounds."""
-    supported = "sb3-modt supports flat Box observations (shape (n,)) and Box actions with finite bounds"
+# The action spaces an algorithm can be given, and how check_spaces names each in its messages.
+ACTION_SPACES: tuple[type[spaces.Space], ...] = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete)
+_ACTION_NAMES = {spaces.Box: "Box (finite bounds)", spaces.Discrete: "Discrete", spaces.MultiDiscrete: "MultiDiscrete"}
+
+
+def check_spaces(
+    where: str,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    algorithm: str = "sb3-modt",
+    supported_actions: tuple[type[spaces.Space], ...] = ACTION_SPACES,
+    refusal: str = "",
+) -> None:
+    """Refuse, naming the space and listing what is supported, what ``algorithm`` cannot train on: it takes flat
+    ``Box`` observations (1-D) and the actions of ``supported_actions`` (Box with finite bounds, Discrete,
+    MultiDiscrete with a flat ``nvec``); ``refusal`` says why a kind of :data:`ACTION_SPACES` is left out."""
+    kinds = [_ACTION_NAMES[kind] for kind in supported_actions]
+    actions = kinds[0] if len(kinds) == 1 else f"{', '.join(kinds[:-1])} or {kinds[-1]}"
+    supported = f"{algorithm} supports flat Box observations (shape (n,)) and {actions} actions"
+    image = isinstance(observation_space, spaces.Box) and len(observation_space.shape) > 1
+    if image or isinstance(observation_space, spaces.Dict):
+        kind = "image" if image else "Dict"
+        raise ValueError(
+            f"{where}: observation space {observation_space} is not supported yet ({kind} observations are "
+            f"planned); {supported}"
+        )
     if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
         raise ValueError(f"{where}: observation space {observation_space} is not supported; {supported}")
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"{where}: action space {action_space} is not supported; {supported}")
-    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-        raise ValueError(f"{where}: action space {action_space} has infinite bounds; {supported}")
+    if not isinstance(action_space, supported_actions):
+        why = f" by {algorithm} ({refusal})" if refusal and isinstance(action_space, ACTION_SPACES) else ""
+        raise ValueError(f"{where}: action space {action_space} is not supported{why}; {supported}")
+    try:
+        ActionCoding.from_space(action_space)
+    except ValueError as error:
+        raise ValueError(f"{where}: {str(error).partition('; supported')[0]}; {supported}") from error
 
 
 def spaces_match(mine: spaces.Space, theirs: spaces.Space) -> bool:
@@ -156,7 +182,11 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: BasePolicy
-    action_space: spaces.Box  # the only kind supported (supported_action_spaces)
+    action_space: spaces.Box | spaces.Discrete | spaces.MultiDiscrete
+    # The action spaces this algorithm trains on (SB3's supported_action_spaces), and why it refuses the other
+    # kinds of ACTION_SPACES: check_spaces refuses the rest at construction, naming the space.
+    supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = ACTION_SPACES
+    action_space_refusal: ClassVar[str] = ""
     # Settings added after a release with a new default, and the value files written before hold.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {}
     # Updates between two measures of each objective's gradient norm (0: never; multi-objective algorithms).
@@ -185,8 +215,10 @@ class OfflineAlgorithm(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if env is not None and not isinstance(env, str):  # before SB3 wraps it (image transpose, its asserts)
-            check_spaces("env", env.observation_space, env.action_space)
+        if isinstance(env, str):  # made here, as SB3 would make it, so that its spaces are checked first
+            env = maybe_make_env(env, verbose)
+        if env is not None:  # before SB3 wraps it (image transpose, its asserts)
+            self._check_spaces("env", env.observation_space, env.action_space)
         super().__init__(
             policy=policy,  # type: ignore[arg-type]
             env=env,
@@ -197,10 +229,8 @@ class OfflineAlgorithm(BaseAlgorithm):
             device=device,
             support_multi_env=True,
             seed=seed,
-            supported_action_spaces=(spaces.Box,),
+            supported_action_spaces=self.supported_action_spaces,
         )
-        if isinstance(env, str) and self.env is not None:  # an env id: SB3 made it above
-            check_spaces("env", self.env.observation_space, self.env.action_space)
         if precision not in PRECISIONS:
             raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")
         self.dataset = dataset
@@ -224,9 +254,17 @@ class OfflineAlgorithm(BaseAlgorithm):
             raise ValueError("dataset: give a dataset (to train) or an env (to act), got neither")
 
     # ------------------------------------------------------------------ set-up
+    @classmethod
+    def _check_spaces(cls, where: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """:func:`check_spaces` with this algorithm's supported action spaces and its reason for the others."""
+        check_spaces(
+            where, observation_space, action_space, cls.__name__, cls.supported_action_spaces, cls.action_space_refusal
+        )
+
     def _adopt_dataset(self, dataset: TrajectoryDataset) -> None:
         if not isinstance(dataset, TrajectoryDataset):
             raise ValueError(f"dataset: expected a TrajectoryDataset, got {type(dataset).__name__}")
+        self._check_spaces("dataset", dataset.observation_space, dataset.action_space)
         dataset = self._select_training_data(dataset)
         # The spaces the data must fit: the env's, or those of a model already built (loaded, or given data before).
         holder = "the env's" if self.env is not None else "the model's"
@@ -256,13 +294,23 @@ class OfflineAlgorithm(BaseAlgorithm):
             "ref_min_score": dataset.ref_min_score,
             "ref_max_score": dataset.ref_max_score,
         }
-        data_space, action_space = cast(spaces.Box, dataset.action_space), cast(spaces.Box, action_space)
-        if not (np.allclose(data_space.low, action_space.low) and np.allclose(data_space.high, action_space.high)):
+        data_space = dataset.action_space
+        if type(data_space) is not type(action_space):
             raise ValueError(
-                f"dataset: action bounds [{data_space.low.tolist()}, "
-                f"{data_space.high.tolist()}] of dataset {dataset.name!r} differ from {holder} "
-                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]"
+                f"dataset: action space {data_space} of dataset {dataset.name!r} is not of the kind of {holder} "
+                f"{action_space}"
             )
+        if isinstance(data_space, spaces.Box):
+            box = cast(spaces.Box, action_space)
+            if not (np.allclose(data_space.low, box.low) and np.allclose(data_space.high, box.high)):
+                raise ValueError(
+                    f"dataset: action bounds [{data_space.low.tolist()}, "
+                    f"{data_space.high.tolist()}] of dataset {dataset.name!r} differ from {holder} "
+                    f"[{box.low.tolist()}, {box.high.tolist()}]"
+                )
+        elif data_space != action_space:
+            raise ValueError(f"dataset: action space {data_space} of dataset {dataset.name!r} differs from {holder} "
+                             f"{action_space}")  # fmt: skip
         self.dataset = dataset
 
     @property
@@ -553,7 +601,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         return check_observation(observation, tuple(self.observation_space.shape or ()))
 
     def _predict_memoryless(self, observation: Any, act: Callable[[th.Tensor], th.Tensor]) -> tuple[np.ndarray, None]:
-        """``predict`` of a policy without context: ``act`` maps observations (n, obs_dim) to actions in ``[-1, 1]``."""
+        """``predict`` of a policy without context: ``act`` maps observations (n, obs_dim) to coded actions (in
+        ``[-1, 1]``, or one-hot: :mod:`sb3_modt.common.actions`)."""
         obs, single = self._check_observation(observation)
         if self.policy.training:  # a walk over every module: not on each call
             self.policy.set_training_mode(False)
@@ -562,8 +611,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         return (actions[0] if single else actions), None
 
     def _unscale_action(self, scaled: np.ndarray) -> np.ndarray:
-        low, high = self.action_space.low, self.action_space.high
-        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(self.action_space.dtype)
+        """The network's coded actions (n, act_dim) as the env's (:meth:`ActionCoding.decode`)."""
+        coding: ActionCoding = self.policy.action_coding  # type: ignore[assignment]
+        return coding.decode(scaled)
 
     # ------------------------------------------------------------------ save / load
     def _settings(self) -> dict[str, Any]:

@@ -31,8 +31,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.context import DecisionContext
-from sb3_modt.common.heads import BernoulliHead, make_head
+from sb3_modt.common.heads import BernoulliHead, CategoricalHead, DeterministicHead, GaussianHead, make_head
 from sb3_modt.common.inference import inference_copy, numpy_stats
 from sb3_modt.common.transformer import CausalTransformer, KVCache, TransformerConfig, gpt2_init
 
@@ -54,7 +55,8 @@ class TransformerPolicy(BasePolicy):
     """Decision-transformer policy with action, state, return and (optionally) region heads.
 
     :param observation_space: observation space
-    :param action_space: Box action space; actions are modelled scaled to ``[-1, 1]``
+    :param action_space: the action space: Box actions are modelled scaled to ``[-1, 1]``, Discrete and
+        MultiDiscrete ones as one-hot codes (:mod:`sb3_modt.common.actions`)
     :param lr_schedule: learning-rate schedule (used for the optimizer's initial rate)
     :param context_len: ``K``, the number of time steps in a context
     :param embed_dim: width of the transformer
@@ -63,7 +65,8 @@ class TransformerPolicy(BasePolicy):
     :param dropout: dropout rate
     :param activation: MLP nonlinearity (``"relu"`` in the paper)
     :param n_bins: action-region bins per dimension; enables MO-TRDT's region tokens and head
-    :param action_head: ``"gaussian"`` (MO-DT / ODT-O) or ``"deterministic"`` (DT)
+    :param action_head: ``"gaussian"`` (MO-DT / ODT-O) or ``"deterministic"`` (DT), for Box actions; a discrete
+        action's head is categorical (cross-entropy, as Chen et al.'s DT on Atari) whichever is set
     :param head: kind of the state and return heads, ``"gaussian"`` or ``"deterministic"`` (Fig. 4a)
     :param action_likelihood: how a Gaussian action head scores the dataset's actions: ``"gaussian"``
         (the paper's ``N(mu, Sigma)``, clipped when acting), ``"tanh"`` (online-dt's tanh-squashed
@@ -93,7 +96,7 @@ class TransformerPolicy(BasePolicy):
     def __init__(
         self,
         observation_space: spaces.Space,
-        action_space: spaces.Box,
+        action_space: spaces.Box | spaces.Discrete | spaces.MultiDiscrete,
         lr_schedule: Schedule,
         context_len: int = 20,
         embed_dim: int = 256,
@@ -129,7 +132,8 @@ class TransformerPolicy(BasePolicy):
         if state_from not in ("return", "action"):
             raise ValueError(f"state_from: {state_from!r} is not 'return' or 'action'")
         obs_dim = int(np.prod(observation_space.shape or ()))
-        act_dim = int(np.prod(action_space.shape))
+        self.action_coding = ActionCoding.from_space(action_space)
+        act_dim = self.action_coding.width  # a discrete action is its one-hot code (sb3_modt.common.actions)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.context_len = context_len
         self.n_bins = n_bins
@@ -161,8 +165,12 @@ class TransformerPolicy(BasePolicy):
         self.embed_ln = nn.LayerNorm(embed_dim)
         self.transformer = CausalTransformer(self.config)
 
-        self.action_head = make_head(
-            action_head, embed_dim, act_dim, squash=True, likelihood=action_likelihood, reduction=nll_reduction
+        self.action_head: GaussianHead | DeterministicHead | CategoricalHead = (
+            CategoricalHead(embed_dim, self.action_coding.nvec, nll_reduction)
+            if self.action_coding.discrete
+            else make_head(
+                action_head, embed_dim, act_dim, squash=True, likelihood=action_likelihood, reduction=nll_reduction
+            )
         )
         aux: dict[str, Any] = dict(reduction=nll_reduction, log_std_min=aux_log_std_min)
         self.state_head = make_head(head, embed_dim, obs_dim, **aux)
@@ -327,7 +335,8 @@ class TransformerPolicy(BasePolicy):
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The step each row began at ``slot`` (:meth:`DecisionContext.begin`): reads the context, never writes it.
 
-        :return: the actions in ``[-1, 1]`` (n, act_dim); their ordinal region codes (MO-TRDT, else None);
+        :return: the actions as the network codes them (n, act_dim): in ``[-1, 1]``, or one-hot (discrete);
+            their ordinal region codes (MO-TRDT, else None);
             with ``predict_return``, the return head's ``g_{t+1}`` after the chosen action (MO-DT's inference,
             paper §4.3), else None. With ``dtype=torch.bfloat16`` the network runs on a bf16 copy of the
             weights, outside autocast.
@@ -357,7 +366,8 @@ class TransformerPolicy(BasePolicy):
         state_pos = th.from_numpy(slot).to(device) * self.tokens_per_step + self.state_token
         at_state, cache = self.read_states(tokens[:, :n_seen], state_pos)
         head = self.action_head
-        actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)  # (n, act_dim)
+        # (n, act_dim); the clamp leaves a categorical head's one-hot codes as they are
+        actions = (head.mode(at_state) if deterministic else head.sample(at_state)).clamp(-1.0, 1.0)
         actions_np = actions.cpu().numpy()
         codes = None
         if self.region_dim is not None:
@@ -386,7 +396,7 @@ class TransformerPolicy(BasePolicy):
         state_pos: th.Tensor,
         step: th.Tensor,
     ) -> th.Tensor:
-        """The return head's ``g_{t+1}`` (n,) after the executed ``actions`` (n, act_dim) in ``[-1, 1]`` (MO-DT, §4.3).
+        """The return head's ``g_{t+1}`` (n,) after the executed ``actions`` (n, act_dim), coded (MO-DT, §4.3).
 
         Feeds the action's token(s) (MO-TRDT's region ``codes`` first) at episode step ``step`` (n,)
         through the ``cache`` of :meth:`read_states`: each row sees its cached tokens up to its own

@@ -49,8 +49,18 @@ def _finite_or_str(values: np.ndarray) -> list[Any]:
 
 
 def space_to_json(space: spaces.Space) -> dict[str, Any]:
+    """A Box, Discrete or MultiDiscrete space as plain data (:func:`space_from_json` reads it back)."""
+    if isinstance(space, spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start), "dtype": str(space.dtype)}
+    if isinstance(space, spaces.MultiDiscrete):
+        return {
+            "type": "MultiDiscrete",
+            "nvec": space.nvec.tolist(),
+            "start": space.start.tolist(),
+            "dtype": str(space.dtype),
+        }
     if not isinstance(space, spaces.Box):
-        raise ValueError(f"only Box spaces are supported, got {space}")
+        raise ValueError(f"only Box, Discrete and MultiDiscrete spaces are supported, got {space}")
     return {
         "type": "Box",
         "shape": list(space.shape),
@@ -60,9 +70,16 @@ def space_to_json(space: spaces.Space) -> dict[str, Any]:
     }
 
 
-def space_from_json(data: dict[str, Any]) -> spaces.Box:
-    if data.get("type") != "Box":
-        raise ValueError(f"unsupported space type {data.get('type')!r}")
+def space_from_json(data: dict[str, Any]) -> spaces.Box | spaces.Discrete | spaces.MultiDiscrete:
+    kind = data.get("type")
+    if kind == "Discrete":
+        return spaces.Discrete(int(data["n"]), start=int(data["start"]), dtype=str(data["dtype"]))
+    if kind == "MultiDiscrete":
+        return spaces.MultiDiscrete(
+            np.asarray(data["nvec"], dtype=np.int64), dtype=str(data["dtype"]), start=np.asarray(data["start"])
+        )
+    if kind != "Box":
+        raise ValueError(f"unsupported space type {kind!r}")
     shape = tuple(int(s) for s in data["shape"])
     dtype = np.dtype(data["dtype"])
     low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)

@@ -308,6 +308,12 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
     _loss_name: ClassVar[str] = ""
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
     _terms: ClassVar[tuple[str, ...]] = ()
+    action_space: spaces.Box
+    supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box,)
+    action_space_refusal: ClassVar[str] = (
+        "its actor is a Gaussian over continuous actions; torchrl ships DiscreteIQLLoss and DiscreteCQLLoss "
+        "(Q-values per action), which sb3-modt does not wire yet: use BC, DT, ODTO or MODT for discrete actions"
+    )
     # Set by the subclass before the base constructor runs.
     actor_learning_rate: float
     gamma: float

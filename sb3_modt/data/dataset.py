@@ -13,7 +13,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.common.actions import SUPPORTED_ACTIONS, ActionCoding
 from sb3_modt.data.regions import ordinal_regions
+
+ActionSpace = spaces.Box | spaces.Discrete | spaces.MultiDiscrete
 
 
 @dataclass(frozen=True)
@@ -21,7 +24,7 @@ class Episode:
     """One trajectory, a read-only view into the dataset's flat arrays."""
 
     observations: np.ndarray  # (T, obs_dim)
-    actions: np.ndarray  # (T, act_dim)
+    actions: np.ndarray  # (T, act_dim); discrete: int64 (T,) or (T, entries)
     rewards: np.ndarray  # (T,)
     returns_to_go: np.ndarray  # (T,)  g_t = sum_{t' >= t} r_t'
     terminated: bool  # ended in a terminal state (False: time limit or cut off)
@@ -47,7 +50,7 @@ class WindowBatch:
     """
 
     observations: np.ndarray  # (B, K, obs_dim)
-    actions: np.ndarray  # (B, K, act_dim), scaled to [-1, 1]
+    actions: np.ndarray  # (B, K, act_dim), coded: scaled to [-1, 1], or one-hot (sb3_modt.common.actions)
     rewards: np.ndarray  # (B, K)
     returns_to_go: np.ndarray  # (B, K)
     next_returns: np.ndarray  # (B, K)
@@ -75,7 +78,8 @@ def _as_float_array(name: str, value: Any, ndim: int | None = None) -> np.ndarra
 def _checked_arrays(
     observations: Any, actions: Any, rewards: Any, next_observations: Any, action_space: Any
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """The transition arrays as float32 (N, dim) and (N,), checked for shape, length and action kind."""
+    """The transition arrays as float32 (N, dim) and (N,), checked for shape, length and action kind; discrete
+    actions (integers, or a Discrete / MultiDiscrete ``action_space``) as int64 (N,) or (N, entries)."""
     observations = _as_float_array("observations", observations)
     if observations.ndim == 1:
         observations = observations[:, None]
@@ -84,16 +88,21 @@ def _checked_arrays(
     n = len(observations)
     if n == 0:
         raise ValueError("observations: the dataset is empty (0 transitions)")
-    if action_space is not None and not isinstance(action_space, spaces.Box):
-        raise ValueError(f"action_space: {action_space} is not supported; sb3-modt trains on Box actions")
-    if np.issubdtype(np.asarray(actions).dtype, np.integer) or np.asarray(actions).dtype == bool:
+    if action_space is not None:
+        ActionCoding.from_space(action_space)  # refuses, naming it, a space sb3-modt cannot train on
+    raw = np.asarray(actions)
+    if raw.dtype == bool:
         raise ValueError(
-            f"actions: {np.asarray(actions).dtype} values look like discrete actions, which sb3-modt does not "
-            "support; it trains on Box (continuous) actions (pass float actions if they are continuous)"
+            f"actions: bool values look like MultiBinary actions, which sb3-modt does not support; supported: "
+            f"{SUPPORTED_ACTIONS} (pass integer actions, or action_space=MultiDiscrete([2] * n))"
         )
-    actions = _as_float_array("actions", actions)
-    if actions.ndim == 1:
-        actions = actions[:, None]
+    discrete = isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete))
+    if discrete or (action_space is None and np.issubdtype(raw.dtype, np.integer)):
+        actions = _as_discrete_actions(raw, action_space)
+    else:
+        actions = _as_float_array("actions", actions)
+        if actions.ndim == 1:
+            actions = actions[:, None]
     rewards = (
         _as_float_array("rewards", rewards).reshape(-1)
         if np.ndim(rewards) == 2
@@ -111,6 +120,23 @@ def _checked_arrays(
     return observations, actions, rewards, next_observations
 
 
+def _as_discrete_actions(raw: np.ndarray, action_space: Any) -> np.ndarray:
+    """Discrete actions as int64: (N,) for a ``Discrete`` space (or 1-D integers, or a column of them), (N, entries)
+    for a ``MultiDiscrete`` one (or 2-D integers). Float values must be whole numbers."""
+    if raw.dtype == object or not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
+        raise ValueError(f"actions: {raw.dtype} values cannot be discrete actions")
+    if not np.issubdtype(raw.dtype, np.integer) and not np.all(np.isfinite(raw) & (raw == np.round(raw))):
+        raise ValueError(f"actions: the action space {action_space} is discrete, but the actions are not whole numbers")
+    single = isinstance(action_space, spaces.Discrete) or (action_space is None and raw.shape[1:] in ((), (1,)))
+    if single and raw.ndim == 2 and raw.shape[1] == 1:
+        raw = raw[:, 0]
+    expected = 1 if single else 2
+    if raw.ndim != expected:
+        what = "(N,) or (N, 1)" if single else "(N, entries)"
+        raise ValueError(f"actions: expected shape {what} for discrete actions, got {raw.shape}")
+    return raw.astype(np.int64)
+
+
 def _as_bool_array(name: str, value: Any, length: int) -> np.ndarray:
     try:
         array = np.asarray(value)
@@ -122,6 +148,15 @@ def _as_bool_array(name: str, value: Any, length: int) -> np.ndarray:
     if len(array) != length:
         raise ValueError(f"{name}: length {len(array)} does not match observations length {length}")
     return array
+
+
+def _episode_actions(episode: Mapping[str, Any]) -> np.ndarray:
+    """An episode's actions (T, act_dim): float32, or integers as given (discrete actions, one per row, or
+    one row of entries per step)."""
+    actions, length = np.asarray(episode["actions"]), len(episode["rewards"])
+    if np.issubdtype(actions.dtype, np.integer):
+        return actions.reshape(length) if actions.ndim == 1 else actions.reshape(length, -1)
+    return actions.astype(np.float32).reshape(length, -1)
 
 
 def _mean_std(array: np.ndarray, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
@@ -142,13 +177,16 @@ class TrajectoryDataset:
     files live in :mod:`sb3_modt.data.sources`.
 
     :param observations: ``(N, obs_dim)`` observations of all episodes, back to back
-    :param actions: ``(N, act_dim)`` actions
+    :param actions: ``(N, act_dim)`` actions; discrete ones as integers, ``(N,)`` (or ``(N, 1)``) for a
+        ``Discrete`` space and ``(N, entries)`` for a ``MultiDiscrete`` one
     :param rewards: ``(N,)`` rewards
     :param episode_ends: ``(E,)`` exclusive end index of each episode in the flat arrays
     :param terminated: ``(E,)`` whether each episode ended in a terminal state
     :param next_observations: optional ``(N, obs_dim)`` next observations
-    :param action_space: the action space; by default a Box over the data's own bounds, widened to
-        ``[-1, 1]`` when every action already lies there (the MuJoCo convention)
+    :param action_space: the action space: Box, Discrete or MultiDiscrete. By default, for float actions a
+        Box over the data's own bounds, widened to ``[-1, 1]`` when every action already lies there (the
+        MuJoCo convention); for integer actions ``Discrete(max + 1)``, or ``MultiDiscrete`` of each entry's
+        ``max + 1`` (pass the env's space where the data may miss its largest action)
     :param observation_space: the observation space; by default an unbounded Box
     :param env_id: the Gymnasium id of the environment that produced the data, for evaluation
     :param name: a short name for logs and tables
@@ -165,7 +203,7 @@ class TrajectoryDataset:
         episode_ends: np.ndarray,
         terminated: np.ndarray,
         next_observations: np.ndarray | None = None,
-        action_space: spaces.Box | None = None,
+        action_space: ActionSpace | None = None,
         observation_space: spaces.Box | None = None,
         env_id: str | None = None,
         name: str | None = None,
@@ -211,7 +249,7 @@ class TrajectoryDataset:
         self.actions = actions
         self.rewards = rewards
         self.next_observations = next_observations
-        self.action_space: spaces.Box = action_space
+        self.action_space: ActionSpace = action_space
         self.observation_space: spaces.Box = observation_space
         self.env_id = env_id
         self.name = name or (env_id or "dataset")
@@ -280,9 +318,7 @@ class TrajectoryDataset:
             np.concatenate(
                 [np.asarray(e["observations"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]
             ),
-            np.concatenate(
-                [np.asarray(e["actions"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]
-            ),
+            np.concatenate([_episode_actions(e) for e in episodes]),
             np.concatenate([np.asarray(e["rewards"], dtype=np.float32).reshape(-1) for e in episodes]),
             np.cumsum(lengths),
             np.array([bool(e.get("terminated", False)) for e in episodes]),
@@ -416,21 +452,20 @@ class TrajectoryDataset:
         ).set_index("name")
 
     def __repr__(self) -> str:
+        box = isinstance(self.action_space, spaces.Box)
+        actions = f"act_dim={self.actions.shape[1]}" if box else f"action_space={self.action_space}"
         return (
             f"TrajectoryDataset(name={self.name!r}, env_id={self.env_id!r}, episodes={self.num_episodes}, "
-            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, "
-            f"act_dim={self.actions.shape[1]})"
+            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, {actions})"
         )
 
     # ------------------------------------------------------------------ training views
     @property
     def scaled_actions(self) -> np.ndarray:
-        """Actions mapped linearly from the action-space bounds to ``[-1, 1]``."""
+        """Actions as the network reads them (:meth:`~sb3_modt.common.actions.ActionCoding.encode`): mapped
+        linearly from the action-space bounds to ``[-1, 1]``, or a discrete action's one-hot code."""
         if self._scaled_actions is None:
-            low, high = self.action_space.low, self.action_space.high
-            self._scaled_actions = np.clip(2.0 * (self.actions - low) / (high - low) - 1.0, -1.0, 1.0).astype(
-                np.float32
-            )
+            self._scaled_actions = ActionCoding.from_space(self.action_space).encode(self.actions)
         return self._scaled_actions
 
     def regions(self, n_bins: int) -> np.ndarray:
@@ -439,25 +474,44 @@ class TrajectoryDataset:
             self._regions[n_bins] = ordinal_regions(self.scaled_actions, n_bins)
         return self._regions[n_bins]
 
-    def _checked_action_space(self, actions: np.ndarray, action_space: spaces.Box | None) -> spaces.Box:
-        """The declared action space (default: a Box over the data's own bounds, widened to [-1, 1] when
-        inside it), checked against the actions."""
-        if action_space is None:
+    def _checked_action_space(self, actions: np.ndarray, action_space: spaces.Space | None) -> ActionSpace:
+        """The declared action space, checked against the actions. By default: for float actions a Box over the
+        data's own bounds, widened to [-1, 1] when inside it; for integer ones ``Discrete(max + 1)`` (one per
+        step) or ``MultiDiscrete(max + 1)`` per entry."""
+        if action_space is None and actions.dtype == np.int64:
+            if actions.min() < 0:
+                raise ValueError(
+                    f"actions: integer actions from {int(actions.min())} need their action_space (Discrete(n, "
+                    "start=...)); pass action_space="
+                )
+            top = actions.max(axis=0) + 1
+            action_space = spaces.Discrete(int(top)) if actions.ndim == 1 else spaces.MultiDiscrete(top)
+        elif action_space is None:
             low, high = actions.min(axis=0), actions.max(axis=0)
             if low.min() >= -1.0 and high.max() <= 1.0:
                 low, high = -np.ones_like(low), np.ones_like(high)
             high = np.where(high > low, high, low + 1e-6)
             action_space = spaces.Box(low=low, high=high, dtype=np.float32)
-        if not isinstance(action_space, spaces.Box) or action_space.shape != actions.shape[1:]:
+        if not isinstance(action_space, (spaces.Box, spaces.Discrete, spaces.MultiDiscrete)) or (
+            action_space.shape != actions.shape[1:]
+        ):
             raise ValueError(f"action_space: {action_space} does not match actions of shape {actions.shape[1:]}")
-        if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
-            raise ValueError(f"action_space: bounds must be finite, got {action_space}")
-        outside = (actions < action_space.low - 1e-5) | (actions > action_space.high + 1e-5)
+        if isinstance(action_space, spaces.Box):
+            if not np.all(np.isfinite(action_space.low)) or not np.all(np.isfinite(action_space.high)):
+                raise ValueError(f"action_space: bounds must be finite, got {action_space}")
+            low, high = action_space.low - 1e-5, action_space.high + 1e-5
+            where = f"the declared bounds [{action_space.low.tolist()}, {action_space.high.tolist()}]"
+        else:
+            coding = ActionCoding.from_space(action_space)
+            low = np.asarray(coding.start).reshape(coding.shape)
+            high = low + np.asarray(coding.nvec).reshape(coding.shape) - 1
+            where = f"the action space {action_space}"
+        outside = ((actions < low) | (actions > high)).reshape(len(actions), -1)
         if outside.any():
             index = int(np.argwhere(outside.any(axis=1))[0, 0])
             raise ValueError(
-                f"actions: transition {index} (episode {self._episode_of(index)}) is outside the declared bounds "
-                f"[{action_space.low.tolist()}, {action_space.high.tolist()}]: {actions[index].tolist()}"
+                f"actions: transition {index} (episode {self._episode_of(index)}) is outside {where}: "
+                f"{np.asarray(actions[index]).tolist()}"
             )
         return action_space
 

@@ -1,11 +1,12 @@
 """Export a trained model to one ONNX graph that :class:`~sb3_modt.deploy.OnnxPolicy` runs without PyTorch.
 
 The graph of a decision transformer (MODT, MOTRDT, DT, ODTO) takes the context arrays that ``predict``
-carries (raw observations, scaled returns-to-go, actions in ``[-1, 1]``, MO-TRDT's region codes, episode
-steps) and each env's slot (the step just appended), and returns the action in the action space's
-bounds, the same action in ``[-1, 1]`` (for the context), MO-TRDT's region code of it and, for
-``return_mode="predicted"``, the predicted next return. The observation normalization, the input bound
-and the action unscaling are inside the graph; the context bookkeeping stays in numpy.
+carries (raw observations, scaled returns-to-go, coded actions: in ``[-1, 1]``, or one-hot for a discrete
+action space; MO-TRDT's region codes, episode steps) and each env's slot (the step just appended), and
+returns the env's action (in the action space's bounds, or its integers), the same action coded (for the
+context), MO-TRDT's region code of it and, for ``return_mode="predicted"``, the predicted next return. The
+observation normalization, the input bound and the action decoding are inside the graph; the context
+bookkeeping stays in numpy.
 
 The forward traced here (:class:`DecisionGraph`) is the policy's own acting step on the full ``K``-step
 context, with the sampling noise as an input; ``tests/test_deploy.py`` checks that the two agree.
@@ -24,6 +25,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
 from sb3_modt.common.save_util import space_to_json
 
@@ -34,15 +36,39 @@ TRANSFORMER_ALGORITHMS = ("MODT", "MOTRDT", "DT", "ODTO")
 EXPORTABLE = (*TRANSFORMER_ALGORITHMS, "BC")
 
 
+class EnvAction(nn.Module):
+    """The torch form of :meth:`~sb3_modt.common.actions.ActionCoding.decode` for the graphs: coded actions
+    (n, act_dim) to the env's, unscaled to a Box's bounds or a discrete code's indices plus ``start``."""
+
+    low: th.Tensor
+    high: th.Tensor
+    start: th.Tensor
+
+    def __init__(self, coding: ActionCoding) -> None:
+        super().__init__()
+        self.coding = coding
+        if coding.discrete:
+            self.register_buffer("start", th.as_tensor(coding.start, dtype=th.int64))
+        else:
+            self.register_buffer("low", th.as_tensor(np.asarray(coding.low, dtype=np.float32).reshape(-1)))
+            self.register_buffer("high", th.as_tensor(np.asarray(coding.high, dtype=np.float32).reshape(-1)))
+
+    def forward(self, scaled: th.Tensor) -> th.Tensor:
+        if not self.coding.discrete:
+            return self.low + 0.5 * (scaled + 1.0) * (self.high - self.low)
+        entries = th.stack([part.argmax(dim=-1) for part in scaled.split(self.coding.nvec, dim=-1)], dim=-1)
+        return (entries + self.start).reshape(-1, *self.coding.shape)
+
+
 class DecisionGraph(nn.Module):
     """The acting step of a :class:`TransformerPolicy` as one traceable function (eval mode only).
 
     Inputs (``n`` envs, ``K`` steps of context): ``observations`` (n, K, obs_dim) raw, ``returns``
-    (n, K) scaled, ``actions`` (n, K, act_dim) in ``[-1, 1]``, ``regions`` (n, K, n_bins * act_dim,
-    MO-TRDT only), ``timesteps`` (n, K) int64, ``slot`` (n,) int64 (the step to act on) and ``noise``
-    (n, act_dim), the standard normal draw of a sampled Gaussian action (zeros: the mean).
-    Outputs: the action unscaled to the action space, the action in ``[-1, 1]``, the region code of it
-    (MO-TRDT) and the predicted next return (``predict_return``).
+    (n, K) scaled, ``actions`` (n, K, act_dim) coded, ``regions`` (n, K, n_bins * act_dim, MO-TRDT only),
+    ``timesteps`` (n, K) int64, ``slot`` (n,) int64 (the step to act on) and ``noise`` (n, act_dim), the
+    draw of a sampled action: standard normal for a Gaussian head, standard Gumbel for a categorical one
+    (zeros: the mode). Outputs: the env's action, the action coded, the region code of it (MO-TRDT) and
+    the predicted next return (``predict_return``).
 
     It calls the policy's own modules, as :meth:`TransformerPolicy.act` does: :meth:`~TransformerPolicy.embed`,
     :meth:`~TransformerPolicy.read_states` (the transformer with the last block on each row's ``s_t``),
@@ -51,15 +77,11 @@ class DecisionGraph(nn.Module):
     ``tests/test_deploy.py`` checks the graph's actions against ``predict``'s.
     """
 
-    low: th.Tensor
-    high: th.Tensor
-
-    def __init__(self, policy: TransformerPolicy, low: np.ndarray, high: np.ndarray, predict_return: bool) -> None:
+    def __init__(self, policy: TransformerPolicy, predict_return: bool) -> None:
         super().__init__()
         self.policy: Any = policy
         self.predict_return = predict_return
-        self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
-        self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
+        self.env_action = EnvAction(policy.action_coding)
 
     def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
         policy: Any = self.policy
@@ -73,7 +95,7 @@ class DecisionGraph(nn.Module):
         state_pos = slot * policy.tokens_per_step + policy.state_token  # (n,)
         hidden, cache = policy.read_states(tokens, state_pos)
         scaled = policy.action_head.sample(hidden, noise).clamp(-1.0, 1.0)  # zero noise: the mode
-        outputs = [self.low + 0.5 * (scaled + 1.0) * (self.high - self.low), scaled]
+        outputs = [self.env_action(scaled), scaled]
         codes = None
         if policy.region_dim is not None:
             n_bins = int(policy.n_bins)
@@ -87,20 +109,18 @@ class DecisionGraph(nn.Module):
 
 
 class BCGraph(nn.Module):
-    """BC's MLP with the action unscaling: raw observations (n, obs_dim) -> actions in the action space."""
+    """BC's MLP with the action decoding: raw observations (n, obs_dim) -> actions in the action space; for a
+    discrete action also ``noise`` (n, act_dim), the standard Gumbel draw of a sampled action (zeros: the mode)."""
 
-    low: th.Tensor
-    high: th.Tensor
-
-    def __init__(self, policy: nn.Module, low: np.ndarray, high: np.ndarray) -> None:
+    def __init__(self, policy: nn.Module) -> None:
         super().__init__()
-        self.policy = policy
-        self.register_buffer("low", th.as_tensor(np.asarray(low, dtype=np.float32).reshape(-1)))
-        self.register_buffer("high", th.as_tensor(np.asarray(high, dtype=np.float32).reshape(-1)))
+        self.policy: Any = policy
+        self.env_action = EnvAction(policy.action_coding)  # type: ignore[arg-type]
 
-    def forward(self, observation: th.Tensor) -> th.Tensor:
-        scaled = self.policy(observation)
-        return self.low + 0.5 * (scaled + 1.0) * (self.high - self.low)
+    def forward(self, observation: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
+        head = self.policy.action_head
+        features = self.policy.features(observation)
+        return self.env_action(features if head is None else head.sample(features, noise))  # type: ignore[no-any-return]
 
 
 def _package_version() -> str:
@@ -130,9 +150,9 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
             f"model: {algorithm} cannot be exported to ONNX; export_onnx takes one of {list(EXPORTABLE)} "
             "(an instance, e.g. MODT.load('model.zip'))"
         )
-    low, high = model.action_space.low, model.action_space.high
+    coding: ActionCoding = model.policy.action_coding
     obs_dim = int(np.prod(model.observation_space.shape))
-    act_dim = int(np.prod(model.action_space.shape))
+    act_dim = coding.width
     metadata: dict[str, Any] = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -141,11 +161,15 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
         "observation_space": space_to_json(model.observation_space),
         "action_space": space_to_json(model.action_space),
         "input_limit": INPUT_LIMIT,
+        "action_noise": "gumbel" if coding.discrete else "normal",
     }
     n = 2
     if algorithm == "BC":
-        graph: nn.Module = BCGraph(_cpu_eval_copy(model.policy), low, high)
+        graph: nn.Module = BCGraph(_cpu_eval_copy(model.policy))
         metadata.update(return_mode="none", context_len=0)
+        if coding.discrete:
+            inputs = (th.zeros(n, obs_dim), th.zeros(n, act_dim))
+            return graph, ["observation", "noise"], ["action"], inputs, _as_strings(metadata)
         return graph, ["observation"], ["action"], (th.zeros(n, obs_dim),), _as_strings(metadata)
 
     policy = _cpu_eval_copy(model.policy)
@@ -188,7 +212,7 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
     if predict_return:
         outputs.append("next_return")
     return (
-        DecisionGraph(policy, low, high, predict_return),
+        DecisionGraph(policy, predict_return),
         names,
         outputs,
         tuple(example),

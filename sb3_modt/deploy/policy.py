@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
+from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.context import DecisionContext, check_observation, check_state, episode_starts
 
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
 _ZIP_MAGIC = b"PK\x03\x04"
 # Metadata entries stored as plain text; the others are JSON.
-_TEXT_KEYS = ("format", "algorithm", "return_mode", "sb3_modt_version", "precision")
+_TEXT_KEYS = ("format", "algorithm", "return_mode", "sb3_modt_version", "precision", "action_noise")
 
 
 @dataclass
@@ -35,14 +36,10 @@ class OnnxContext(DecisionContext):
     owner: str = ""
 
 
-def _space(data: dict[str, Any], what: str) -> tuple[tuple[int, ...], np.dtype, np.ndarray, np.ndarray]:
+def _observation_shape(data: dict[str, Any]) -> tuple[int, ...]:
     if not isinstance(data, dict) or data.get("type") != "Box":
-        raise ValueError(f"{what}: unsupported space {data!r:.80}")
-    shape = tuple(int(s) for s in data["shape"])
-    dtype = np.dtype(data["dtype"])
-    low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)
-    high = np.array([float(v) for v in data["high"]], dtype=np.float64).reshape(shape).astype(dtype)
-    return shape, dtype, low, high
+        raise ValueError(f"observation_space: unsupported space {data!r:.80}")
+    return tuple(int(s) for s in data["shape"])
 
 
 class OnnxPolicy:
@@ -55,7 +52,9 @@ class OnnxPolicy:
 
     Attributes read from the file: ``algorithm``, ``context_len`` (``K``), ``target_return``,
     ``return_mode`` (``"predicted"``, ``"subtract"``, or ``"none"`` for BC), ``reward_scale``, ``precision``,
-    ``observation_shape``, ``action_low`` / ``action_high``, ``sb3_modt_version`` and ``metadata`` (all of it).
+    ``observation_shape``, ``action_coding`` (:class:`~sb3_modt.common.actions.ActionCoding`: the action space),
+    ``action_low`` / ``action_high`` (Box actions; None for discrete ones), ``sb3_modt_version`` and
+    ``metadata`` (all of it).
     """
 
     def __init__(
@@ -106,13 +105,18 @@ class OnnxPolicy:
         self.sb3_modt_version: str = self.metadata["sb3_modt_version"]
         self.return_mode: str = self.metadata["return_mode"]
         self.precision: str = self.metadata.get("precision", "fp32")
-        self.observation_shape, _, _, _ = _space(self.metadata["observation_space"], "observation_space")
-        action_shape, self.action_dtype, self.action_low, self.action_high = _space(
-            self.metadata["action_space"], "action_space"
-        )
-        self.action_shape = action_shape
+        self.observation_shape = _observation_shape(self.metadata["observation_space"])
+        try:
+            self.action_coding = ActionCoding.from_json(self.metadata["action_space"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{path}: action_space: {error}") from error
+        coding = self.action_coding
+        self.action_shape, self.action_dtype = coding.shape, coding.dtype
+        self.action_low, self.action_high = coding.low, coding.high
+        # Files written before discrete actions were supported hold Gaussian heads: normal noise.
+        self.action_noise: str = self.metadata.get("action_noise", "normal")
         self.obs_dim = int(np.prod(self.observation_shape))
-        self.act_dim = int(np.prod(action_shape))
+        self.act_dim = coding.width
         self.context_len = int(self.metadata["context_len"])
         self.input_names = [value.name for value in self.session.get_inputs()]
         self.output_names = [value.name for value in self.session.get_outputs()]
@@ -159,6 +163,16 @@ class OnnxPolicy:
         return state  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------------ acting
+    def _noise(self, n_envs: int, deterministic: bool) -> np.ndarray:
+        """The graph's ``noise`` input: zeros (the mode), or a standard normal draw (a Gaussian head) or a
+        standard Gumbel one (a categorical head, the Gumbel-max trick)."""
+        shape = (n_envs, self.act_dim)
+        if deterministic:
+            return np.zeros(shape, np.float32)
+        if self.action_noise == "gumbel":
+            return -np.log(self._rng.standard_exponential(shape, dtype=np.float32))
+        return self._rng.standard_normal(shape, dtype=np.float32)
+
     def predict(
         self,
         observation: Any,
@@ -172,15 +186,19 @@ class OnnxPolicy:
         :param observation: one observation, or a batch ``(n_envs, *obs_shape)``
         :param state: the context returned by the previous call (None starts new episodes)
         :param episode_start: ``(n_envs,)`` True where an episode starts
-        :param deterministic: the action head's mean; otherwise a Gaussian head's sample (drawn with
-            numpy's generator, so not the same draws as PyTorch's)
+        :param deterministic: the action head's mode (a Gaussian's mean, a discrete action's most likely
+            one); otherwise a sample (drawn with numpy's generator, so not the same draws as PyTorch's)
         :param reward: the reward of the previous step, needed when ``return_mode="subtract"`` (DT, ODT-O)
-        :return: the actions, in the action space's bounds, and the updated context (None for BC)
+        :return: the actions, in the action space's bounds (or its integers), and the updated context (None
+            for BC)
         """
         obs, single = self._check_observation(observation)
         n_envs = len(obs)
         if not self.is_transformer:
-            (actions,) = self.session.run(["action"], {"observation": obs})
+            inputs = {"observation": obs}
+            if "noise" in self.input_names:  # a discrete action's draw
+                inputs["noise"] = self._noise(n_envs, deterministic)
+            (actions,) = self.session.run(["action"], inputs)
             actions = actions.astype(self.action_dtype).reshape(n_envs, *self.action_shape)
             return (actions[0] if single else actions), None
         if state is None:
@@ -200,10 +218,7 @@ class OnnxPolicy:
             "slot": slot,
         }
         if "noise" in self.input_names:
-            shape = (n_envs, self.act_dim)
-            feeds["noise"] = (
-                np.zeros(shape, np.float32) if deterministic else self._rng.standard_normal(shape, dtype=np.float32)
-            )
+            feeds["noise"] = self._noise(n_envs, deterministic)
         results = dict(zip(self.output_names, self.session.run(None, {name: feeds[name] for name in self.input_names})))
         next_return = results["next_return"] if self.return_mode == "predicted" else None
         state.record(slot, results["scaled_action"], results.get("region"), next_return)

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
@@ -74,7 +75,9 @@ class MODT(OfflineAlgorithm):
     :param optimizer: ``"lamb"`` (the paper's) or ``"adamw"`` (DT's)
     :param max_grad_norm: 0.25 (paper)
     :param loss_weights: ``(λ0, λ1, λ2)`` of ``J_DT`` (action), ``J_1`` (state), ``J_2`` (return); 1/3 each
-    :param action_head: ``"gaussian"`` (the paper) or ``"deterministic"`` (DT's MSE)
+    :param action_head: ``"gaussian"`` (the paper) or ``"deterministic"`` (DT's MSE), for Box actions; a
+        Discrete or MultiDiscrete action has a categorical head trained by cross-entropy, whichever is set (the
+        likelihood of a discrete action; Chen et al.'s DT on Atari), and ``action_likelihood`` is unused
     :param head: ``"gaussian"`` or ``"deterministic"`` state and return heads (the paper's Fig. 4a)
     :param action_likelihood: how the Gaussian action head scores the dataset's actions (scaled to
         ``[-1, 1]``): ``"gaussian"``, the paper's ``N(mu, Sigma)``, clipped to the bounds when acting;
@@ -339,6 +342,12 @@ class MODT(OfflineAlgorithm):
         from sb3_modt.common import online as online_fns
         from sb3_modt.evaluation import make_vec_env
 
+        if not isinstance(self.action_space, spaces.Box):
+            raise ValueError(
+                f"action_space: online fine-tuning (ODT) needs Box actions, not {self.action_space}: its entropy bonus "
+                "and target entropy are those of a Gaussian over continuous dimensions; train discrete actions "
+                "offline with learn()"
+            )
         if self.dataset is None:
             raise ValueError("dataset: online fine-tuning seeds its buffer with the offline data; pass dataset=")
         problem = online_fns.fine_tuning_problem(self.action_head, self.aux_gradient)
@@ -355,7 +364,7 @@ class MODT(OfflineAlgorithm):
         if self._online is None:
             options = online_fns.OnlineSettings(**settings)
             if options.target_entropy is None:
-                per_step = self.action_space.shape[0] if self.nll_reduction == "sum" else 1  # type: ignore[index]
+                per_step = self.action_space.shape[0] if self.nll_reduction == "sum" else 1
                 options.target_entropy = -float(per_step)
             temperature = online_fns.Temperature(
                 options.init_temperature, options.temperature_lr, options.target_entropy
@@ -531,7 +540,8 @@ class MODT(OfflineAlgorithm):
             paper), and a deployment loop that forgets the flag should act as the evaluations did
         :param reward: the reward each env received for the previous action; needed only when
             ``return_mode="subtract"`` (DT's ``g_{t+1} = g_t - r_t``)
-        :return: the actions, in the action space's bounds, and the updated context
+        :return: the actions, in the action space's bounds (a discrete action space's integers: the most
+            likely action when ``deterministic``, else a draw), and the updated context
         """
         obs, single = self._check_observation(observation)
         n_envs = len(obs)

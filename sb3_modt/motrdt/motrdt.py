@@ -3,7 +3,8 @@
 Paper §4.2. Each step is tokenized ``(g_t, s_t, ā_t, a_t)``, where ``ā_t`` is the ordinal code of the
 uniform bin holding each dimension of ``a_t``. The action is read from the ``s_t`` token, before ``ā_t``,
 so it is never conditioned on its own region and inference never queries the region head: after acting,
-the region of the executed action is appended to the context.
+the region of the executed action is appended to the context. Regions are bins of continuous dimensions,
+so MO-TRDT takes Box actions only (``action_space_refusal`` says why).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
+from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_modt.common.objectives import REGION_OBJECTIVE, Objective
@@ -33,6 +35,12 @@ class MOTRDT(MODT):
     # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t), the BCE of the ordinal region code, read where the
     # action is (the s_t token, before ā_t or a_t is seen): weighted by λ3.
     objectives: ClassVar[tuple[Objective, ...]] = (*MODT.objectives, REGION_OBJECTIVE)
+    supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box,)
+    action_space_refusal: ClassVar[str] = (
+        "MO-TRDT's action regions are uniform bins of each continuous action dimension; for a discrete action "
+        "every choice would be its own region, so the region objective J_3 would duplicate the action "
+        "objective J_DT: use MODT for discrete actions"
+    )
 
     def __init__(
         self,
