@@ -21,6 +21,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
+from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.transformer import ACTIVATIONS
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
@@ -176,6 +177,7 @@ class OfflineRLPolicy(BasePolicy):
         if loss not in ("iql", "cql"):
             raise ValueError(f"loss: {loss!r} is neither 'iql' nor 'cql'")
         obs_dim, act_dim = int(np.prod(observation_space.shape or ())), int(np.prod(action_space.shape))
+        self.action_coding = ActionCoding.from_space(action_space)  # how predict() unscales the actions
         net_arch = list(net_arch)
         self._kwargs = {
             "loss": loss, "loss_kwargs": dict(loss_kwargs or {}), "net_arch": net_arch, "activation": activation,
