@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
 from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.heads import CategoricalHead
-from sb3_modt.data import TrajectoryDataset
+from sb3_modt.data import DatasetError, TrajectoryDataset, check_spaces
 from sb3_modt.evaluation import evaluate
 
 ALGORITHMS = [MODT, DT, ODTO, BC]
@@ -273,6 +273,13 @@ SUPPORTED = r"MODT supports flat Box observations \(shape \(n,\)\) and Box \(fin
 def test_unsupported_spaces_are_refused_at_construction_naming_them(observation_space, action_space, problem) -> None:
     with pytest.raises(ValueError, match=f"env: {problem}.*{SUPPORTED}"):
         MODT("TransformerPolicy", env=_Env(observation_space, action_space), target_return=1.0)
+
+
+def test_a_discrete_dataset_fits_only_an_env_of_the_same_action_space() -> None:
+    check_spaces(cartpole_dataset(), "CartPole-v1")
+    for other in (spaces.Discrete(3), spaces.Box(-1.0, 1.0, (1,))):
+        with pytest.raises(DatasetError, match=r"its action space Discrete\(2\) differs from env '_Env': "):
+            check_spaces(cartpole_dataset(), _Env(FLAT, other))
 
 
 def test_a_dataset_refuses_action_spaces_it_cannot_hold_naming_them() -> None:

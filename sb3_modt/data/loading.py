@@ -152,8 +152,18 @@ def check_spaces(dataset: TrajectoryDataset, env: Any) -> None:
             f"{where}: observations have shape {tuple(dataset.observations.shape[1:])} but env {env_name!r} has "
             f"observation_space of shape {observation_space.shape}"
         )
+    if isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete)) or not isinstance(
+        dataset.action_space, spaces.Box
+    ):
+        if action_space != dataset.action_space:
+            raise DatasetError(
+                f"{where}: its action space {dataset.action_space} differs from env {env_name!r}: {action_space}"
+            )
+        return
     if not isinstance(action_space, spaces.Box):
-        raise DatasetError(f"{where}: env {env_name!r} has action_space {action_space}; only Box action spaces work")
+        raise DatasetError(
+            f"{where}: env {env_name!r} has action_space {action_space}; supported: Box, Discrete or MultiDiscrete"
+        )
     if tuple(action_space.shape) != tuple(dataset.actions.shape[1:]):
         raise DatasetError(
             f"{where}: actions have shape {tuple(dataset.actions.shape[1:])} but env {env_name!r} has "
