@@ -80,6 +80,15 @@ def test_integer_actions_make_a_discrete_dataset_with_one_hot_network_actions() 
         np.testing.assert_array_equal(dataset.scaled_actions, np.eye(2, dtype=np.float32)[arrays["actions"]])
 
 
+def test_episodes_of_integer_actions_make_a_discrete_dataset() -> None:
+    arrays = cartpole_arrays(n_episodes=2)
+    episodes = [{key: arrays[key][i * 20 : (i + 1) * 20] for key in ("observations", "actions", "rewards")}
+                for i in range(2)]  # fmt: skip
+    dataset = TrajectoryDataset.from_episodes(episodes)
+    assert dataset.action_space == spaces.Discrete(2)
+    np.testing.assert_array_equal(dataset.actions, arrays["actions"])
+
+
 def test_actions_outside_the_discrete_space_are_refused_naming_the_transition() -> None:
     arrays = cartpole_arrays()
     arrays["actions"][23] = 2
