@@ -295,5 +295,5 @@ def test_a_dataset_refuses_action_spaces_it_cannot_hold_naming_them() -> None:
     arrays = cartpole_arrays()
     with pytest.raises(ValueError, match=r"actions: bool values look like MultiBinary actions.*supported: Box"):
         TrajectoryDataset.from_arrays(**{**arrays, "actions": arrays["actions"].astype(bool)})
-    with pytest.raises(ValueError, match=r"action space MultiBinary\(1\) is not supported; supported: Box"):
+    with pytest.raises(ValueError, match=r"action_space: action space MultiBinary\(1\) is not supported; supported:"):
         TrajectoryDataset.from_arrays(**arrays, action_space=spaces.MultiBinary(1))

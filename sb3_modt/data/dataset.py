@@ -89,7 +89,10 @@ def _checked_arrays(
     if n == 0:
         raise ValueError("observations: the dataset is empty (0 transitions)")
     if action_space is not None:
-        ActionCoding.from_space(action_space)  # refuses, naming it, a space sb3-modt cannot train on
+        try:
+            ActionCoding.from_space(action_space)  # refuses, naming it, a space sb3-modt cannot train on
+        except ValueError as error:
+            raise ValueError(f"action_space: {error}") from error
     raw = np.asarray(actions)
     if raw.dtype == bool:
         raise ValueError(
