@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
 from sb3_modt.common.aux_gradients import SEPARATING
 from sb3_modt.data.dataset import TrajectoryDataset
@@ -101,9 +102,16 @@ def settings_problem(value: Mapping[str, Any]) -> tuple[str | None, str | None]:
     return None, None
 
 
-def fine_tuning_problem(action_head: str, aux_gradient: str) -> str | None:
-    """Why a transformer with this action head and auxiliary-gradient rule cannot fine-tune online, else None:
-    ODT's entropy term needs the Gaussian head, and it is added to one summed loss."""
+def fine_tuning_problem(action_head: str, aux_gradient: str, action_space: Any = None) -> str | None:
+    """Why a transformer with this action head and auxiliary-gradient rule (and ``action_space``, where known)
+    cannot fine-tune online, else None: ODT's entropy term needs the Gaussian head over Box actions, and it is
+    added to one summed loss."""
+    if action_space is not None and not isinstance(action_space, spaces.Box):
+        return (
+            f"action_space: online fine-tuning (ODT) needs Box actions, not {action_space}: its entropy bonus and "
+            "target entropy are those of a Gaussian over continuous dimensions; train discrete actions offline "
+            "with learn()"
+        )
     if aux_gradient in SEPARATING:
         return (
             f"aux_gradient: {aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "

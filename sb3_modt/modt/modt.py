@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
@@ -342,15 +341,9 @@ class MODT(OfflineAlgorithm):
         from sb3_modt.common import online as online_fns
         from sb3_modt.evaluation import make_vec_env
 
-        if not isinstance(self.action_space, spaces.Box):
-            raise ValueError(
-                f"action_space: online fine-tuning (ODT) needs Box actions, not {self.action_space}: its entropy bonus "
-                "and target entropy are those of a Gaussian over continuous dimensions; train discrete actions "
-                "offline with learn()"
-            )
         if self.dataset is None:
             raise ValueError("dataset: online fine-tuning seeds its buffer with the offline data; pass dataset=")
-        problem = online_fns.fine_tuning_problem(self.action_head, self.aux_gradient)
+        problem = online_fns.fine_tuning_problem(self.action_head, self.aux_gradient, self.action_space)
         if problem is not None:
             raise ValueError(problem)
         if env is None:
@@ -364,7 +357,7 @@ class MODT(OfflineAlgorithm):
         if self._online is None:
             options = online_fns.OnlineSettings(**settings)
             if options.target_entropy is None:
-                per_step = self.action_space.shape[0] if self.nll_reduction == "sum" else 1
+                per_step = self.action_space.shape[0] if self.nll_reduction == "sum" else 1  # type: ignore[index]
                 options.target_entropy = -float(per_step)
             temperature = online_fns.Temperature(
                 options.init_temperature, options.temperature_lr, options.target_entropy
