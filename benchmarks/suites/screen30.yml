@@ -3,7 +3,9 @@
 # (mini9, 5 seeds, 5,000 updates: MO-DT 58.1 +- 32.2, ODT-O 107.6 +- 0.8), 3 seeds.
 # Main table: the four transformers with GPT-2's initialisation of every layer (init: gpt2); mini9 holds
 # the same runs with Chen et al.'s (its keys are those of init: chen). Ablation `remedies`: MO-DT with
-# gpt2 and each way of keeping the action objective first (sb3_modt/common/aux_gradients.py).
+# gpt2 and each way of keeping the action objective first (sb3_modt/common/aux_gradients.py). Ablation `init`:
+# GPT-2's initialisation against Chen et al.'s over 5 seeds; its `chen` runs are mini9's (same keys), copied in:
+#   sb3-modt benchmark screen30 --only init --reuse-from benchmarks/results/mini9 --tables-only
 # Price it first:   python benchmarks/suite_cost.py screen30 --from benchmarks/results/mini9
 #   nice -n 10 sb3-modt benchmark screen30 --threads 1 --workers 1 --out benchmarks/results/screen30
 name: screen30
@@ -41,3 +43,9 @@ ablations:
       sigma floor -5: {aux_log_std_min: -5.0}
       upgrad: {aux_gradient: upgrad}
       detached: {aux_gradient: detached}
+  init:  # gpt2 is the main table's setting (seeds 0-2 shared with it); chen is mini9's (its rows reused)
+    algorithms: [MO-DT, MO-TRDT, ODT-O]
+    seeds: [0, 1, 2, 3, 4]
+    settings:
+      gpt2: {}
+      chen: {policy_kwargs: {init: chen}}

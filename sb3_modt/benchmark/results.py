@@ -109,6 +109,25 @@ def machine_info(device: str = "cpu", threads: int | None = None) -> dict[str, A
     return info
 
 
+def reuse_rows(runs: Iterable[Run], results: ResultsFile, sources: Iterable[str | os.PathLike[str]]) -> int:
+    """Copy into ``results`` the finished rows of other suites' results files (folders or files) whose key is
+    that of one of ``runs`` still pending: the same configuration measured once, never trained again. A copied
+    row keeps every measured field, takes the run's labels (suite, column, setting) and records where it came
+    from (``reused_from``: the source suite and file). Returns how many rows were copied."""
+    wanted = {run.key: run for run in pending_runs(runs, results)}
+    copied = 0
+    for source in sources:
+        path = Path(source) / RESULTS_FILE if Path(source).is_dir() else Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"--reuse-from {source}: no results file at {path}")
+        for row in ResultsFile(path).rows():
+            run = wanted.pop(row.get("key", ""), None) if row.get("status") == "ok" else None
+            if run is not None:
+                results.append({**row, **run.labels(), "reused_from": {"suite": row.get("suite"), "file": str(path)}})
+                copied += 1
+    return copied
+
+
 def pending_runs(runs: Iterable[Run], results: ResultsFile) -> list[Run]:
     """The runs with no successful row in ``results`` yet."""
     finished = results.finished_keys()

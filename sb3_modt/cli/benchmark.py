@@ -24,7 +24,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from sb3_modt.benchmark.results import RESULTS_FILE, machine_info
+from sb3_modt.benchmark.results import RESULTS_FILE, ResultsFile, machine_info, reuse_rows
 from sb3_modt.benchmark.runner import BACKENDS, RayResourceError, plan_local, run_suite
 from sb3_modt.benchmark.suite import SUITES_DIR, Suite, SuiteError, known_suites, load_suite
 
@@ -75,6 +75,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tables-only", action="store_true", help="run nothing; render the tables from the results file"
     )
+    parser.add_argument(
+        "--reuse-from",
+        nargs="+",
+        default=None,
+        metavar="RESULTS",
+        help="other suites' result folders or files: their finished rows whose run key is pending here are "
+        "copied in (labelled reused_from) instead of trained again",
+    )
     parser.add_argument("--dry-run", action="store_true", help="list the pending runs and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -83,23 +91,29 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+def _suite(args: argparse.Namespace) -> tuple[Suite, list[str] | None]:
+    """The suite with the command line's overrides, and the parts ``--only`` selects (None: all)."""
+    suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes, args.datasets)
+    for key in ("cpus_per_run", "gpus_per_run"):
+        value = getattr(args, key, None)
+        if value is not None:
+            if not value >= 0:
+                raise SuiteError(f"--{key.replace('_', '-')}: must be >= 0, got {value:g}")
+            suite.resources = {**suite.resources, key: float(value)}
+    only = getattr(args, "only", None)
+    if only is not None:
+        if args.no_ablations:
+            raise SuiteError("--only and --no-ablations: give one (--only main is --no-ablations)")
+        suite.check_parts(only)
+    return suite, only
+
+
 def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     # kill (SIGTERM) stops like Ctrl-C: the worker processes are ended with the harness.
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        suite = load_suite(args.suite).with_overrides(args.seeds, args.updates, args.eval_episodes, args.datasets)
-        for key in ("cpus_per_run", "gpus_per_run"):
-            value = getattr(args, key, None)
-            if value is not None:
-                if not value >= 0:
-                    raise SuiteError(f"--{key.replace('_', '-')}: must be >= 0, got {value:g}")
-                suite.resources = {**suite.resources, key: float(value)}
-        only = getattr(args, "only", None)
-        if only is not None:
-            if args.no_ablations:
-                raise SuiteError("--only and --no-ablations: give one (--only main is --no-ablations)")
-            suite.check_parts(only)
+        suite, only = _suite(args)
     except SuiteError as error:
         print(f"sb3-modt benchmark: {error}", file=sys.stderr)
         return 2
@@ -107,6 +121,13 @@ def main(args: argparse.Namespace) -> int:
     ablations = not args.no_ablations
     if args.dry_run:
         return _dry_run(suite, out, ablations, args, only)
+    if getattr(args, "reuse_from", None):
+        try:
+            copied = reuse_rows(suite.runs(ablations, only), ResultsFile(out / RESULTS_FILE), args.reuse_from)
+        except FileNotFoundError as error:
+            print(f"sb3-modt benchmark: {error}", file=sys.stderr)
+            return 2
+        print(f"{suite.name}: {copied} row(s) reused from {', '.join(args.reuse_from)}")
     counts: dict[str, int] = {}
     if not args.tables_only:
         started = time.time()
