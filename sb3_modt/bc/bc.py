@@ -13,12 +13,16 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from torch import nn
 
 from sb3_modt.common.actions import ActionCoding
+from sb3_modt.common.extractors import MultiInputExtractor, NatureCNN, extract_features
 from sb3_modt.common.heads import CategoricalHead, masked_mean
+from sb3_modt.common.observations import ObservationCoding, take
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
+from sb3_modt.common.policies import make_features_extractor
 from sb3_modt.common.transformer import ACTIVATIONS
 from sb3_modt.data.dataset import TrajectoryDataset
 
@@ -26,6 +30,7 @@ from sb3_modt.data.dataset import TrajectoryDataset
 class BCPolicy(BasePolicy):
     """An MLP from normalized states to actions in ``[-1, 1]`` (Box, a tanh output), or to a categorical
     distribution over a discrete action (:class:`~sb3_modt.common.heads.CategoricalHead` after the hidden layers).
+    Image and Dict observations reach the MLP through an SB3 features extractor, as in SB3's policies.
 
     :param observation_space: observation space
     :param action_space: Box, Discrete or MultiDiscrete action space
@@ -35,6 +40,10 @@ class BCPolicy(BasePolicy):
     :param dropout: dropout after each hidden layer
     :param state_mean: dataset mean of the observations
     :param state_std: dataset standard deviation of the observations
+    :param features_extractor_class: SB3 features extractor of image and Dict observations (default as
+        :mod:`sb3_modt.common.extractors` says); for a flat Box, None feeds the normalized vector to the MLP
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: SB3's: scale uint8 frames by 1/255 before the extractor
     :param optimizer_class: optimizer (Adam)
     :param optimizer_kwargs: its keyword arguments
     """
@@ -42,6 +51,7 @@ class BCPolicy(BasePolicy):
     # buffers (register_buffer)
     state_mean: th.Tensor
     state_std: th.Tensor
+    features_extractor: BaseFeaturesExtractor | None  # type: ignore[assignment]
 
     def __init__(
         self,
@@ -53,17 +63,23 @@ class BCPolicy(BasePolicy):
         dropout: float = 0.1,
         state_mean: Any = None,
         state_std: Any = None,
+        features_extractor_class: type[BaseFeaturesExtractor] | str | None = None,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(
             observation_space,
             action_space,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
         )
-        obs_dim = int(np.prod(observation_space.shape or ()))
+        self.observation_coding = ObservationCoding.from_space(observation_space)
+        obs_dim = self.observation_coding.obs_dim
         self.action_coding = ActionCoding.from_space(action_space)
         self._kwargs = {"net_arch": list(net_arch), "activation": activation, "dropout": dropout}
         self.register_buffer(
@@ -72,8 +88,11 @@ class BCPolicy(BasePolicy):
         self.register_buffer(
             "state_std", th.as_tensor(np.ones(obs_dim) if state_std is None else state_std, dtype=th.float32)
         )
+        self.features_extractor, width = make_features_extractor(
+            observation_space, self.observation_coding, features_extractor_class, self.features_extractor_kwargs,
+            self.default_features_extractor,
+        )  # fmt: skip
         layers: list[nn.Module] = []
-        width = obs_dim
         for hidden in net_arch:
             layers += [nn.Linear(width, hidden), ACTIVATIONS[activation](), nn.Dropout(dropout)]
             width = hidden
@@ -85,14 +104,25 @@ class BCPolicy(BasePolicy):
         self.net = nn.Sequential(*layers)
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
 
+    # The extractor of image and Dict observations when policy_kwargs name none (the aliases' SB3 defaults).
+    default_features_extractor: type[BaseFeaturesExtractor] | None = None
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), **self._kwargs}
 
-    def features(self, observations: th.Tensor) -> th.Tensor:
-        """The MLP's output: Box actions in ``[-1, 1]``, or the last hidden layer that the categorical head reads."""
-        return self.net((observations - self.state_mean) / self.state_std)  # type: ignore[no-any-return]
+    def features(self, observations: Any) -> th.Tensor:
+        """The MLP's output: Box actions in ``[-1, 1]``, or the last hidden layer that the categorical head reads.
+        Its input: the normalized flat vector, or the features extractor's features of frames and Dict entries."""
+        if self.observation_coding.flat:
+            observations = (observations - self.state_mean) / self.state_std
+        if self.features_extractor is not None:
+            dtype = self.state_mean.dtype
+            observations = extract_features(
+                self.features_extractor, self.observation_space, observations, self.normalize_images, dtype
+            )
+        return self.net(observations)  # type: ignore[no-any-return]
 
-    def forward(self, observations: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
+    def forward(self, observations: Any, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
         """Coded actions (:mod:`sb3_modt.common.actions`): Box actions in ``[-1, 1]``; a discrete action's one-hot
         code, the most likely one or (``deterministic=False``) a draw."""
         features = self.features(observations)
@@ -101,7 +131,20 @@ class BCPolicy(BasePolicy):
         return self.action_head.mode(features) if deterministic else self.action_head.sample(features)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:  # type: ignore[override]
-        return self(observation.float(), deterministic)
+        return self(observation.float() if self.observation_coding.flat else observation, deterministic)
+
+
+class BCCnnPolicy(BCPolicy):
+    """:class:`BCPolicy` whose default extractor is SB3's ``NatureCNN`` (the ``"CnnPolicy"`` alias)."""
+
+    default_features_extractor = NatureCNN
+
+
+class BCMultiInputPolicy(BCPolicy):
+    """:class:`BCPolicy` whose default extractor is :class:`~sb3_modt.common.extractors.MultiInputExtractor`, SB3's
+    ``CombinedExtractor`` (the ``"MultiInputPolicy"`` alias, for Dict observations)."""
+
+    default_features_extractor = MultiInputExtractor
 
 
 class BC(OfflineAlgorithm):
@@ -110,7 +153,8 @@ class BC(OfflineAlgorithm):
     %BC as in the Decision Transformer paper (Chen et al., 2021, https://arxiv.org/abs/2106.01345): BC on
     the highest-return trajectories only.
 
-    :param policy: ``"MlpPolicy"``
+    :param policy: ``"MlpPolicy"`` (``"CnnPolicy"`` and ``"MultiInputPolicy"``: the same MLP behind SB3's NatureCNN
+        or combined extractor, as in SB3)
     :param env: optional evaluation env
     :param dataset: the offline trajectories
     :param top_fraction: train only on this fraction of highest-return trajectories (0.1 for 10%BC)
@@ -128,7 +172,9 @@ class BC(OfflineAlgorithm):
     :param _init_setup_model: build the network now
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": BCPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": BCPolicy, "CnnPolicy": BCCnnPolicy, "MultiInputPolicy": BCMultiInputPolicy,
+    }  # fmt: skip
     policy: BCPolicy
     policy_class: type[BCPolicy]
 
@@ -171,11 +217,12 @@ class BC(OfflineAlgorithm):
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """The MSE of the Box actions, or the cross-entropy of the discrete ones (one-hot targets)."""
         head = self.policy.action_head
+        observations = take(batch["observations"], (slice(None), 0))  # the window's one step
         if head is not None:
-            features = self.policy.features(batch["observations"][:, 0])  # (B, hidden)
+            features = self.policy.features(observations)  # (B, hidden)
             action_nll = head.loss(features, batch["actions"][:, 0], batch["mask"][:, 0])
             return action_nll, {"action_nll": action_nll}
-        predicted = self.policy(batch["observations"][:, 0])  # (B, act_dim)
+        predicted = self.policy(observations)  # (B, act_dim)
         action_mse = masked_mean((predicted - batch["actions"][:, 0]).pow(2).mean(dim=-1, keepdim=True), batch["mask"])
         return action_mse, {"action_mse": action_mse}
 

@@ -33,6 +33,13 @@ SUPPORTED_ACTIONS = "Box with finite bounds, Discrete, or MultiDiscrete with a f
 DISCRETE_KINDS = ("Discrete", "MultiDiscrete")
 
 
+def _bound(values: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """A Box bound as ``space_to_json`` writes it (one value per entry, or one value for all) as float64."""
+    if isinstance(values, list):
+        return np.array([float(v) for v in values], dtype=np.float64).reshape(shape)
+    return np.full(shape, float(values), dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class ActionCoding:
     """The coding of one action space (see the module's table).
@@ -77,8 +84,7 @@ class ActionCoding:
         dtype = np.dtype(data["dtype"]) if kind else None
         if kind == "Box":
             shape = tuple(int(s) for s in data["shape"])
-            low, high = (np.array([float(v) for v in data[key]], dtype=np.float64).reshape(shape).astype(dtype)
-                         for key in ("low", "high"))  # fmt: skip
+            low, high = (_bound(data[key], shape).astype(dtype) for key in ("low", "high"))
             return cls("Box", shape, np.dtype(dtype), low, high)
         if kind == "Discrete":
             return cls("Discrete", (), np.dtype(dtype), nvec=(int(data["n"]),), start=(int(data["start"]),))

@@ -21,29 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from sb3_modt.common.observations import ObservationCoding, Observations, check_observation, each, put
 
-def check_observation(observation: Any, shape: tuple[int, ...]) -> tuple[np.ndarray, bool]:
-    """``observation`` as float32 (n, obs_dim), and whether a single observation was given.
-
-    One observation of ``shape`` or a batch ``(n_envs, *shape)``; anything else, or a non-finite value,
-    is refused naming the shapes or the rows. Shared by the models' ``predict`` and the torch-free
-    ``OnnxPolicy``.
-    """
-    obs = np.asarray(observation, dtype=np.float32)
-    if obs.shape == shape:
-        obs, single = obs[None], True
-    elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
-        single = False
-    else:
-        raise ValueError(
-            f"observation: shape {obs.shape} matches neither the observation space {shape} "
-            f"nor a batch (n_envs, {', '.join(map(str, shape))})"
-        )
-    obs = obs.reshape(len(obs), -1)
-    if not np.all(np.isfinite(obs)):
-        rows = np.flatnonzero(~np.isfinite(obs).all(axis=1)).tolist()
-        raise ValueError(f"observation: contains non-finite values (rows {rows})")
-    return obs, single
+__all__ = ["DecisionContext", "check_observation", "check_state", "episode_starts", "per_env"]
 
 
 def per_env(name: str, value: Any, n_envs: int, dtype: Any) -> np.ndarray:
@@ -67,11 +47,12 @@ def episode_starts(episode_start: Any, n_envs: int) -> np.ndarray:
 class DecisionContext:
     """Last ``K`` steps of ``n_envs`` episodes, left-aligned: row ``i`` holds ``length[i]`` steps.
 
-    All quantities are stored as the network sees them: observations normalized, returns scaled by
-    ``reward_scale``, actions coded (scaled to ``[-1, 1]``, or one-hot: :mod:`sb3_modt.common.actions`).
+    All quantities are stored as the network sees them: observations normalized (flat vectors; frames and
+    Dict entries raw, in their dtype: :mod:`sb3_modt.common.observations`), returns scaled by ``reward_scale``,
+    actions coded (scaled to ``[-1, 1]``, or one-hot: :mod:`sb3_modt.common.actions`).
     """
 
-    observations: np.ndarray  # (n, K, obs_dim)
+    observations: Observations  # (n, K, obs_dim); an image (n, K, *shape), a Dict one array per key
     returns: np.ndarray  # (n, K)
     actions: np.ndarray  # (n, K, act_dim)
     regions: np.ndarray | None  # (n, K, n_bins * act_dim)
@@ -83,10 +64,23 @@ class DecisionContext:
 
     @classmethod
     def empty(
-        cls, n_envs: int, context_len: int, obs_dim: int, act_dim: int, region_dim: int | None, target_return: float
+        cls,
+        n_envs: int,
+        context_len: int,
+        obs_dim: int,
+        act_dim: int,
+        region_dim: int | None,
+        target_return: float,
+        observation_coding: ObservationCoding | None = None,
     ) -> DecisionContext:
+        """An empty context; ``observation_coding`` (default: flat vectors of ``obs_dim``) lays out its observations."""
+        flat = observation_coding is None or observation_coding.flat
         return cls(
-            observations=np.zeros((n_envs, context_len, obs_dim), dtype=np.float32),
+            observations=(
+                np.zeros((n_envs, context_len, obs_dim), dtype=np.float32)
+                if flat
+                else observation_coding.zeros((n_envs, context_len))  # type: ignore[union-attr]
+            ),
             returns=np.zeros((n_envs, context_len), dtype=np.float32),
             actions=np.zeros((n_envs, context_len, act_dim), dtype=np.float32),
             regions=None if region_dim is None else np.zeros((n_envs, context_len, region_dim), dtype=np.float32),
@@ -107,7 +101,7 @@ class DecisionContext:
 
     def begin(
         self,
-        observations: np.ndarray,
+        observations: Observations,
         starts: np.ndarray,
         reward: Any,
         reward_scale: float | None,
@@ -116,7 +110,7 @@ class DecisionContext:
     ) -> np.ndarray:
         """Begin a step in every row; returns each row's slot (the step's index in the row).
 
-        :param observations: (n, obs_dim), as the network reads them
+        :param observations: (n, obs_dim), as the network reads them (frames and Dict entries: as stored)
         :param starts: (n,) True where an episode starts: the row is emptied and conditions on the target return
         :param reward: the reward of the previous step (a scalar or one per env) when ``reward_scale`` is
             given: DT's ``g_{t+1} = g_t - r_t`` for the continuing rows
@@ -167,20 +161,20 @@ class DecisionContext:
         self.episode_step[rows] = 0
         self.next_return[rows] = self.target_return
 
-    def push(self, observations: np.ndarray, max_timestep: int) -> np.ndarray:
+    def push(self, observations: Observations, max_timestep: int) -> np.ndarray:
         """Append a step (observation and the pending return) to every row; returns each row's slot.
 
         A full row slides left by one step first, dropping its oldest step.
         """
         full = self.length == self.context_len
         if full.any():
-            for array in (self.observations, self.returns, self.actions, self.regions, self.timesteps):
+            for array in (*each(self.observations), self.returns, self.actions, self.regions, self.timesteps):
                 if array is not None:
                     array[full, :-1] = array[full, 1:]
         self.length = np.minimum(self.length + 1, self.context_len)
         slot = self.length - 1
         rows = np.arange(self.n_envs)
-        self.observations[rows, slot] = observations
+        put(self.observations, (rows, slot), observations)
         self.returns[rows, slot] = self.next_return
         self.timesteps[rows, slot] = np.minimum(self.episode_step, max_timestep)
         self.actions[rows, slot] = 0.0

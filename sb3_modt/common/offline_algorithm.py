@@ -32,13 +32,15 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import configure_logger, get_system_info
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_modt.common.actions import ActionCoding
-from sb3_modt.common.context import check_observation
+from sb3_modt.common.extractors import channel_first, features_extractor_kwargs_json
 from sb3_modt.common.objectives import MEASURE_PREFIXES
+from sb3_modt.common.observations import SUPPORTED_OBSERVATIONS, ObservationCoding, Observations
 from sb3_modt.common.save_util import (
     FORMAT_VERSION,
     make_lr_schedule,
@@ -109,6 +111,8 @@ def _refuse_episode_callbacks(callback: MaybeCallback) -> None:
 
 # The action spaces an algorithm can be given, and how check_spaces names each in its messages.
 ACTION_SPACES: tuple[type[spaces.Space], ...] = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete)
+# The kinds of observations (sb3_modt.common.observations) an algorithm can be given.
+OBSERVATION_KINDS = ("vector", "image", "dict")
 _ACTION_NAMES = {spaces.Box: "Box (finite bounds)", spaces.Discrete: "Discrete", spaces.MultiDiscrete: "MultiDiscrete"}
 
 
@@ -119,22 +123,23 @@ def check_spaces(
     algorithm: str = "sb3-modt",
     supported_actions: tuple[type[spaces.Space], ...] = ACTION_SPACES,
     refusal: str = "",
+    observation_kinds: tuple[str, ...] = OBSERVATION_KINDS,
 ) -> None:
-    """Refuse, naming the space and listing what is supported, what ``algorithm`` cannot train on: it takes flat
-    ``Box`` observations (1-D) and the actions of ``supported_actions`` (Box with finite bounds, Discrete,
-    MultiDiscrete with a flat ``nvec``); ``refusal`` says why a kind of :data:`ACTION_SPACES` is left out."""
+    """Refuse, naming the space and listing what is supported, what ``algorithm`` cannot train on: the observations
+    of ``observation_kinds`` (:mod:`sb3_modt.common.observations`: flat Box vectors, frames, Dicts of them) and the
+    actions of ``supported_actions`` (Box with finite bounds, Discrete, MultiDiscrete with a flat ``nvec``);
+    ``refusal`` says why a kind of :data:`ACTION_SPACES` is left out."""
     kinds = [_ACTION_NAMES[kind] for kind in supported_actions]
     actions = kinds[0] if len(kinds) == 1 else f"{', '.join(kinds[:-1])} or {kinds[-1]}"
-    supported = f"{algorithm} supports flat Box observations (shape (n,)) and {actions} actions"
-    image = isinstance(observation_space, spaces.Box) and len(observation_space.shape) > 1
-    if image or isinstance(observation_space, spaces.Dict):
-        kind = "image" if image else "Dict"
-        raise ValueError(
-            f"{where}: observation space {observation_space} is not supported yet ({kind} observations are "
-            f"planned); {supported}"
-        )
-    if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-        raise ValueError(f"{where}: observation space {observation_space} is not supported; {supported}")
+    observations = SUPPORTED_OBSERVATIONS if len(observation_kinds) > 1 else "flat Box (shape (n,))"
+    supported = f"{algorithm} supports {observations} observations and {actions} actions"
+    try:
+        kind = ObservationCoding.from_space(observation_space).kind
+    except ValueError:
+        raise ValueError(f"{where}: observation space {observation_space} is not supported; {supported}") from None
+    if kind not in observation_kinds:
+        why = f" by {algorithm} (its networks take flat vectors)" if kind != "vector" else ""
+        raise ValueError(f"{where}: observation space {observation_space} is not supported{why}; {supported}")
     if not isinstance(action_space, supported_actions):
         why = f" by {algorithm} ({refusal})" if refusal and isinstance(action_space, ACTION_SPACES) else ""
         raise ValueError(f"{where}: action space {action_space} is not supported{why}; {supported}")
@@ -146,7 +151,15 @@ def check_spaces(
 
 def spaces_match(mine: spaces.Space, theirs: spaces.Space) -> bool:
     """Whether two spaces are the same as a user means it: same kind, shape and (Box) bounds, whatever the
-    dtype (Gymnasium's MuJoCo envs declare float64 observations, datasets hold float32)."""
+    dtype (Gymnasium's MuJoCo envs declare float64 observations, datasets hold float32); an SB3 image in the
+    other channel order matches (SB3's ``VecTransposeImage`` of a channel-last env), a Dict key by key."""
+    if isinstance(mine, spaces.Dict) and isinstance(theirs, spaces.Dict):
+        return list(mine.spaces) == list(theirs.spaces) and all(
+            spaces_match(mine[key], theirs[key]) for key in mine.spaces
+        )
+    if isinstance(mine, spaces.Box) and isinstance(theirs, spaces.Box) and mine.shape != theirs.shape:
+        same_frames = channel_first(mine).shape == channel_first(theirs).shape
+        return is_image_space(mine) and is_image_space(theirs) and same_frames
     if type(mine) is not type(theirs) or mine.shape != theirs.shape:
         return False
     if isinstance(mine, spaces.Box):
@@ -182,11 +195,14 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy: BasePolicy
+    observation_space: spaces.Space
     action_space: spaces.Box | spaces.Discrete | spaces.MultiDiscrete
     # The action spaces this algorithm trains on (SB3's supported_action_spaces), and why it refuses the other
     # kinds of ACTION_SPACES: check_spaces refuses the rest at construction, naming the space.
     supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = ACTION_SPACES
     action_space_refusal: ClassVar[str] = ""
+    # The kinds of observations it trains on (sb3_modt.common.observations): flat vectors, frames, Dicts.
+    observation_kinds: ClassVar[tuple[str, ...]] = OBSERVATION_KINDS
     # Settings added after a release with a new default, and the value files written before hold.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {}
     # Updates between two measures of each objective's gradient norm (0: never; multi-objective algorithms).
@@ -258,8 +274,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _check_spaces(cls, where: str, observation_space: spaces.Space, action_space: spaces.Space) -> None:
         """:func:`check_spaces` with this algorithm's supported action spaces and its reason for the others."""
         check_spaces(
-            where, observation_space, action_space, cls.__name__, cls.supported_action_spaces, cls.action_space_refusal
-        )
+            where, observation_space, action_space, cls.__name__, cls.supported_action_spaces, cls.action_space_refusal,
+            cls.observation_kinds,
+        )  # fmt: skip
 
     def _adopt_dataset(self, dataset: TrajectoryDataset) -> None:
         if not isinstance(dataset, TrajectoryDataset):
@@ -270,11 +287,17 @@ class OfflineAlgorithm(BaseAlgorithm):
         holder = "the env's" if self.env is not None else "the model's"
         fitted = self.env if self.env is not None else self if getattr(self, "observation_space", None) else None
         if fitted is not None:
+            if isinstance(fitted.observation_space, spaces.Dict) or isinstance(dataset.observation_space, spaces.Dict):
+                if not spaces_match(fitted.observation_space, dataset.observation_space):
+                    raise ValueError(
+                        f"dataset: observation space {dataset.observation_space} of dataset {dataset.name!r} does not "
+                        f"match {holder} {fitted.observation_space}"
+                    )
             for what, space, data_space in (
                 ("observation", fitted.observation_space, dataset.observation_space),
                 ("action", fitted.action_space, dataset.action_space),
             ):
-                if space.shape != data_space.shape:
+                if space.shape != data_space.shape and not (what == "observation" and spaces_match(space, data_space)):
                     raise ValueError(
                         f"dataset: {what} shape {data_space.shape} of dataset {dataset.name!r} does not match "
                         f"{holder} {what} shape {space.shape}"
@@ -360,7 +383,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         """``policy_kwargs``, plus the dataset's observation mean and std (for the policy's normalization)
         where they do not set them."""
         kwargs = dict(self.policy_kwargs)
-        if self.dataset is not None:
+        if self.dataset is not None and self.dataset.state_mean is not None:  # flat vectors only
             kwargs.setdefault("state_mean", self.dataset.state_mean)
             kwargs.setdefault("state_std", self.dataset.state_std)
         return kwargs
@@ -374,7 +397,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         return dataset
 
     def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
-        return WindowSampler(dataset, context_len=1, seed=self.seed)
+        return WindowSampler(dataset, context_len=1, seed=self.seed, with_next_observations=False)
 
     def _loss_terms(self, batch: dict[str, th.Tensor]) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """The weighted total loss and its named terms for one batch."""
@@ -392,9 +415,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         warmup = min(1.0, (self._n_updates + 1) / self.warmup_steps) if self.warmup_steps > 0 else 1.0
         return self.lr_schedule(self._current_progress_remaining) * warmup
 
-    def _batch_to_tensors(self, batch: WindowBatch) -> dict[str, th.Tensor]:
+    def _batch_to_tensors(self, batch: WindowBatch) -> dict[str, Any]:
+        """The batch's arrays as tensors on the device (a Dict observation's: a dict of them, key by key)."""
+        move = lambda array: th.from_numpy(array).to(self.device, non_blocking=True)  # noqa: E731
         return {
-            key: th.from_numpy(value).to(self.device, non_blocking=True)
+            key: {name: move(array) for name, array in value.items()} if isinstance(value, dict) else move(value)
             for key, value in vars(batch).items()
             if value is not None
         }
@@ -596,17 +621,28 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.logger.dump(step=self.num_timesteps)
 
     # ------------------------------------------------------------------ inference helpers
-    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
-        """As float32 (n, obs_dim), and whether a single observation was given."""
-        return check_observation(observation, tuple(self.observation_space.shape or ()))
+    def _check_observation(self, observation: Any) -> tuple[Observations, bool]:
+        """As float32 (n, obs_dim) (frames: (n, *shape) in their dtype; a Dict: each key's), and whether a single
+        observation was given (:meth:`ObservationCoding.check`)."""
+        coding = self.__dict__.get("_observation_coding")
+        if coding is None or coding[0] is not self.observation_space:
+            coding = (self.observation_space, ObservationCoding.from_space(self.observation_space))
+            self.__dict__["_observation_coding"] = coding
+        return coding[1].check(observation)  # type: ignore[no-any-return]
 
-    def _predict_memoryless(self, observation: Any, act: Callable[[th.Tensor], th.Tensor]) -> tuple[np.ndarray, None]:
+    def _observation_tensors(self, obs: Observations) -> th.Tensor | dict[str, th.Tensor]:
+        """Checked observations (:meth:`_check_observation`) as tensors on the model's device."""
+        if isinstance(obs, dict):
+            return {key: th.from_numpy(array).to(self.device) for key, array in obs.items()}
+        return th.from_numpy(obs).to(self.device)
+
+    def _predict_memoryless(self, observation: Any, act: Callable[[Any], th.Tensor]) -> tuple[np.ndarray, None]:
         """``predict`` of a policy without context: ``act`` maps observations (n, obs_dim) to coded actions (in
         ``[-1, 1]``, or one-hot: :mod:`sb3_modt.common.actions`)."""
         obs, single = self._check_observation(observation)
         if self.policy.training:  # a walk over every module: not on each call
             self.policy.set_training_mode(False)
-        scaled = act(th.from_numpy(obs).to(self.device)).cpu().numpy()
+        scaled = act(self._observation_tensors(obs)).cpu().numpy()
         actions = self._unscale_action(scaled)
         return (actions[0] if single else actions), None
 
@@ -629,7 +665,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         return settings
 
     def _json_data(self) -> dict[str, Any]:
-        policy_kwargs = dict(self.policy_kwargs)
+        policy_kwargs = features_extractor_kwargs_json(dict(self.policy_kwargs))
         for key in ("state_mean", "state_std"):
             policy_kwargs.pop(key, None)  # restored from the policy's buffers
         data = {
@@ -736,7 +772,7 @@ class OfflineAlgorithm(BaseAlgorithm):
                 **settings,
             )
             model.observation_space = space_from_json(data["observation_space"])
-            model.action_space = space_from_json(data["action_space"])
+            model.action_space = space_from_json(data["action_space"])  # type: ignore[assignment]
             if env is None:
                 model.n_envs = 1
             else:

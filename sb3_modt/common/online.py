@@ -102,10 +102,19 @@ def settings_problem(value: Mapping[str, Any]) -> tuple[str | None, str | None]:
     return None, None
 
 
-def fine_tuning_problem(action_head: str, aux_gradient: str, action_space: Any = None) -> str | None:
-    """Why a transformer with this action head and auxiliary-gradient rule (and ``action_space``, where known)
-    cannot fine-tune online, else None: ODT's entropy term needs the Gaussian head over Box actions, and it is
-    added to one summed loss."""
+def fine_tuning_problem(
+    action_head: str, aux_gradient: str, action_space: Any = None, observation_space: Any = None
+) -> str | None:
+    """Why a transformer with this action head and auxiliary-gradient rule (and ``action_space`` and
+    ``observation_space``, where known) cannot fine-tune online, else None: ODT's entropy term needs the
+    Gaussian head over Box actions, and it is added to one summed loss; the trajectory buffer holds flat vectors."""
+    if observation_space is not None and not (
+        isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1
+    ):
+        return (
+            f"observation_space: online fine-tuning's trajectory buffer holds flat float32 vectors, not "
+            f"{observation_space}; train image and Dict observations offline with learn()"
+        )
     if action_space is not None and not isinstance(action_space, spaces.Box):
         return (
             f"action_space: online fine-tuning (ODT) needs Box actions, not {action_space}: its entropy bonus and "

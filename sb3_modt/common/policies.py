@@ -28,13 +28,23 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.context import DecisionContext
+from sb3_modt.common.extractors import (
+    MultiInputExtractor,
+    NatureCNN,
+    channel_first,
+    default_extractor,
+    extract_features,
+    extractor_class,
+)
 from sb3_modt.common.heads import BernoulliHead, CategoricalHead, DeterministicHead, GaussianHead, make_head
 from sb3_modt.common.inference import inference_copy, numpy_stats
+from sb3_modt.common.observations import ObservationCoding, Observations
 from sb3_modt.common.transformer import CausalTransformer, KVCache, TransformerConfig, gpt2_init
 
 # How the policy's weights start (the paper is silent). The transformer is GPT-2's either way.
@@ -82,9 +92,14 @@ class TransformerPolicy(BasePolicy):
     :param init: ``"chen"`` (embeddings and heads at PyTorch's defaults, as Chen et al.'s code) or
         ``"gpt2"`` (every linear and embedding layer N(0, 0.02), biases 0, as GPT-2 and CORL's DT);
         the transformer's blocks are GPT-2's in both
-    :param state_mean: dataset mean of the observations, for normalization
+    :param state_mean: dataset mean of the observations, for normalization (flat Box vectors only)
     :param state_std: dataset standard deviation of the observations
     :param reward_scale: factor applied to returns before embedding them
+    :param features_extractor_class: SB3 features extractor of image and Dict observations (its features are
+        the state token's input, ``J_1``'s target); by default NatureCNN, MinAtarCNN or MultiInputExtractor as
+        :mod:`sb3_modt.common.extractors` says; for a flat Box, None keeps the paper's linear embedding
+    :param features_extractor_kwargs: its keyword arguments
+    :param normalize_images: SB3's: scale uint8 frames by 1/255 before the extractor
     :param optimizer_class: optimizer (LAMB from ``pytorch_optimizer`` by default, as in the paper)
     :param optimizer_kwargs: its keyword arguments
     """
@@ -92,6 +107,7 @@ class TransformerPolicy(BasePolicy):
     # buffers (register_buffer)
     state_mean: th.Tensor
     state_std: th.Tensor
+    features_extractor: BaseFeaturesExtractor | None  # type: ignore[assignment]
 
     def __init__(
         self,
@@ -117,12 +133,17 @@ class TransformerPolicy(BasePolicy):
         state_mean: np.ndarray | list[float] | None = None,
         state_std: np.ndarray | list[float] | None = None,
         reward_scale: float = 1e-3,
+        features_extractor_class: type[BaseFeaturesExtractor] | str | None = None,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] | None = None,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(
             observation_space,
             action_space,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class or _default_optimizer(),
             optimizer_kwargs=optimizer_kwargs,
             squash_output=True,
@@ -131,7 +152,8 @@ class TransformerPolicy(BasePolicy):
             raise ValueError(f"init: {init!r} is not one of {INITS}")
         if state_from not in ("return", "action"):
             raise ValueError(f"state_from: {state_from!r} is not 'return' or 'action'")
-        obs_dim = int(np.prod(observation_space.shape or ()))
+        self.observation_coding = ObservationCoding.from_space(observation_space)
+        obs_dim = self.observation_coding.obs_dim
         self.action_coding = ActionCoding.from_space(action_space)
         act_dim = self.action_coding.width  # a discrete action is its one-hot code (sb3_modt.common.actions)
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -155,10 +177,21 @@ class TransformerPolicy(BasePolicy):
         std = np.ones(obs_dim) if state_std is None else np.asarray(state_std, dtype=np.float32)
         self.register_buffer("state_mean", th.as_tensor(mean, dtype=th.float32))
         self.register_buffer("state_std", th.as_tensor(std, dtype=th.float32))
+        # The state token's input: the normalized vector, or an extractor's features (frames, Dict entries).
+        self.features_extractor, state_dim = make_features_extractor(
+            observation_space, self.observation_coding, features_extractor_class, self.features_extractor_kwargs,
+            self.default_features_extractor,
+        )  # fmt: skip
+        self.state_dim = state_dim
+        if self.features_extractor is not None and state_from == "return":
+            raise ValueError(
+                "state_from: 'return' predicts s_t itself; with a features extractor (image and Dict observations) "
+                "J_1's target is the next observation's features, read at the a_t token: use state_from='action'"
+            )
 
         # One linear embedding per token type, no positional embedding (paper appendix).
         self.embed_return = nn.Linear(1, embed_dim)
-        self.embed_state = nn.Linear(obs_dim, embed_dim)
+        self.embed_state = nn.Linear(state_dim, embed_dim)
         self.embed_action = nn.Linear(act_dim, embed_dim)
         self.embed_region = nn.Linear(self.region_dim, embed_dim) if self.region_dim else None
         self.embed_timestep = nn.Embedding(max_timestep + 1, embed_dim) if timestep_embedding else None
@@ -173,7 +206,7 @@ class TransformerPolicy(BasePolicy):
             )
         )
         aux: dict[str, Any] = dict(reduction=nll_reduction, log_std_min=aux_log_std_min)
-        self.state_head = make_head(head, embed_dim, obs_dim, **aux)
+        self.state_head = make_head(head, embed_dim, state_dim, **aux)  # J_1: s_{t+1}, or its features
         self.return_head = make_head(head, embed_dim, 1, **aux)
         self.region_head = BernoulliHead(embed_dim, self.region_dim, nll_reduction) if self.region_dim else None
         if init == "gpt2":
@@ -217,18 +250,38 @@ class TransformerPolicy(BasePolicy):
         data.update(self._kwargs)
         return data
 
+    # The extractor of image and Dict observations when policy_kwargs name none (the aliases' SB3 defaults).
+    default_features_extractor: type[BaseFeaturesExtractor] | None = None
+
     # ------------------------------------------------------------------ sequence building
-    def normalize_observations(self, observations: th.Tensor) -> th.Tensor:
+    def normalize_observations(self, observations: Any) -> Any:
+        """Flat vectors normalized by the dataset's statistics; frames and Dict entries as they are (raw)."""
+        if not self.observation_coding.flat:
+            return observations
         return (observations - self.state_mean) / self.state_std
 
-    def prepare(self, batch: Mapping[str, th.Tensor]) -> dict[str, th.Tensor]:
+    def state_features(self, observations: Any) -> th.Tensor:
+        """The state token's input (B, K, state_dim): the (normalized) vector itself, or the features extractor's
+        features of the observations (:func:`~sb3_modt.common.extractors.extract_features`)."""
+        if self.features_extractor is None:
+            return observations  # type: ignore[no-any-return]
+        dtype = self.embed_ln.weight.dtype
+        extractor, space = self.features_extractor, self.observation_space
+        return extract_features(extractor, space, observations, self.normalize_images, dtype)
+
+    def prepare(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         """A window batch as the network and the loss read it, made once: the observations (and next
         observations) normalized by the dataset's statistics, the returns-to-go (and next returns) scaled
-        by ``reward_scale``; the other entries as they are."""
+        by ``reward_scale``; the other entries as they are. With a features extractor, J_1's target is the
+        next observation's features with a stop-gradient (self-predictive RL's target; README, Image and dict
+        observations): no gradient flows into the extractor through its own target."""
         prepared = dict(batch)
         for key in ("observations", "next_observations"):
             if key in batch:
                 prepared[key] = self.normalize_observations(batch[key])
+        if self.features_extractor is not None and "next_observations" in batch:
+            with th.no_grad():
+                prepared["next_observations"] = self.state_features(prepared["next_observations"]).float()
         for key in ("returns_to_go", "next_returns"):
             if key in batch:
                 prepared[key] = batch[key] * self.reward_scale
@@ -247,7 +300,7 @@ class TransformerPolicy(BasePolicy):
 
     def embed(
         self,
-        observations: th.Tensor,
+        observations: th.Tensor | dict[str, th.Tensor],
         returns: th.Tensor,
         actions: th.Tensor,
         timesteps: th.Tensor,
@@ -258,7 +311,7 @@ class TransformerPolicy(BasePolicy):
         ``stack(dim=2)`` then ``reshape`` orders them ``g_1 s_1 (ā_1) a_1 g_2 ...``; a plain ``cat`` along
         the sequence axis would give ``g_1 g_2 ... s_1 s_2 ...`` and silently break causality.
         """
-        per_type = [self.embed_return(returns.unsqueeze(-1)), self.embed_state(observations)]
+        per_type = [self.embed_return(returns.unsqueeze(-1)), self.embed_state(self.state_features(observations))]
         if self.embed_region is not None:
             assert regions is not None, "MO-TRDT needs region codes"
             per_type.append(self.embed_region(regions))
@@ -305,6 +358,7 @@ class TransformerPolicy(BasePolicy):
             self.act_dim,
             self.region_dim,
             target_return * self.reward_scale,
+            self.observation_coding,
         )
 
     def inference_net(self, dtype: th.dtype = th.float32) -> TransformerPolicy:
@@ -315,10 +369,14 @@ class TransformerPolicy(BasePolicy):
         """
         return self if dtype == th.float32 else inference_copy(self, dtype)
 
-    def normalize_for_context(self, observations: np.ndarray) -> np.ndarray:
+    def normalize_for_context(self, observations: Observations) -> Observations:
         """Observations (n, obs_dim) as the context holds them: normalized by the dataset's statistics and
         bounded. Far outside the data (thousands of standard deviations) the network's answer means nothing,
-        but float32 LayerNorm would overflow to NaN: the bound keeps actions defined."""
+        but float32 LayerNorm would overflow to NaN: the bound keeps actions defined. Frames and Dict
+        entries are held raw, in their dtype (the network scales them)."""
+        if not self.observation_coding.flat:
+            return observations
+        assert isinstance(observations, np.ndarray)
         mean, std = numpy_stats(self)
         normalized = (observations - mean) / std
         np.clip(normalized, -INPUT_LIMIT, INPUT_LIMIT, out=normalized)
@@ -354,8 +412,14 @@ class TransformerPolicy(BasePolicy):
         device = self.device
         dtype = self.embed_ln.weight.dtype
         to_tensor = lambda array: th.from_numpy(np.ascontiguousarray(array[:, :steps])).to(device, dtype)  # noqa: E731
+        raw = lambda array: th.from_numpy(np.ascontiguousarray(array[:, :steps])).to(device)  # noqa: E731
+        observations = context.observations
         tokens = self.embed(
-            to_tensor(context.observations),
+            to_tensor(observations)
+            if self.observation_coding.flat
+            else {key: raw(array) for key, array in observations.items()}
+            if isinstance(observations, dict)
+            else raw(observations),
             to_tensor(context.returns),
             to_tensor(context.actions),
             th.from_numpy(np.ascontiguousarray(context.timesteps[:, :steps])).to(device),
@@ -420,3 +484,37 @@ class TransformerPolicy(BasePolicy):
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:  # type: ignore[override]
         raise NotImplementedError("TransformerPolicy acts through its algorithm's predict(), which carries the context")
+
+
+def make_features_extractor(
+    observation_space: spaces.Space,
+    coding: ObservationCoding,
+    features_extractor_class: type[BaseFeaturesExtractor] | str | None,
+    features_extractor_kwargs: dict[str, Any],
+    default: type[BaseFeaturesExtractor] | None,
+) -> tuple[BaseFeaturesExtractor | None, int]:
+    """A policy's features extractor and the width of what it gives the network: none for a flat Box unless one
+    is named (the paper's linear embedding of the vector), else the class named (or ``default``, or the table's
+    of :mod:`sb3_modt.common.extractors`) built on the channel-first space, as SB3's policies build theirs."""
+    if coding.flat and features_extractor_class is None:
+        return None, coding.obs_dim
+    space = channel_first(observation_space)
+    if features_extractor_class is not None:
+        cls = extractor_class(features_extractor_class)
+    else:
+        cls = default or default_extractor(space)
+    extractor = cls(space, **features_extractor_kwargs)
+    return extractor, int(extractor.features_dim)
+
+
+class TransformerCnnPolicy(TransformerPolicy):
+    """:class:`TransformerPolicy` whose default extractor is SB3's ``NatureCNN`` (the ``"CnnPolicy"`` alias)."""
+
+    default_features_extractor = NatureCNN
+
+
+class TransformerMultiInputPolicy(TransformerPolicy):
+    """:class:`TransformerPolicy` whose default extractor is :class:`~sb3_modt.common.extractors.MultiInputExtractor`,
+    SB3's ``CombinedExtractor`` (the ``"MultiInputPolicy"`` alias, for Dict observations)."""
+
+    default_features_extractor = MultiInputExtractor

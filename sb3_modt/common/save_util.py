@@ -49,7 +49,9 @@ def _finite_or_str(values: np.ndarray) -> list[Any]:
 
 
 def space_to_json(space: spaces.Space) -> dict[str, Any]:
-    """A Box, Discrete or MultiDiscrete space as plain data (:func:`space_from_json` reads it back)."""
+    """A Box, Discrete, MultiDiscrete or MultiBinary space, or a Dict of them, as plain data (:func:`space_from_json`
+    reads it back). A Box of more than one dimension whose bounds are one value each (a frame's 0..255) writes
+    that value once instead of one per pixel."""
     if isinstance(space, spaces.Discrete):
         return {"type": "Discrete", "n": int(space.n), "start": int(space.start), "dtype": str(space.dtype)}
     if isinstance(space, spaces.MultiDiscrete):
@@ -59,18 +61,29 @@ def space_to_json(space: spaces.Space) -> dict[str, Any]:
             "start": space.start.tolist(),
             "dtype": str(space.dtype),
         }
+    if isinstance(space, spaces.MultiBinary):
+        return {"type": "MultiBinary", "shape": [int(n) for n in np.atleast_1d(space.n)]}
+    if isinstance(space, spaces.Dict):
+        if not all(isinstance(key, str) for key in space.spaces):
+            raise ValueError(f"only Dict spaces with string keys are supported, got {space}")
+        return {"type": "Dict", "spaces": {key: space_to_json(value) for key, value in space.spaces.items()}}
     if not isinstance(space, spaces.Box):
-        raise ValueError(f"only Box, Discrete and MultiDiscrete spaces are supported, got {space}")
-    return {
+        raise ValueError(f"only Box, Discrete, MultiDiscrete, MultiBinary and Dict spaces are supported, got {space}")
+    data = {
         "type": "Box",
         "shape": list(space.shape),
         "dtype": str(space.dtype),
         "low": _finite_or_str(space.low),
         "high": _finite_or_str(space.high),
     }
+    if len(space.shape) > 1:
+        for key in ("low", "high"):
+            if len(set(map(str, data[key]))) == 1:
+                data[key] = data[key][0]
+    return data
 
 
-def space_from_json(data: dict[str, Any]) -> spaces.Box | spaces.Discrete | spaces.MultiDiscrete:
+def space_from_json(data: dict[str, Any]) -> spaces.Space:
     kind = data.get("type")
     if kind == "Discrete":
         return spaces.Discrete(int(data["n"]), start=int(data["start"]), dtype=str(data["dtype"]))
@@ -78,13 +91,20 @@ def space_from_json(data: dict[str, Any]) -> spaces.Box | spaces.Discrete | spac
         return spaces.MultiDiscrete(
             np.asarray(data["nvec"], dtype=np.int64), dtype=str(data["dtype"]), start=np.asarray(data["start"])
         )
+    if kind == "MultiBinary":
+        sizes = [int(n) for n in data["shape"]]
+        return spaces.MultiBinary(sizes[0] if len(sizes) == 1 else sizes)
+    if kind == "Dict":
+        return spaces.Dict({str(key): space_from_json(value) for key, value in data["spaces"].items()})
     if kind != "Box":
         raise ValueError(f"unsupported space type {kind!r}")
     shape = tuple(int(s) for s in data["shape"])
     dtype = np.dtype(data["dtype"])
-    low = np.array([float(v) for v in data["low"]], dtype=np.float64).reshape(shape).astype(dtype)
-    high = np.array([float(v) for v in data["high"]], dtype=np.float64).reshape(shape).astype(dtype)
-    return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+    bounds = []
+    for key in ("low", "high"):
+        values = data[key] if isinstance(data[key], list) else [data[key]] * int(np.prod(shape))
+        bounds.append(np.array([float(v) for v in values], dtype=np.float64).reshape(shape).astype(dtype))
+    return spaces.Box(low=bounds[0], high=bounds[1], shape=shape, dtype=dtype)
 
 
 def contains_pickle(value: Any) -> bool:

@@ -312,6 +312,7 @@ class _ValueBasedAlgorithm(OfflineAlgorithm):
     _terms: ClassVar[tuple[str, ...]] = ()
     action_space: spaces.Box
     supported_action_spaces: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box,)
+    observation_kinds: ClassVar[tuple[str, ...]] = ("vector",)
     action_space_refusal: ClassVar[str] = (
         "its actor is a Gaussian over continuous actions; torchrl ships DiscreteIQLLoss and DiscreteCQLLoss "
         "(Q-values per action), which sb3-modt does not wire yet: use BC, DT, ODTO or MODT for discrete actions"

@@ -14,21 +14,23 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_modt.common.actions import SUPPORTED_ACTIONS, ActionCoding
+from sb3_modt.common.observations import ObservationCoding, Observations, length, put, take
 from sb3_modt.data.regions import ordinal_regions
 
 ActionSpace = spaces.Box | spaces.Discrete | spaces.MultiDiscrete
+ObservationSpace = spaces.Box | spaces.Dict
 
 
 @dataclass(frozen=True)
 class Episode:
     """One trajectory, a read-only view into the dataset's flat arrays."""
 
-    observations: np.ndarray  # (T, obs_dim)
+    observations: Observations  # (T, obs_dim); frames (T, *shape) in their dtype; a Dict: each key's array
     actions: np.ndarray  # (T, act_dim); discrete: int64 (T,) or (T, entries)
     rewards: np.ndarray  # (T,)
     returns_to_go: np.ndarray  # (T,)  g_t = sum_{t' >= t} r_t'
     terminated: bool  # ended in a terminal state (False: time limit or cut off)
-    next_observations: np.ndarray | None = None  # (T, obs_dim) when the source had them
+    next_observations: Observations | None = None  # (T, obs_dim) when the source had them
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -47,14 +49,15 @@ class WindowBatch:
     ``next_observations`` is ``s_{t+1}`` with ``next_mask`` telling where it is known.
     ``terminals[b, k]`` (from a sampler made with ``with_terminals=True``) is True where step ``k`` is the
     last of an episode that ended in a terminal state: no value is bootstrapped from ``s_{t+1}`` there.
+    Frames and Dict entries keep their dtype (uint8 frames stay uint8: the network scales them).
     """
 
-    observations: np.ndarray  # (B, K, obs_dim)
+    observations: Observations  # (B, K, obs_dim); frames (B, K, *shape); a Dict: each key's
     actions: np.ndarray  # (B, K, act_dim), coded: scaled to [-1, 1], or one-hot (sb3_modt.common.actions)
     rewards: np.ndarray  # (B, K)
     returns_to_go: np.ndarray  # (B, K)
     next_returns: np.ndarray  # (B, K)
-    next_observations: np.ndarray  # (B, K, obs_dim)
+    next_observations: Observations | None  # (B, K, obs_dim); None from a sampler without_next_observations
     next_mask: np.ndarray  # (B, K) bool
     timesteps: np.ndarray  # (B, K) int64, step index inside the episode
     mask: np.ndarray  # (B, K) bool
@@ -75,17 +78,109 @@ def _as_float_array(name: str, value: Any, ndim: int | None = None) -> np.ndarra
     return array
 
 
-def _checked_arrays(
-    observations: Any, actions: Any, rewards: Any, next_observations: Any, action_space: Any
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """The transition arrays as float32 (N, dim) and (N,), checked for shape, length and action kind; discrete
-    actions (integers, or a Discrete / MultiDiscrete ``action_space``) as int64 (N,) or (N, entries)."""
+def _structured(observations: Any, observation_space: Any) -> bool:
+    """Whether observations are frames or a Dict (:mod:`sb3_modt.common.observations`), not flat vectors."""
+    if observation_space is not None:
+        return not (isinstance(observation_space, spaces.Box) and len(observation_space.shape) == 1)
+    return isinstance(observations, Mapping) or np.ndim(observations) > 2
+
+
+def _frame_space(array: np.ndarray) -> spaces.Box:
+    """The space of frames given without one: their dtype's range (uint8 0..255: SB3's image), or unbounded floats."""
+    shape = array.shape[1:]
+    if array.dtype == bool:
+        return spaces.Box(0, 1, shape, dtype=bool)  # type: ignore[arg-type]
+    if np.issubdtype(array.dtype, np.integer):
+        info = np.iinfo(array.dtype)
+        return spaces.Box(info.min, info.max, shape, dtype=array.dtype)  # type: ignore[arg-type]
+    return spaces.Box(-np.inf, np.inf, shape, dtype=np.float32)
+
+
+def _checked_observations(name: str, value: Any, space: Any) -> tuple[Observations, ObservationSpace]:
+    """Frames ``(N, *shape)`` in their space's dtype, or a Dict's arrays key by key, checked against ``space``
+    (inferred for frames given without one); values outside a space, or not finite, are refused."""
+    if isinstance(value, Mapping):
+        if not isinstance(space, spaces.Dict):
+            raise ValueError(f"{name}: a dict of arrays needs its observation_space (a gymnasium spaces.Dict)")
+        extra, missing = sorted(set(value) - set(space.spaces)), sorted(set(space.spaces) - set(value))
+        if extra or missing:
+            raise ValueError(f"{name}: keys {sorted(value)} differ from the observation space's {list(space.spaces)}")
+        arrays = {key: _checked_entry(f"{name}[{key!r}]", value[key], entry) for key, entry in space.spaces.items()}
+        sizes = {len(array) for array in arrays.values()}
+        if len(sizes) != 1:
+            raise ValueError(f"{name}: the keys hold different numbers of observations {sorted(sizes)}")
+        return arrays, space
+    if isinstance(space, spaces.Dict):
+        raise ValueError(f"{name}: the observation space is a Dict; pass a dict of arrays, one per key")
+    array = np.asarray(value)
+    if array.dtype == object or array.ndim < 2:
+        raise ValueError(f"{name}: expected frames (N, *shape), got {array.dtype} of shape {array.shape}")
+    space = space if space is not None else _frame_space(array)
+    return _checked_entry(name, array, space), space
+
+
+def _checked_entry(name: str, value: Any, space: spaces.Space) -> np.ndarray:
+    """An entry's array ``(N, *shape)`` as stored (:class:`~sb3_modt.common.observations.ObservationEntry`)."""
+    entry = ObservationCoding.from_space(spaces.Dict({"entry": space})).entries[0]
+    array = np.asarray(value)
+    if array.dtype == object:
+        raise ValueError(f"{name}: cannot be read as an array")
+    if entry.space == "Box" and len(entry.shape) == 1 and array.ndim == 1:
+        array = array[:, None]
+    if array.shape[1:] != entry.shape:
+        raise ValueError(f"{name}: shape {array.shape} does not match the space {space} (expected (N, *{entry.shape}))")
+    if np.issubdtype(array.dtype, np.floating) and not np.all(np.isfinite(array)):
+        index = int(np.argwhere(~np.isfinite(array).reshape(len(array), -1).all(axis=1))[0, 0])
+        raise ValueError(f"{name}: non-finite value at transition {index}")
+    low, high = _entry_bounds(space)
+    if len(array) and (array.min() < low or array.max() > high):
+        raise ValueError(f"{name}: values range over [{array.min()}, {array.max()}], outside the space {space}")
+    return np.ascontiguousarray(array, dtype=entry.dtype)
+
+
+def _entry_bounds(space: spaces.Space) -> tuple[float, float]:
+    """The smallest and largest value an entry of ``space`` may hold."""
+    if isinstance(space, spaces.Discrete):
+        return float(space.start), float(space.start + space.n - 1)
+    if isinstance(space, spaces.MultiDiscrete):
+        return float(space.start.min()), float((space.start + space.nvec - 1).max())
+    if isinstance(space, spaces.MultiBinary):
+        return 0.0, 1.0
+    assert isinstance(space, spaces.Box)
+    return float(np.min(space.low)), float(np.max(space.high))
+
+
+def _as_vectors(observations: Any) -> np.ndarray:
+    """Flat observations as float32 (N, obs_dim) (a 1-D array is one column)."""
     observations = _as_float_array("observations", observations)
     if observations.ndim == 1:
         observations = observations[:, None]
     if observations.ndim != 2:
         raise ValueError(f"observations: expected shape (N, obs_dim), got {observations.shape}")
-    n = len(observations)
+    return observations
+
+
+def _checked_arrays(
+    observations: Any,
+    actions: Any,
+    rewards: Any,
+    next_observations: Any,
+    action_space: Any,
+    observation_space: Any = None,
+) -> tuple[Observations, np.ndarray, np.ndarray, Observations | None, ObservationSpace | None]:
+    """The transition arrays as float32 (N, dim) and (N,), checked for shape, length and action kind; discrete
+    actions (integers, or a Discrete / MultiDiscrete ``action_space``) as int64 (N,) or (N, entries). Frames and
+    Dict observations are checked against ``observation_space`` (inferred for frames) and keep their dtype;
+    the space is returned (None for flat vectors: the caller's default)."""
+    structured = _structured(observations, observation_space)
+    if structured:
+        try:
+            observations, observation_space = _checked_observations("observations", observations, observation_space)
+        except ValueError as error:
+            raise ValueError(f"observation_space: {error}" if "not supported" in str(error) else str(error)) from error
+    else:
+        observations = _as_vectors(observations)
+    n = length(observations)
     if n == 0:
         raise ValueError("observations: the dataset is empty (0 transitions)")
     if action_space is not None:
@@ -115,12 +210,22 @@ def _checked_arrays(
         if len(array) != n:
             raise ValueError(f"{key}: length {len(array)} does not match observations length {n}")
     if next_observations is not None:
-        next_observations = _as_float_array("next_observations", next_observations)
-        if next_observations.shape != observations.shape:
-            raise ValueError(
-                f"next_observations: shape {next_observations.shape} does not match observations {observations.shape}"
-            )
-    return observations, actions, rewards, next_observations
+        next_observations = _checked_next(next_observations, observations, observation_space if structured else None)
+    return observations, actions, rewards, next_observations, observation_space if structured else None
+
+
+def _checked_next(next_observations: Any, observations: Observations, space: Any) -> Observations:
+    """Next observations as the observations are stored (``space``: that of frames or a Dict, None for vectors)."""
+    if space is not None:
+        checked, _ = _checked_observations("next_observations", next_observations, space)
+        if length(checked) != length(observations):
+            raise ValueError(f"next_observations: length {length(checked)} does not match {length(observations)}")
+        return checked
+    vectors = _as_float_array("next_observations", next_observations)
+    shape = np.shape(observations)  # type: ignore[arg-type]
+    if vectors.shape != shape:
+        raise ValueError(f"next_observations: shape {vectors.shape} does not match observations {shape}")
+    return vectors
 
 
 def _as_discrete_actions(raw: np.ndarray, action_space: Any) -> np.ndarray:
@@ -162,6 +267,13 @@ def _episode_actions(episode: Mapping[str, Any]) -> np.ndarray:
     return actions.astype(np.float32).reshape(length, -1)
 
 
+def _concatenate(parts: list[Any]) -> Observations:
+    """Episodes' frames, or their Dicts' arrays key by key, back to back (in their dtype)."""
+    if isinstance(parts[0], Mapping):
+        return {key: np.concatenate([np.asarray(part[key]) for part in parts]) for key in parts[0]}
+    return np.concatenate([np.asarray(part) for part in parts])
+
+
 def _mean_std(array: np.ndarray, chunk: int = 1 << 16) -> tuple[np.ndarray, np.ndarray]:
     """Column mean and standard deviation in float64, over row chunks: no temporary the size of
     ``array`` (``array.std`` would make one, a 1M-transition file's peak memory hinges on it)."""
@@ -179,7 +291,8 @@ class TrajectoryDataset:
     Build one with :meth:`from_arrays` (flat D4RL-style arrays) or :meth:`from_episodes`; loaders for
     files live in :mod:`sb3_modt.data.sources`.
 
-    :param observations: ``(N, obs_dim)`` observations of all episodes, back to back
+    :param observations: ``(N, obs_dim)`` observations of all episodes, back to back; frames ``(N, *shape)``
+        (kept in their dtype: uint8 stays uint8), or for a ``Dict`` space a dict of such arrays, one per key
     :param actions: ``(N, act_dim)`` actions; discrete ones as integers, ``(N,)`` (or ``(N, 1)``) for a
         ``Discrete`` space and ``(N, entries)`` for a ``MultiDiscrete`` one
     :param rewards: ``(N,)`` rewards
@@ -190,7 +303,9 @@ class TrajectoryDataset:
         Box over the data's own bounds, widened to ``[-1, 1]`` when every action already lies there (the
         MuJoCo convention); for integer actions ``Discrete(max + 1)``, or ``MultiDiscrete`` of each entry's
         ``max + 1`` (pass the env's space where the data may miss its largest action)
-    :param observation_space: the observation space; by default an unbounded Box
+    :param observation_space: the observation space: a Box (flat, or frames) or a Dict of Box, Discrete,
+        MultiDiscrete and MultiBinary entries; by default an unbounded Box for vectors, the dtype's range for
+        frames (uint8: 0..255, SB3's image); a Dict needs it
     :param env_id: the Gymnasium id of the environment that produced the data, for evaluation
     :param name: a short name for logs and tables
     :param ref_min_score: return of a random policy, for normalized scores
@@ -200,24 +315,25 @@ class TrajectoryDataset:
 
     def __init__(
         self,
-        observations: np.ndarray,
+        observations: Observations,
         actions: np.ndarray,
         rewards: np.ndarray,
         episode_ends: np.ndarray,
         terminated: np.ndarray,
-        next_observations: np.ndarray | None = None,
+        next_observations: Observations | None = None,
         action_space: ActionSpace | None = None,
-        observation_space: spaces.Box | None = None,
+        observation_space: ObservationSpace | None = None,
         env_id: str | None = None,
         name: str | None = None,
         ref_min_score: float | None = None,
         ref_max_score: float | None = None,
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
-        observations, actions, rewards, next_observations = _checked_arrays(
-            observations, actions, rewards, next_observations, action_space
+        observations, actions, rewards, next_observations, frames_space = _checked_arrays(
+            observations, actions, rewards, next_observations, action_space, observation_space
         )
-        n = len(observations)
+        structured = frames_space is not None
+        n = length(observations)
         episode_ends = np.asarray(episode_ends, dtype=np.int64).reshape(-1)
         if (
             len(episode_ends) == 0
@@ -233,19 +349,22 @@ class TrajectoryDataset:
         if len(self.terminated) != len(episode_ends):
             raise ValueError(f"terminated: {len(self.terminated)} flags for {len(episode_ends)} episodes")
 
-        self._check_finite("observations", observations)
+        if not structured:  # frames and Dict entries were checked with their space
+            self._check_finite("observations", observations)  # type: ignore[arg-type]
         self._check_finite("actions", actions)
         self._check_finite("rewards", rewards)
-        if next_observations is not None:
-            self._check_finite("next_observations", next_observations)
+        if next_observations is not None and not structured:
+            self._check_finite("next_observations", next_observations)  # type: ignore[arg-type]
 
         action_space = self._checked_action_space(actions, action_space)
-        if observation_space is None:
-            observation_space = spaces.Box(-np.inf, np.inf, shape=observations.shape[1:], dtype=np.float32)
-        if observation_space.shape != observations.shape[1:]:
+        if frames_space is not None:
+            observation_space = frames_space
+        elif observation_space is None:
+            observation_space = spaces.Box(-np.inf, np.inf, shape=observations.shape[1:], dtype=np.float32)  # type: ignore[union-attr]
+        if not structured and observation_space.shape != observations.shape[1:]:  # type: ignore[union-attr]
             raise ValueError(
                 f"observation_space: shape {observation_space.shape} does not match "
-                f"observations {observations.shape[1:]}"
+                f"observations {observations.shape[1:]}"  # type: ignore[union-attr]
             )
 
         self.observations = observations
@@ -253,7 +372,7 @@ class TrajectoryDataset:
         self.rewards = rewards
         self.next_observations = next_observations
         self.action_space: ActionSpace = action_space
-        self.observation_space: spaces.Box = observation_space
+        self.observation_space: ObservationSpace = observation_space  # type: ignore[assignment]
         self.env_id = env_id
         self.name = name or (env_id or "dataset")
         self.ref_min_score = ref_min_score
@@ -265,9 +384,13 @@ class TrajectoryDataset:
         tail = np.append(cumulative, 0.0)[episode_ends]
         self.returns_to_go = (cumulative - np.repeat(tail, self.episode_lengths)).astype(np.float32)
         self.timesteps = np.arange(n, dtype=np.int64) - np.repeat(self.episode_starts, self.episode_lengths)
-        mean, std = _mean_std(observations)
-        self.state_mean = mean.astype(np.float32)
-        self.state_std = (std + 1e-6).astype(np.float32)
+        # The normalization of flat vectors; frames and Dict entries are scaled as SB3 scales them, in the network.
+        self.state_mean: np.ndarray | None = None
+        self.state_std: np.ndarray | None = None
+        if not structured:
+            mean, std = _mean_std(observations)  # type: ignore[arg-type]
+            self.state_mean = mean.astype(np.float32)
+            self.state_std = (std + 1e-6).astype(np.float32)
         self._scaled_actions: np.ndarray | None = None
         self._regions: dict[int, np.ndarray] = {}
 
@@ -287,7 +410,7 @@ class TrajectoryDataset:
 
         A trailing run of steps with neither flag is kept as a truncated (not terminated) episode.
         """
-        n = len(np.asarray(observations))
+        n = length(observations) if isinstance(observations, Mapping) else len(np.asarray(observations))
         terminals = _as_bool_array("terminals", terminals, n)
         timeouts = np.zeros(n, dtype=bool) if timeouts is None else _as_bool_array("timeouts", timeouts, n)
         ends = np.flatnonzero(terminals | timeouts) + 1
@@ -310,13 +433,23 @@ class TrajectoryDataset:
             if len(episode["rewards"]) == 0:
                 raise ValueError(f"episodes[{i}]: empty episode")
             for key in ("observations", "actions"):
-                if len(episode[key]) != len(episode["rewards"]):
+                size = length(episode[key]) if isinstance(episode[key], Mapping) else len(episode[key])
+                if size != len(episode["rewards"]):
                     raise ValueError(
-                        f"episodes[{i}].{key}: length {len(episode[key])} does not match rewards length "
-                        f"{len(episode['rewards'])}"
+                        f"episodes[{i}].{key}: length {size} does not match rewards length {len(episode['rewards'])}"
                     )
         lengths = np.array([len(e["rewards"]) for e in episodes])
         has_next = all("next_observations" in e for e in episodes)
+        if _structured(episodes[0]["observations"], kwargs.get("observation_space")):
+            return cls(
+                _concatenate([e["observations"] for e in episodes]),
+                np.concatenate([_episode_actions(e) for e in episodes]),
+                np.concatenate([np.asarray(e["rewards"], dtype=np.float32).reshape(-1) for e in episodes]),
+                np.cumsum(lengths),
+                np.array([bool(e.get("terminated", False)) for e in episodes]),
+                next_observations=_concatenate([e["next_observations"] for e in episodes]) if has_next else None,
+                **kwargs,
+            )
         return cls(
             np.concatenate(
                 [np.asarray(e["observations"], dtype=np.float32).reshape(len(e["rewards"]), -1) for e in episodes]
@@ -357,13 +490,14 @@ class TrajectoryDataset:
 
     def episode(self, index: int) -> Episode:
         start, end = int(self.episode_starts[index]), int(self.episode_ends[index])
+        span = slice(start, end)
         return Episode(
-            observations=self.observations[start:end],
+            observations=take(self.observations, slice(start, end)),
             actions=self.actions[start:end],
             rewards=self.rewards[start:end],
             returns_to_go=self.returns_to_go[start:end],
             terminated=bool(self.terminated[index]),
-            next_observations=None if self.next_observations is None else self.next_observations[start:end],
+            next_observations=None if self.next_observations is None else take(self.next_observations, span),
         )
 
     @property
@@ -380,12 +514,12 @@ class TrajectoryDataset:
         )
         rows = np.concatenate([np.arange(start, end) for start, end in spans])
         return TrajectoryDataset(
-            self.observations[rows],
+            take(self.observations, rows),
             self.actions[rows],
             self.rewards[rows],
             np.cumsum(self.episode_lengths[episode_indices]),
             self.terminated[episode_indices],
-            next_observations=None if self.next_observations is None else self.next_observations[rows],
+            next_observations=None if self.next_observations is None else take(self.next_observations, rows),
             action_space=self.action_space,
             observation_space=self.observation_space,
             env_id=self.env_id,
@@ -457,9 +591,11 @@ class TrajectoryDataset:
     def __repr__(self) -> str:
         box = isinstance(self.action_space, spaces.Box)
         actions = f"act_dim={self.actions.shape[1]}" if box else f"action_space={self.action_space}"
+        shape = np.shape(self.observations) if isinstance(self.observations, np.ndarray) else ()
+        observations = f"obs_dim={shape[1]}" if len(shape) == 2 else f"observation_space={self.observation_space}"
         return (
             f"TrajectoryDataset(name={self.name!r}, env_id={self.env_id!r}, episodes={self.num_episodes}, "
-            f"transitions={self.num_transitions}, obs_dim={self.observations.shape[1]}, {actions})"
+            f"transitions={self.num_transitions}, {observations}, {actions})"
         )
 
     # ------------------------------------------------------------------ training views
@@ -544,6 +680,11 @@ class WindowSampler:
     :param n_bins: when set, also return MO-TRDT's ordinal action-region codes
     :param seed: seed of the sampler's own generator (its state is saved with the model)
     :param with_terminals: also return ``terminals`` (the value-based baselines' ``done`` flags)
+    :param with_next_observations: also gather ``next_observations`` of frames and Dicts (a second gather
+        of as many frames; flat vectors always have them)
+
+    Frames and Dict entries are gathered in their dtype, window by window: the dataset is never converted
+    to float, and its next observations are indices into it, not a copy.
     """
 
     dataset: TrajectoryDataset
@@ -551,6 +692,7 @@ class WindowSampler:
     n_bins: int | None = None
     seed: int | None = None
     with_terminals: bool = False
+    with_next_observations: bool = True
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -563,13 +705,23 @@ class WindowSampler:
         # Flat "next" arrays: s_{t+1} inside an episode, the stored next observation at its last step.
         n = data.num_transitions
         next_index = np.minimum(np.arange(1, n + 1), n - 1)
-        self._next_obs = data.observations[next_index].copy()
         self._has_next = np.ones(n, dtype=bool)
         last = data.episode_ends - 1
-        if data.next_observations is not None:
-            self._next_obs[last] = data.next_observations[last]
+        self._structured = data.state_mean is None  # frames or a Dict: gathered in their dtype
+        if self._structured:
+            # s_{t+1} as the row that holds it; at an episode's last step, the stored next observation if any.
+            self._next_rows = next_index
+            self._stored_next = np.zeros(n, dtype=bool)
+            if data.next_observations is not None:
+                self._stored_next[last] = True
+            else:
+                self._has_next[last] = False
         else:
-            self._has_next[last] = False
+            self._next_obs = take(data.observations, next_index).copy()
+            if data.next_observations is not None:
+                self._next_obs[last] = data.next_observations[last]  # type: ignore[index]
+            else:
+                self._has_next[last] = False
         self._regions = data.regions(self.n_bins) if self.n_bins else None
         self._terminal = None
         if self.with_terminals:
@@ -587,16 +739,38 @@ class WindowSampler:
         maskf = mask.astype(np.float32)
         rewards = data.rewards[rows] * maskf
         returns = data.returns_to_go[rows] * maskf
+        next_mask = mask & self._has_next[rows]
+        if self._structured:
+            observations, next_observations = self._gather(rows, mask, next_mask)
+        else:
+            observations = data.observations[rows] * maskf[..., None]  # type: ignore[index]
+            next_observations = self._next_obs[rows] * maskf[..., None]
         return WindowBatch(
-            observations=data.observations[rows] * maskf[..., None],
+            observations=observations,
             actions=data.scaled_actions[rows] * maskf[..., None],
             rewards=rewards,
             returns_to_go=returns,
             next_returns=returns - rewards,
-            next_observations=self._next_obs[rows] * maskf[..., None],
-            next_mask=mask & self._has_next[rows],
+            next_observations=next_observations,
+            next_mask=next_mask,
             timesteps=np.where(mask, steps, 0),
             mask=mask,
             regions=None if self._regions is None else self._regions[rows] * maskf[..., None],
             terminals=None if self._terminal is None else mask & self._terminal[rows],
         )
+
+    def _gather(
+        self, rows: np.ndarray, mask: np.ndarray, next_mask: np.ndarray
+    ) -> tuple[Observations, Observations | None]:
+        """The windows' frames or Dict entries (B, K, ...) in their dtype, zero where padded, and the next ones."""
+        data = self.dataset
+        observations = take(data.observations, rows)  # fancy indexing: a copy of B * K frames, not of the data
+        put(observations, ~mask, 0)
+        if not self.with_next_observations:
+            return observations, None
+        next_observations = take(data.observations, self._next_rows[rows])
+        stored = self._stored_next[rows] & mask
+        if stored.any():
+            put(next_observations, stored, take(data.next_observations, rows[stored]))
+        put(next_observations, ~next_mask, 0)
+        return observations, next_observations

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.common.observations import ObservationCoding
 from sb3_modt.data import registry
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.data.sources import FILE_SUFFIXES
@@ -147,9 +148,22 @@ def check_spaces(dataset: TrajectoryDataset, env: Any) -> None:
     else:
         observation_space, action_space = env.observation_space, env.action_space
     where = f"dataset {dataset.name!r}"
-    if tuple(observation_space.shape or ()) != tuple(dataset.observations.shape[1:]):
+    if isinstance(dataset.observation_space, spaces.Dict) or isinstance(observation_space, spaces.Dict):
+        try:
+            fits = ObservationCoding.from_space(dataset.observation_space).fits(
+                ObservationCoding.from_space(observation_space)
+            )
+        except ValueError:
+            fits = False
+        if not fits:
+            raise DatasetError(
+                f"{where}: its observation space {dataset.observation_space} does not fit env {env_name!r}'s "
+                f"{observation_space}"
+            )
+    elif tuple(observation_space.shape or ()) != tuple(dataset.observation_space.shape or ()):
+        shape = tuple(dataset.observation_space.shape or ())
         raise DatasetError(
-            f"{where}: observations have shape {tuple(dataset.observations.shape[1:])} but env {env_name!r} has "
+            f"{where}: observations have shape {shape} but env {env_name!r} has "
             f"observation_space of shape {observation_space.shape}"
         )
     if isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete)) or not isinstance(

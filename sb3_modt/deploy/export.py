@@ -1,12 +1,13 @@
 """Export a trained model to one ONNX graph that :class:`~sb3_modt.deploy.OnnxPolicy` runs without PyTorch.
 
 The graph of a decision transformer (MODT, MOTRDT, DT, ODTO) takes the context arrays that ``predict``
-carries (raw observations, scaled returns-to-go, coded actions: in ``[-1, 1]``, or one-hot for a discrete
+carries (raw observations: vectors as float32, frames in their dtype (uint8), a Dict's entries as one input
+each, ``observations.<key>``; scaled returns-to-go, coded actions: in ``[-1, 1]``, or one-hot for a discrete
 action space; MO-TRDT's region codes, episode steps) and each env's slot (the step just appended), and
 returns the env's action (in the action space's bounds, or its integers), the same action coded (for the
 context), MO-TRDT's region code of it and, for ``return_mode="predicted"``, the predicted next return. The
-observation normalization, the input bound and the action decoding are inside the graph; the context
-bookkeeping stays in numpy.
+observation normalization (or SB3's frame scaling and the features extractor), the input bound and the
+action decoding are inside the graph; the context bookkeeping stays in numpy.
 
 The forward traced here (:class:`DecisionGraph`) is the policy's own acting step on the full ``K``-step
 context, with the sampling noise as an input; ``tests/test_deploy.py`` checks that the two agree.
@@ -26,6 +27,7 @@ import torch as th
 from torch import nn
 
 from sb3_modt.common.actions import ActionCoding
+from sb3_modt.common.observations import ObservationCoding
 from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
 from sb3_modt.common.save_util import space_to_json
 
@@ -85,12 +87,15 @@ class DecisionGraph(nn.Module):
 
     def forward(self, *inputs: th.Tensor) -> tuple[th.Tensor, ...]:
         policy: Any = self.policy
+        observations, inputs = observation_inputs(policy.observation_coding, inputs)
         if policy.region_dim is not None:
-            observations, returns, actions, regions, timesteps, slot, noise = inputs
+            returns, actions, regions, timesteps, slot, noise = inputs
         else:
-            observations, returns, actions, timesteps, slot, noise = inputs
+            returns, actions, timesteps, slot, noise = inputs
             regions = None
-        normalized = policy.normalize_observations(observations).clamp(-INPUT_LIMIT, INPUT_LIMIT)
+        normalized = policy.normalize_observations(observations)
+        if policy.observation_coding.flat:
+            normalized = normalized.clamp(-INPUT_LIMIT, INPUT_LIMIT)
         tokens = policy.embed(normalized, returns.clamp(-INPUT_LIMIT, INPUT_LIMIT), actions, timesteps, regions)
         state_pos = slot * policy.tokens_per_step + policy.state_token  # (n,)
         hidden, cache = policy.read_states(tokens, state_pos)
@@ -108,16 +113,38 @@ class DecisionGraph(nn.Module):
         return tuple(outputs)
 
 
+def observation_inputs(coding: ObservationCoding, inputs: tuple[Any, ...]) -> tuple[Any, tuple[Any, ...]]:
+    """The observation among a graph's inputs (the first; a Dict's, one per key, as a dict), and the rest."""
+    if coding.kind == "dict":
+        return dict(zip(coding.keys, inputs[: len(coding.keys)], strict=True)), inputs[len(coding.keys) :]
+    return inputs[0], inputs[1:]
+
+
+def observation_names(coding: ObservationCoding, name: str) -> list[str]:
+    """The graph's observation input names: ``name``, or ``name.<key>`` for each key of a Dict."""
+    return [f"{name}.{key}" for key in coding.keys] if coding.kind == "dict" else [name]
+
+
+def _example_observations(coding: ObservationCoding, lead: tuple[int, ...], rng: np.random.Generator) -> list[Any]:
+    """Example inputs of the observation: normal vectors, or zeros and ones in each entry's dtype."""
+    if coding.flat:
+        return [th.as_tensor(rng.normal(size=(*lead, coding.obs_dim)), dtype=th.float32)]
+    return [th.as_tensor(rng.integers(0, 2, size=(*lead, *e.shape)).astype(e.dtype)) for e in coding.entries]
+
+
 class BCGraph(nn.Module):
     """BC's MLP with the action decoding: raw observations (n, obs_dim) -> actions in the action space; for a
-    discrete action also ``noise`` (n, act_dim), the standard Gumbel draw of a sampled action (zeros: the mode)."""
+    discrete action also ``noise`` (n, act_dim), the standard Gumbel draw of a sampled action (zeros: the mode).
+    Frames and Dict entries (one input each) are taken raw, in their dtype."""
 
     def __init__(self, policy: nn.Module) -> None:
         super().__init__()
         self.policy: Any = policy
         self.env_action = EnvAction(policy.action_coding)  # type: ignore[arg-type]
 
-    def forward(self, observation: th.Tensor, noise: th.Tensor | None = None) -> th.Tensor:
+    def forward(self, *inputs: th.Tensor) -> th.Tensor:
+        observation, rest = observation_inputs(self.policy.observation_coding, inputs)
+        noise = rest[0] if rest else None
         head = self.policy.action_head
         features = self.policy.features(observation)
         return self.env_action(features if head is None else head.sample(features, noise))  # type: ignore[no-any-return]
@@ -151,7 +178,8 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
             "(an instance, e.g. MODT.load('model.zip'))"
         )
     coding: ActionCoding = model.policy.action_coding
-    obs_dim = int(np.prod(model.observation_space.shape))
+    observation_coding: ObservationCoding = model.policy.observation_coding
+    obs_dim = observation_coding.obs_dim
     act_dim = coding.width
     metadata: dict[str, Any] = {
         "format": FORMAT,
@@ -164,13 +192,17 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
         "action_noise": "gumbel" if coding.discrete else "normal",
     }
     n = 2
+    rng = np.random.default_rng(0)
     if algorithm == "BC":
         graph: nn.Module = BCGraph(_cpu_eval_copy(model.policy))
         metadata.update(return_mode="none", context_len=0)
+        observation = (
+            [th.zeros(n, obs_dim)] if observation_coding.flat else _example_observations(observation_coding, (n,), rng)
+        )
+        names = observation_names(observation_coding, "observation")
         if coding.discrete:
-            inputs = (th.zeros(n, obs_dim), th.zeros(n, act_dim))
-            return graph, ["observation", "noise"], ["action"], inputs, _as_strings(metadata)
-        return graph, ["observation"], ["action"], (th.zeros(n, obs_dim),), _as_strings(metadata)
+            return graph, [*names, "noise"], ["action"], (*observation, th.zeros(n, act_dim)), _as_strings(metadata)
+        return graph, names, ["action"], tuple(observation), _as_strings(metadata)
 
     policy = _cpu_eval_copy(model.policy)
     assert isinstance(policy, TransformerPolicy)
@@ -190,13 +222,12 @@ def build_graph(model: Any) -> tuple[nn.Module, list[str], list[str], tuple[th.T
         n_layer=policy.config.n_layer,
         n_head=policy.config.n_head,
     )
-    rng = np.random.default_rng(0)
     example = [
-        th.as_tensor(rng.normal(size=(n, context_len, obs_dim)), dtype=th.float32),
+        *_example_observations(observation_coding, (n, context_len), rng),
         th.as_tensor(rng.normal(size=(n, context_len)), dtype=th.float32),
         th.as_tensor(rng.uniform(-1, 1, size=(n, context_len, act_dim)), dtype=th.float32),
     ]
-    names = ["observations", "returns", "actions"]
+    names = [*observation_names(observation_coding, "observations"), "returns", "actions"]
     if policy.region_dim is not None:
         example.append(th.zeros(n, context_len, policy.region_dim))
         names.append("regions")

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from sb3_modt.common.actions import ActionCoding
-from sb3_modt.common.context import DecisionContext, check_observation, check_state, episode_starts
+from sb3_modt.common.context import DecisionContext, check_state, episode_starts
+from sb3_modt.common.observations import ObservationCoding, Observations, length
 
 FORMAT = "sb3-modt-onnx"
 FORMAT_VERSION = 1
@@ -34,12 +35,6 @@ class OnnxContext(DecisionContext):
     (the graph normalizes them), tagged with the policy it belongs to."""
 
     owner: str = ""
-
-
-def _observation_shape(data: dict[str, Any]) -> tuple[int, ...]:
-    if not isinstance(data, dict) or data.get("type") != "Box":
-        raise ValueError(f"observation_space: unsupported space {data!r:.80}")
-    return tuple(int(s) for s in data["shape"])
 
 
 class OnnxPolicy:
@@ -105,7 +100,13 @@ class OnnxPolicy:
         self.sb3_modt_version: str = self.metadata["sb3_modt_version"]
         self.return_mode: str = self.metadata["return_mode"]
         self.precision: str = self.metadata.get("precision", "fp32")
-        self.observation_shape = _observation_shape(self.metadata["observation_space"])
+        try:
+            self.observation_coding = ObservationCoding.from_json(self.metadata["observation_space"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{path}: observation_space: {error}") from error
+        observation_coding = self.observation_coding
+        # A Box observation's shape (a Dict's entries: observation_coding.entries)
+        self.observation_shape = () if observation_coding.kind == "dict" else observation_coding.entries[0].shape
         try:
             self.action_coding = ActionCoding.from_json(self.metadata["action_space"])
         except (KeyError, TypeError, ValueError) as error:
@@ -115,7 +116,7 @@ class OnnxPolicy:
         self.action_low, self.action_high = coding.low, coding.high
         # Files written before discrete actions were supported hold Gaussian heads: normal noise.
         self.action_noise: str = self.metadata.get("action_noise", "normal")
-        self.obs_dim = int(np.prod(self.observation_shape))
+        self.obs_dim = observation_coding.obs_dim
         self.act_dim = coding.width
         self.context_len = int(self.metadata["context_len"])
         self.input_names = [value.name for value in self.session.get_inputs()]
@@ -138,14 +139,23 @@ class OnnxPolicy:
         return f"OnnxPolicy({str(self.path)!r}, algorithm={self.algorithm}, K={self.context_len})"
 
     # ------------------------------------------------------------------ checks
-    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
-        """As float32 (n, obs_dim), and whether a single observation was given (as the model's ``predict``)."""
-        return check_observation(observation, self.observation_shape)
+    def _check_observation(self, observation: Any) -> tuple[Observations, bool]:
+        """As float32 (n, obs_dim) (frames in their dtype, a Dict key by key), and whether a single observation was
+        given (as the model's ``predict``)."""
+        return self.observation_coding.check(observation)  # type: ignore[no-any-return]
+
+    def _observation_feeds(self, observations: Observations, name: str) -> dict[str, np.ndarray]:
+        """The graph's observation inputs: ``name``, or ``name.<key>`` for each key of a Dict."""
+        if isinstance(observations, dict):
+            return {f"{name}.{key}": array for key, array in observations.items()}
+        return {name: observations}
 
     def new_context(self, n_envs: int) -> OnnxContext:
         """An empty context for ``n_envs`` envs, at the target return."""
         target = self.target_return * self.reward_scale
-        base = DecisionContext.empty(n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target)
+        base = DecisionContext.empty(
+            n_envs, self.context_len, self.obs_dim, self.act_dim, self.region_dim, target, self.observation_coding
+        )
         return OnnxContext(**vars(base), owner=self._owner)
 
     def _check_state(self, state: Any, n_envs: int) -> OnnxContext:
@@ -193,9 +203,9 @@ class OnnxPolicy:
             for BC)
         """
         obs, single = self._check_observation(observation)
-        n_envs = len(obs)
+        n_envs = length(obs)
         if not self.is_transformer:
-            inputs = {"observation": obs}
+            inputs = self._observation_feeds(obs, "observation")
             if "noise" in self.input_names:  # a discrete action's draw
                 inputs["noise"] = self._noise(n_envs, deterministic)
             (actions,) = self.session.run(["action"], inputs)
@@ -210,7 +220,7 @@ class OnnxPolicy:
         reward_scale = self.reward_scale if self.return_mode == "subtract" else None
         slot = state.begin(obs, starts, reward, reward_scale, self.max_timestep, self.input_limit)
         feeds = {
-            "observations": state.observations,
+            **self._observation_feeds(state.observations, "observations"),
             "returns": state.returns,
             "actions": state.actions,
             "regions": state.regions,

@@ -20,8 +20,14 @@ from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weig
 from sb3_modt.common.context import DecisionContext, check_state, episode_starts
 from sb3_modt.common.heads import masked_mean
 from sb3_modt.common.objectives import ACTION_OBJECTIVE, MODT_OBJECTIVES, STATE_FROM_RETURN, Batch, Objective
+from sb3_modt.common.observations import length
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
-from sb3_modt.common.policies import INPUT_LIMIT, TransformerPolicy
+from sb3_modt.common.policies import (
+    INPUT_LIMIT,
+    TransformerCnnPolicy,
+    TransformerMultiInputPolicy,
+    TransformerPolicy,
+)
 from sb3_modt.data.dataset import TrajectoryDataset, WindowSampler
 from sb3_modt.data.scores import DT_TARGET_RETURNS, PAPER_TARGET_RETURNS, default_target_return
 
@@ -63,7 +69,8 @@ class MODT(OfflineAlgorithm):
     besides the action, the next state and the next return, each with a Gaussian head; at inference the
     next return is the model's own prediction (§4.3), so no reward is needed to act.
 
-    :param policy: the policy, ``"TransformerPolicy"``
+    :param policy: the policy, ``"TransformerPolicy"`` (``"CnnPolicy"``, ``"MultiInputPolicy"``: the same with SB3's
+        NatureCNN or the combined extractor as the default features extractor of image or Dict observations)
     :param env: optional evaluation env (its spaces must match the dataset's)
     :param dataset: the offline trajectories (needed to train)
     :param learning_rate: 1e-4 (paper), or ``"lin_<x>"``
@@ -116,7 +123,11 @@ class MODT(OfflineAlgorithm):
     :param _init_setup_model: build the networks now
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"TransformerPolicy": TransformerPolicy}
+    # SB3's names: "CnnPolicy" and "MultiInputPolicy" are the same policy with NatureCNN or the combined extractor.
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "TransformerPolicy": TransformerPolicy, "CnnPolicy": TransformerCnnPolicy,
+        "MultiInputPolicy": TransformerMultiInputPolicy,
+    }  # fmt: skip
     policy: TransformerPolicy
     policy_class: type[TransformerPolicy]
     # The loss as data (sb3_modt.common.objectives); its length is that of loss_weights.
@@ -263,7 +274,11 @@ class MODT(OfflineAlgorithm):
         return self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
 
     def _make_sampler(self, dataset: TrajectoryDataset) -> WindowSampler:
-        return WindowSampler(dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed)
+        # Frames' next observations are a second gather: only where J_1 reads them.
+        with_next = self._weights()["state_nll"] > 0 and self.state_from == "action"
+        return WindowSampler(
+            dataset, context_len=self.context_len, n_bins=self.n_bins, seed=self.seed, with_next_observations=with_next
+        )
 
     # ------------------------------------------------------------------ the loss
     def objective_table(self) -> list[tuple[Objective, float]]:
@@ -343,7 +358,9 @@ class MODT(OfflineAlgorithm):
 
         if self.dataset is None:
             raise ValueError("dataset: online fine-tuning seeds its buffer with the offline data; pass dataset=")
-        problem = online_fns.fine_tuning_problem(self.action_head, self.aux_gradient, self.action_space)
+        problem = online_fns.fine_tuning_problem(
+            self.action_head, self.aux_gradient, self.action_space, self.observation_space
+        )
         if problem is not None:
             raise ValueError(problem)
         if env is None:
@@ -499,7 +516,8 @@ class MODT(OfflineAlgorithm):
     def _measured_batch(self, batch_size: int, seed: int) -> Batch:
         if self.dataset is None:
             raise ValueError("dataset: measuring the model on its data needs the training data; call set_dataset()")
-        sampler = WindowSampler(self.dataset, context_len=self.context_len, n_bins=self.n_bins, seed=seed)
+        sampler = self._make_sampler(self.dataset)
+        sampler.rng = np.random.default_rng(seed)
         return self._batch_to_tensors(sampler.sample(batch_size))
 
     def _measured_terms(self, batch_size: int, seed: int) -> dict[str, th.Tensor]:
@@ -537,7 +555,7 @@ class MODT(OfflineAlgorithm):
             likely action when ``deterministic``, else a draw), and the updated context
         """
         obs, single = self._check_observation(observation)
-        n_envs = len(obs)
+        n_envs = length(obs)
         if state is None:
             state = self.policy.new_context(
                 n_envs,
