@@ -2,7 +2,9 @@
 
 Unlike SB3's ``evaluate_policy``, the reward of each step is handed back to ``predict`` so that
 models that subtract rewards from the return-to-go (DT, ODT-O) can be evaluated too, and the result
-carries D4RL-normalized scores.
+carries D4RL-normalized scores. Frames reach the model as SB3 hands them to its own models: stacked by
+``VecFrameStack`` (``frame_stack=4`` for Atari's 84 x 84 x 4), a channel-last env transposed by
+``VecTransposeImage`` where the model's frames are channel-first.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import EvalCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecTransposeImage
 
+from sb3_modt.common.extractors import channel_first, needs_transpose
 from sb3_modt.data.scores import normalized_score
 from sb3_modt.files import atomic_write
 
@@ -48,12 +52,35 @@ class EvaluationResult:
         return self.env_steps / max(self.wall_time, 1e-9)
 
 
-def make_vec_env(env_id: str, n_envs: int, seed: int | None = None, **env_kwargs: Any) -> VecEnv:
-    """A ``DummyVecEnv`` of ``n_envs`` copies of ``env_id`` (MuJoCo steps are fast; processes would cost more)."""
-    vec_env = DummyVecEnv([lambda: gym.make(env_id, **env_kwargs) for _ in range(n_envs)])
+def make_vec_env(env_id: str, n_envs: int, seed: int | None = None, frame_stack: int = 1, **env_kwargs: Any) -> VecEnv:
+    """A ``DummyVecEnv`` of ``n_envs`` copies of ``env_id`` (MuJoCo steps are fast; processes would cost more),
+    its last ``frame_stack`` observations stacked by SB3's ``VecFrameStack`` where ``frame_stack > 1``."""
+    vec_env: VecEnv = DummyVecEnv([lambda: gym.make(env_id, **env_kwargs) for _ in range(n_envs)])
     if seed is not None:
         vec_env.seed(seed)
+    if frame_stack > 1:
+        vec_env = VecFrameStack(vec_env, frame_stack)
     return vec_env
+
+
+def as_model_sees_it(model: Any, env: VecEnv) -> VecEnv:
+    """``env`` with SB3's ``VecTransposeImage`` where its frames are channel-last and ``model``'s channel-first (as
+    SB3 wraps a channel-last env for its own models); an env whose observations fit no layout of the model's is
+    refused, naming both (and the frame stack that would make them fit)."""
+    mine = getattr(model, "observation_space", None)
+    theirs = env.observation_space
+    if not isinstance(mine, gym.spaces.Box) or not isinstance(theirs, gym.spaces.Box) or mine.shape == theirs.shape:
+        return env
+    if is_image_space(mine) and is_image_space(theirs) and channel_first(mine).shape == channel_first(theirs).shape:
+        # The other channel order: SB3's wrapper where the env's is channel-last, else predict transposes it.
+        return VecTransposeImage(env) if needs_transpose(theirs) and not needs_transpose(mine) else env
+    hint = ""
+    if len(mine.shape) == len(theirs.shape) == 3:
+        differ = [(a, b) for a, b in zip(mine.shape, theirs.shape, strict=True) if a != b]
+        if len(differ) == 1 and differ[0][0] % differ[0][1] == 0:
+            stack = differ[0][0] // differ[0][1]
+            hint = f"; the model's frames are {stack} stacked frames of the env's: pass frame_stack={stack}"
+    raise ValueError(f"env: observation space {theirs} does not fit the model's {mine}{hint}")
 
 
 def _score_reference(model: Any, env_id: str | None) -> Any:
@@ -76,6 +103,7 @@ def evaluate(
     n_envs: int = 8,
     deterministic: bool = True,
     seed: int | None = None,
+    frame_stack: int = 1,
 ) -> EvaluationResult:
     """Run ``n_episodes`` full episodes of ``model`` and return their returns and normalized scores.
 
@@ -88,6 +116,8 @@ def evaluate(
     :param n_envs: envs to run in parallel when ``env`` is an id
     :param deterministic: act with the mode of the action distribution
     :param seed: seed of the envs' resets
+    :param frame_stack: stack this many observations with SB3's ``VecFrameStack`` (the model was trained on
+        stacked frames, as Atari's 84 x 84 x 4); a given VecEnv is wrapped too
     """
     if n_episodes < 1:
         raise ValueError(f"n_episodes: must be >= 1, got {n_episodes}")
@@ -97,12 +127,15 @@ def evaluate(
         if env is None:
             raise ValueError("env: the model's dataset names no env; pass env= (an env id or a VecEnv)")
     if isinstance(env, str):
-        vec_env = make_vec_env(env, min(n_envs, n_episodes), seed=seed)
+        vec_env = make_vec_env(env, min(n_envs, n_episodes), seed=seed, frame_stack=frame_stack)
         try:  # the VecEnv made here is closed here, also when an episode fails
             return evaluate(model, vec_env, n_episodes=n_episodes, deterministic=deterministic)
         finally:
             vec_env.close()
     else:
+        if frame_stack > 1:
+            env = VecFrameStack(env, frame_stack)
+        env = as_model_sees_it(model, env)
         specs = env.get_attr("spec")
         env_id = specs[0].id if specs and specs[0] is not None else None
         if seed is not None:

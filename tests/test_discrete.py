@@ -257,15 +257,17 @@ class _Env(gym.Env):
 
 
 FLAT, BOX = spaces.Box(-1.0, 1.0, (4,)), spaces.Box(-1.0, 1.0, (3,))
-SUPPORTED = r"MODT supports flat Box observations \(shape \(n,\)\) and Box \(finite bounds\), Discrete or MultiDiscrete"
+SUPPORTED = (
+    r"MODT supports flat Box \(shape \(n,\)\), image Box .* or Dict of Box, Discrete, MultiDiscrete and MultiBinary "
+    r"entries \(no nested Dict, Tuple or Text\) observations and Box \(finite bounds\), Discrete or MultiDiscrete"
+)
 
 
 @pytest.mark.parametrize(
     "observation_space, action_space, problem",
     [
-        (spaces.Dict({"a": FLAT}), BOX, r"observation space Dict\(.* is not supported yet \(Dict observations"),
-        (spaces.Box(0, 255, (10, 10, 3), np.uint8), BOX, r"observation space Box\(0, 255, \(10, 10, 3\), uint8\) is "
-         r"not supported yet \(image observations"),
+        (spaces.Dict({"a": spaces.Dict({"b": FLAT})}), BOX, r"observation space Dict\('a': Dict.* is not supported;"),
+        (spaces.Dict({"image": FLAT, "mission": spaces.Text(8)}), BOX, r"observation space Dict\(.*Text.* is not "),
         (spaces.Tuple((FLAT, FLAT)), BOX, r"observation space Tuple\(.* is not supported;"),
         (spaces.Graph(FLAT, None), BOX, r"observation space Graph\(.* is not supported;"),
         (spaces.Sequence(FLAT), BOX, r"observation space Sequence\(.* is not supported;"),
@@ -276,8 +278,8 @@ SUPPORTED = r"MODT supports flat Box observations \(shape \(n,\)\) and Box \(fin
         (FLAT, spaces.Box(-np.inf, np.inf, (2,)), r"action space Box\(-inf, inf, \(2,\), float32\) has infinite"),
         (FLAT, spaces.MultiDiscrete([[2, 2], [2, 2]]), r"action space MultiDiscrete\(\[\[2 2\]\n \[2 2\]\]\) is not "),
     ],
-    ids=["dict", "image", "tuple", "graph", "sequence", "text", "discrete-obs", "multibinary", "tuple-action",
-         "unbounded", "multidiscrete-2d"],
+    ids=["nested-dict", "dict-text", "tuple", "graph", "sequence", "text", "discrete-obs", "multibinary",
+         "tuple-action", "unbounded", "multidiscrete-2d"],
 )  # fmt: skip
 def test_unsupported_spaces_are_refused_at_construction_naming_them(observation_space, action_space, problem) -> None:
     with pytest.raises(ValueError, match=f"env: {problem}.*{SUPPORTED}"):

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -272,20 +273,28 @@ class TransformerPolicy(BasePolicy):
     def prepare(self, batch: Mapping[str, Any]) -> dict[str, Any]:
         """A window batch as the network and the loss read it, made once: the observations (and next
         observations) normalized by the dataset's statistics, the returns-to-go (and next returns) scaled
-        by ``reward_scale``; the other entries as they are. With a features extractor, J_1's target is the
-        next observation's features with a stop-gradient (self-predictive RL's target; README, Image and dict
-        observations): no gradient flows into the extractor through its own target."""
+        by ``reward_scale``; the other entries as they are. With a features extractor, J_1's target is
+        :meth:`feature_target` of the next observations."""
         prepared = dict(batch)
         for key in ("observations", "next_observations"):
             if key in batch:
                 prepared[key] = self.normalize_observations(batch[key])
         if self.features_extractor is not None and "next_observations" in batch:
-            with th.no_grad():
-                prepared["next_observations"] = self.state_features(prepared["next_observations"]).float()
+            prepared["next_observations"] = self.feature_target(prepared["next_observations"])
         for key in ("returns_to_go", "next_returns"):
             if key in batch:
                 prepared[key] = batch[key] * self.reward_scale
         return prepared
+
+    @th.no_grad()
+    def feature_target(self, observations: Any) -> th.Tensor:
+        """J_1's target for image and Dict observations (B, K, state_dim): the extractor's features with a
+        stop-gradient (self-predictive RL's target, SPR's and BYOL's: no gradient reaches the extractor through
+        its own target), layer-normalized (each vector to mean 0, variance 1; those methods L2-normalize theirs)
+        so that neither the features' scale nor a shrinking extractor makes J_1 small (README, Image and dict
+        observations)."""
+        features = self.state_features(observations).float()
+        return F.layer_norm(features, features.shape[-1:])
 
     def network_inputs(self, prepared: Mapping[str, th.Tensor]) -> tuple[th.Tensor, ...]:
         """A :meth:`prepare`-d batch's ``(observations, returns, actions, timesteps, regions)`` as :meth:`embed`
