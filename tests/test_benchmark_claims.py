@@ -83,3 +83,30 @@ def test_an_unreadable_checkpoint_makes_the_run_start_over(tiny_data: dict, tmp_
     assert row["status"] == "ok" and "resumed_at" not in row
     assert [s["return_mean"] for s in row["budget_scores"]] == [s["return_mean"] for s in clean["budget_scores"]]
     assert not checkpoint.model_file.exists() and not checkpoint.state_file.exists()
+
+
+def test_two_parts_sharing_a_run_share_its_claim_and_checkpoint(tiny_data: dict, tmp_path: Path) -> None:
+    import socket
+
+    from sb3_modt.benchmark.claims import RunCheckpoint, RunClaim, _process_started
+
+    suite = parse_suite(tiny_data)
+    main = suite.main_runs()
+    shared = [
+        (run, other)
+        for ablation in suite.ablations
+        for run in suite.ablation_runs(ablation)
+        for other in main
+        if run.key == other.key
+    ]
+    assert shared  # tiny.yml has an ablation setting equal to the main configuration
+    for run, other in shared:
+        assert run.setting != other.setting  # the same run under two labels
+        assert RunClaim(tmp_path, run).path == RunClaim(tmp_path, other).path
+        assert RunCheckpoint(tmp_path, run).model_file == RunCheckpoint(tmp_path, other).model_file
+        held = RunClaim(tmp_path, other)
+        parent = os.getppid()  # another live harness on this host holds the main table's label...
+        held.owner = {"host": socket.gethostname(), "pid": parent, "process_started": _process_started(parent)}
+        assert held.acquire() is None
+        assert RunClaim(tmp_path, run).acquire() == held._holder()  # ...so the ablation's is not trained again
+        held.path.unlink()

@@ -26,6 +26,13 @@ def model_path(out_dir: str | os.PathLike[str], run: Run) -> Path:
     return Path(out_dir) / MODELS_DIR / f"{safe}__{run.key}.zip"
 
 
+def state_stem(run: Run) -> str:
+    """The name of a run's checkpoint and claim files: what its key determines (dataset, class, seed) and the
+    key, never its labels, so that two parts sharing a run (an ablation setting equal to the main table's
+    configuration) share its claim and checkpoint instead of training it twice."""
+    return f"{run.dataset.name}__{run.class_name}__seed{run.seed}__{run.key}".replace("/", "-").replace(":", "-")
+
+
 def _counter(state: Mapping[str, Any]) -> str:
     """The state's name for the model's ``num_timesteps``: env steps in the online phase, else updates."""
     return "steps" if state.get("phase") == ONLINE else "updates"
@@ -44,7 +51,7 @@ class RunCheckpoint:
     """
 
     def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
-        stem = Path(out_dir) / MODELS_DIR / "checkpoints" / model_path(out_dir, run).stem
+        stem = Path(out_dir) / MODELS_DIR / "checkpoints" / state_stem(run)
         self.model_file, self.state_file = stem.with_suffix(".zip"), stem.with_suffix(".json")
         self.buffer_file = stem.with_suffix(".buffer.npz")
 
@@ -95,7 +102,7 @@ class RunClaim:
 
     def __init__(self, out_dir: str | os.PathLike[str], run: Run) -> None:
         folder = Path(out_dir) / MODELS_DIR / "claims"
-        self.path, self.lock_path = folder / f"{model_path(out_dir, run).stem}.json", folder / ".lock"
+        self.path, self.lock_path = folder / f"{state_stem(run)}.json", folder / ".lock"
         pid = os.getpid()
         self.owner = {"host": socket.gethostname(), "pid": pid, "process_started": _process_started(pid)}
 
