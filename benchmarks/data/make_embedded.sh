@@ -33,11 +33,12 @@ NOTE="D4RL trained its behaviour policies with SAC, whose tanh-squashed actions 
 collect_env() {  # env id, training steps, steps between checkpoints, transitions per level, extra flags...
     local env=$1 train=$2 freq=$3 steps=$4
     shift 4
-    for level in random medium medium-replay expert medium-expert; do
+    for level in ${LEVELS:-random medium medium-replay expert medium-expert}; do
         "${NICE[@]}" "$PYTHON" -m sb3_modt.cli collect --env "$env" --level "$level" \
             --steps "$([ "$level" = random ] && echo 20000 || echo "$steps")" --seed 0 \
-            --algo ppo_tanh --train-steps "$train" --eval-freq "$freq" --eval-episodes 10 --confirm-episodes 30 \
-            --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work --no-progress --note "$NOTE" "$@"
+            --algo "${ALGO:-ppo_tanh}" --train-steps "$train" --eval-freq "$freq" --eval-episodes 10 \
+            --confirm-episodes 30 --out sb3_modt/data/embedded --suffix=-mini --work-dir collect_work --no-progress \
+            --note "$NOTE" "$@"
     done
 }
 
@@ -54,11 +55,25 @@ halfcheetah() {
         --medium-threshold 20 --medium-max-threshold 70 --note "$NOTE_HALFCHEETAH"
 }
 
+# LunarLander-v3 (Discrete(4) actions, needs gymnasium[box2d]): plain PPO (discrete actions need no tanh) with
+# rl-zoo's tuned hyperparameters for LunarLander (16 envs, n_steps 1024, batch 64, 4 epochs, gamma 0.999,
+# gae_lambda 0.98, ent_coef 0.01; 1M steps). Three levels (no random set): D4RL has no scores for it, so the
+# medium band is on the run-relative scale (0 = uniform random actions, 100 = the expert checkpoint, both
+# measured by the collector and written in each card's reference_returns).
+NOTE_LUNARLANDER="Discrete actions: the behaviour learner is SB3's PPO with rl-zoo's LunarLander hyperparameters (16 envs, 1M steps). D4RL has no reference scores for LunarLander: level_score and reference_returns use the random and expert returns this collector measured."
+LUNARLANDER_PPO='{"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4, "ent_coef": 0.01}'
+lunarlander() {
+    LEVELS="medium medium-replay expert medium-expert" ALGO=ppo NOTE="$NOTE_LUNARLANDER" \
+        collect_env LunarLander-v3 1000000 20000 50000 --n-envs 16 --algo-kwargs "$LUNARLANDER_PPO" \
+        --medium-threshold 33.3333 --medium-max-threshold 70
+}
+
 case "${1:-all}" in
     Hopper-v5) hopper ;;
     Walker2d-v5) walker2d ;;
     HalfCheetah-v5) halfcheetah ;;
-    all) hopper && walker2d && halfcheetah ;;
-    *) echo "usage: $0 [Hopper-v5|Walker2d-v5|HalfCheetah-v5]" >&2; exit 2 ;;
+    LunarLander-v3) lunarlander ;;
+    all) hopper && walker2d && halfcheetah && lunarlander ;;
+    *) echo "usage: $0 [Hopper-v5|Walker2d-v5|HalfCheetah-v5|LunarLander-v3]" >&2; exit 2 ;;
 esac
 du -ch sb3_modt/data/embedded/*.npz sb3_modt/data/embedded/*.json | tail -1

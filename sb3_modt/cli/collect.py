@@ -7,14 +7,18 @@ import json
 import logging
 import sys
 
-from sb3_modt.data.collect.behaviour import ALGOS
+from sb3_modt.data.collect.behaviour import ALGOS, check_algo_fits
 from sb3_modt.data.collect.collection import collect, default_prefix
 from sb3_modt.data.collect.levels import LEVELS
 from sb3_modt.data.collect.minari_export import export_minari
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="Hopper-v5", help="Gymnasium env id with a Box action space")
+    parser.add_argument(
+        "--env",
+        default="Hopper-v5",
+        help="Gymnasium env id with a Box action space, or a Discrete / MultiDiscrete one with --algo ppo",
+    )
     parser.add_argument("--level", default="medium", choices=(*LEVELS, "all"), help="D4RL level, or all of them")
     parser.add_argument("--steps", type=int, default=100_000, help="transitions per level")
     parser.add_argument(
@@ -30,7 +34,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="folder of the datasets (default: $SB3_MODT_DATA or ~/.cache/sb3-modt/datasets, where `sb3-modt "
         "datasets` and load_dataset(name) find them)",
     )
-    parser.add_argument("--algo", default="sac", choices=ALGOS, help="behaviour algorithm (D4RL used SAC)")
+    parser.add_argument(
+        "--algo", default="sac", choices=ALGOS, help="behaviour algorithm (D4RL used SAC; discrete actions: ppo)"
+    )
     parser.add_argument("--train-steps", type=int, default=1_000_000, help="behaviour-policy training steps")
     parser.add_argument(
         "--medium-threshold", type=float, default=100.0 / 3.0, help="lowest D4RL-normalized eval of medium"
@@ -58,20 +64,19 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _check_env(env_id: str) -> None:
-    """Refuse, before anything is trained, an env id Gymnasium does not know or an env without Box actions."""
+def _check_env(env_id: str, algo: str) -> None:
+    """Refuse, before anything is trained, an env id Gymnasium does not know or an action space the behaviour
+    algorithm cannot act in (discrete actions: PPO only)."""
     import gymnasium as gym
-    from gymnasium import spaces
 
     try:
         env = gym.make(env_id)
     except gym.error.Error as error:
         raise ValueError(f"--env: {error}") from None
     try:
-        if not isinstance(env.action_space, spaces.Box):
-            raise ValueError(
-                f"--env: {env_id} has a {env.action_space} action space; collect needs Box (continuous) actions"
-            )
+        check_algo_fits(algo, env_id, env.action_space)
+    except ValueError as error:
+        raise ValueError(f"--env: {error}") from None
     finally:
         env.close()
 
@@ -93,7 +98,7 @@ def _collect(args: argparse.Namespace) -> int:
 
     from sb3_modt.data.registry import cache_dir
 
-    _check_env(args.env)
+    _check_env(args.env, args.algo)
     torch.set_num_threads(1)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     levels = LEVELS if args.level == "all" else (args.level,)

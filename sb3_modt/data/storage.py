@@ -7,7 +7,9 @@ A dataset ``<stem>`` is two files side by side:
     key                              dtype       shape / meaning
     ===============================  ==========  ================================================
     ``observations``                 float32     ``(N, obs_dim)``, episodes back to back
-    ``actions``                      float32     ``(N, act_dim)``, the actions executed
+    ``actions``                      float32     ``(N, act_dim)``, the actions executed; discrete
+                                     (int64)     actions: int64 ``(N, entries)`` (one column for
+                                                 ``Discrete``), with the card's ``action_space``
     ``rewards``                      float32     ``(N,)``
     ``terminals``                    bool        ``(N,)``, the episode ended in a terminal state
     ``timeouts``                     bool        ``(N,)``, the episode was truncated (time limit)
@@ -24,9 +26,11 @@ A dataset ``<stem>`` is two files side by side:
 ``<stem>.json``, the dataset card
     ``format`` (``"sb3-modt-dataset"``), ``format_version``, ``name``, ``env_id``, ``data_file``,
     ``n_transitions``, ``n_episodes``, ``data_sha256`` (a hash of the array contents, checked on
-    load), ``action_low``/``action_high``, optional ``ref_min_score``/``ref_max_score``, and the
-    provenance written by :mod:`sb3_modt.data.collect` (versions, algorithm, steps, seed, return
-    statistics, behaviour-policy evaluation, the command that made it).
+    load), ``action_low``/``action_high`` (a Box) or ``action_space`` (``{"type": "Discrete", "n": 4,
+    "start": 0}`` or ``{"type": "MultiDiscrete", "nvec": [...], "start": [...]}``), optional
+    ``ref_min_score``/``ref_max_score``, and the provenance written by :mod:`sb3_modt.data.collect`
+    (versions, algorithm, steps, seed, return statistics, behaviour-policy evaluation, the command
+    that made it).
 
     A card may instead declare its data as the concatenation of other datasets, stored once:
     ``"concatenation_of": ["hopper-medium-mini.json", "hopper-expert-mini.json"]`` (paths relative
@@ -67,6 +71,31 @@ ARRAY_KEYS: dict[str, tuple[type, int]] = {
     "timeouts": (np.bool_, 1),
     "final_next_observations": (np.float32, 2),
 }
+
+
+DISCRETE_ACTIONS = ("Discrete", "MultiDiscrete")
+
+
+def discrete_space_to_json(space: spaces.Discrete | spaces.MultiDiscrete) -> dict[str, Any]:
+    """A card's ``action_space`` for discrete actions (:func:`discrete_space_from_card` reads it back)."""
+    if isinstance(space, spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
+    return {"type": "MultiDiscrete", "nvec": space.nvec.tolist(), "start": space.start.tolist()}
+
+
+def discrete_space_from_card(card: Mapping[str, Any], where: Path) -> spaces.Discrete | spaces.MultiDiscrete | None:
+    """The discrete action space a card declares, None for a Box dataset; a malformed one is refused."""
+    data = card.get("action_space")
+    if data is None:
+        return None
+    try:
+        if data["type"] == "Discrete":
+            return spaces.Discrete(int(data["n"]), start=int(data.get("start", 0)))
+        if data["type"] == "MultiDiscrete":
+            return spaces.MultiDiscrete(np.asarray(data["nvec"], dtype=np.int64), start=np.asarray(data["start"]))
+    except (KeyError, TypeError, ValueError, AssertionError) as error:
+        raise ValueError(f"{where}: action_space {data!r} cannot be read ({type(error).__name__}: {error})") from None
+    raise ValueError(f"{where}: action_space type {data.get('type')!r}: a card declares {DISCRETE_ACTIONS} only")
 
 
 # ---------------------------------------------------------------------------------------------- paths
@@ -158,9 +187,11 @@ def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
     missing = [key for key in ("observations", "actions", "rewards", "terminals", "timeouts") if key not in arrays]
     if missing:
         raise ValueError(f"save_dataset: missing arrays {missing}")
+    actions = np.asarray(arrays["actions"])
     out = {
         "observations": np.asarray(arrays["observations"], dtype=np.float32),
-        "actions": np.asarray(arrays["actions"], dtype=np.float32),
+        # discrete actions stay integers (their card declares the action_space)
+        "actions": actions.astype(np.int64 if np.issubdtype(actions.dtype, np.integer) else np.float32),
         "rewards": np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
         "terminals": np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
         "timeouts": np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),
@@ -208,12 +239,18 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
     :param path: the dataset stem, or its ``.npz`` / ``.json`` path; the folder is created
     :param arrays: ``observations``, ``actions``, ``rewards``, ``terminals``, ``timeouts`` and either
         ``next_observations`` (``(N, obs_dim)``, compacted here) or ``final_next_observations``
-    :param card: provenance; the format fields, sizes and the data hash are added
+    :param card: provenance; the format fields, sizes and the data hash are added; integer (discrete)
+        actions need its ``action_space`` (:func:`discrete_space_to_json`)
     """
     card_path = card_path_for(path)
+    stored = _prepare_arrays(arrays)
+    if (stored["actions"].dtype == np.int64) != (discrete_space_from_card(card, card_path) is not None):
+        raise ValueError(
+            f"save_dataset: {card_path.name}: {stored['actions'].dtype} actions with the card's action_space "
+            f"{card.get('action_space')}; discrete actions are integers and their card declares their action_space"
+        )
     card_path.parent.mkdir(parents=True, exist_ok=True)
     data_path = card_path.with_suffix(".npz")
-    stored = _prepare_arrays(arrays)
     full_card = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -315,11 +352,14 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
         ) from error
     if missing:
         raise ValueError(f"{data_path}: missing arrays {missing} (has {sorted(files)})")
+    action_space = discrete_space_from_card(card, card_path)
     for key, (dtype, ndim) in ARRAY_KEYS.items():
-        if stored[key].dtype != dtype or stored[key].ndim != ndim:
+        expected = np.int64 if key == "actions" and action_space is not None else dtype  # discrete: integers
+        if stored[key].dtype != expected or stored[key].ndim != ndim:
             raise ValueError(
                 f"{data_path}: {key} has dtype {stored[key].dtype} and shape {stored[key].shape}, "
-                f"expected {np.dtype(dtype)} with {ndim} dims"
+                f"expected {np.dtype(expected)} with {ndim} dims"
+                + (f" (the card declares the action space {action_space})" if key == "actions" and action_space else "")
             )
     if "data_sha256" in card and data_hash(stored) != card["data_sha256"]:
         raise ValueError(f"{data_path}: contents do not match the card {card_path.name} (data_sha256 differs)")
@@ -342,8 +382,8 @@ def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryData
         embedded dataset such as ``"hopper-medium-mini"``
     """
     arrays, card = load_arrays(path_or_card)
-    action_space = None
-    if "action_low" in card and "action_high" in card:
+    action_space: spaces.Space | None = discrete_space_from_card(card, resolve_card(path_or_card))
+    if action_space is None and "action_low" in card and "action_high" in card:
         action_space = spaces.Box(
             low=np.asarray(card["action_low"], dtype=np.float32),
             high=np.asarray(card["action_high"], dtype=np.float32),

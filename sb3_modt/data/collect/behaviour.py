@@ -45,6 +45,35 @@ DEFAULT_N_ENVS = {"ppo": 8, "ppo_tanh": 8, "sac": 1, "td3": 1}
 # many exactly on them. The tanh is part of the training envs, so PPO itself is unchanged.
 SQUASHED = ("ppo_tanh",)
 RAW_BOUND = 10.0
+# The behaviour algorithms that act in a Discrete or MultiDiscrete action space (SB3's PPO does, its SAC
+# and TD3 do not; ppo_tanh squashes a Box).
+DISCRETE_ALGOS = ("ppo",)
+
+
+def is_discrete(space: gym.spaces.Space) -> bool:  # type: ignore[type-arg]
+    return isinstance(space, (gym.spaces.Discrete, gym.spaces.MultiDiscrete))
+
+
+def check_algo_fits(algo: str, env_id: str, space: gym.spaces.Space) -> None:  # type: ignore[type-arg]
+    """Refuse, before anything is trained, an action space the behaviour algorithm cannot act in."""
+    if is_discrete(space):
+        if algo not in DISCRETE_ALGOS:
+            raise ValueError(
+                f"{env_id} has a {space} action space, which --algo {algo} cannot act in; "
+                f"discrete actions are collected with --algo {' or '.join(DISCRETE_ALGOS)}"
+            )
+        if isinstance(space, gym.spaces.MultiDiscrete) and space.nvec.ndim != 1:
+            raise ValueError(f"{env_id}: a MultiDiscrete action space needs a flat nvec, got {space}")
+    elif not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"{env_id} has a {space} action space; collect needs Box, Discrete or MultiDiscrete actions")
+
+
+def stored_actions(actions: Any, rows: int, space: gym.spaces.Space) -> np.ndarray:  # type: ignore[type-arg]
+    """Actions as the datasets store them: float32 ``(rows, act_dim)`` for a Box, int64 ``(rows, entries)``
+    for a discrete space (one column for ``Discrete``)."""
+    if is_discrete(space):
+        return np.asarray(actions, dtype=np.int64).reshape(rows, -1).copy()
+    return np.asarray(actions, dtype=np.float32).reshape(rows, -1).copy()
 
 
 def squash_actions(raw: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -203,7 +232,7 @@ class _RecordAndCheckpoint(BaseCallback):
         self.obs.append(obs.copy())
         for normalizer in self.normalizers:
             normalizer.observe(obs)
-        self.actions.append(np.asarray(actions, dtype=np.float32).reshape(len(dones), -1).copy())
+        self.actions.append(stored_actions(actions, len(dones), self.model.action_space))
         self.rewards.append(np.asarray(self.locals["rewards"], dtype=np.float32).copy())
         self.terminated.append(dones & ~truncated)
         self.truncated.append(truncated)
@@ -236,7 +265,7 @@ class _RecordAndCheckpoint(BaseCallback):
         assert self.next_obs_last is not None  # set by every _on_step
         chunk = {
             "observations": np.stack(self.obs),  # (T, n_envs, obs_dim)
-            "actions": np.stack(self.actions),  # (T, n_envs, act_dim)
+            "actions": np.stack(self.actions),  # (T, n_envs, act_dim), int64 entries for discrete actions
             "rewards": np.stack(self.rewards),  # (T, n_envs)
             "terminated": np.stack(self.terminated),  # (T, n_envs)
             "truncated": np.stack(self.truncated),  # (T, n_envs)

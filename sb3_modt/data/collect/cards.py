@@ -25,13 +25,14 @@ def actions_on_bounds_fraction(actions: np.ndarray, low: Sequence[float], high: 
     return float(on_bounds.mean()) if actions.size else 0.0
 
 
-def _versions() -> dict[str, str]:
+def _versions(env_id: str | None = None) -> dict[str, str]:
+    """The library versions that made a dataset (Box2D's too for a Box2D env such as LunarLander)."""
     import gymnasium
     import mujoco
     import stable_baselines3
     import torch
 
-    return {
+    versions = {
         "python": platform.python_version(),
         "numpy": np.__version__,
         "gymnasium": gymnasium.__version__,
@@ -40,6 +41,11 @@ def _versions() -> dict[str, str]:
         "torch": torch.__version__,
         "platform": platform.platform(),
     }
+    if env_id is not None and "box2d" in str(gymnasium.spec(env_id).entry_point):
+        import Box2D
+
+        versions["box2d"] = Box2D.__version__
+    return versions
 
 
 def _score_fields(env_id: str, mean_return: float) -> dict[str, Any]:
@@ -62,6 +68,8 @@ def _score_fields(env_id: str, mean_return: float) -> dict[str, Any]:
 def _data_fields(env_id: str, arrays: Mapping[str, np.ndarray], card: Mapping[str, Any]) -> dict[str, Any]:
     """Episode and return statistics, the share of actions on the bounds, and the D4RL scores of the data."""
     stats = dataset_stats(arrays["rewards"], arrays["terminals"], arrays["timeouts"])
+    if "action_low" not in card:  # discrete actions have no bounds to sit on
+        return {**stats, **_score_fields(env_id, stats["return_mean"])}
     return {
         **stats,
         "actions_on_bounds_fraction": actions_on_bounds_fraction(
@@ -127,4 +135,24 @@ def _behaviour_fields(run: _TrainingRun, train_steps: int) -> dict[str, Any]:
             for c in run.checkpoints
             if c["step"] <= train_steps
         ],
+    }
+
+
+def _reference_fields(run: _TrainingRun, expert: dict[str, Any]) -> dict[str, Any]:
+    """For an env D4RL has no scores for: the random and expert returns the collector measured, the 0 and
+    100 of the run-relative level scores (the card's ``ref_min_score``/``ref_max_score`` stay unset, so no
+    normalized score is ever reported for its data)."""
+    if expert["score_scale"] != "run-relative":
+        return {}
+    return {
+        "reference_returns": {
+            "random": float(run.state["random_return"]),
+            "expert": float(expert["confirm"]["mean"]),
+            "how": (
+                f"measured by the collector, not D4RL scores (D4RL has none for {run.env_id}): random is the mean "
+                "return of uniform random actions over --confirm-episodes episodes, expert the confirming "
+                f"evaluation of the expert checkpoint (step {expert['step']}, "
+                f"{len(expert['confirm']['returns'])} episodes); they are the 0 and 100 of level_score"
+            ),
+        }
     }

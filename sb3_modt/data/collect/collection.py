@@ -13,19 +13,26 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_modt.data.collect.behaviour import ALGOS, DEFAULT_N_ENVS, _TrainingRun
+from sb3_modt.data.collect.behaviour import ALGOS, DEFAULT_N_ENVS, _TrainingRun, check_algo_fits, is_discrete
 from sb3_modt.data.collect.cards import (
     _behaviour_fields,
     _checkpoint_summary,
     _command,
     _comparable,
     _data_fields,
+    _reference_fields,
     _versions,
 )
 from sb3_modt.data.collect.levels import LEVELS, select_checkpoints
 from sb3_modt.data.collect.replay import episode_ends_of, replay_transitions, thin_episodes
 from sb3_modt.data.collect.rollouts import _policy_fn, rollout
-from sb3_modt.data.storage import card_path_for, load_arrays, save_concatenation_card, save_dataset
+from sb3_modt.data.storage import (
+    card_path_for,
+    discrete_space_to_json,
+    load_arrays,
+    save_concatenation_card,
+    save_dataset,
+)
 
 logger = logging.getLogger("sb3_modt.data.collect")
 
@@ -128,12 +135,13 @@ def collect(
     PyTorch runs on the process's thread count, which changes its floating-point sums: the same arguments
     reproduce the same dataset at the same thread count (``sb3-modt collect`` runs on one thread).
 
-    :param env_id: a Gymnasium id with a Box action space, e.g. ``"Hopper-v5"``
+    :param env_id: a Gymnasium id with a Box action space, e.g. ``"Hopper-v5"``, or a Discrete / MultiDiscrete
+        one collected with ``algo="ppo"``, e.g. ``"LunarLander-v3"``
     :param level: one of ``random``, ``medium``, ``medium-replay``, ``expert``, ``medium-expert``
     :param steps: transitions per level (medium-replay: at most this many, thinned evenly in time)
     :param seed: seeds training, evaluation and collection
     :param out: folder of the datasets
-    :param algo: behaviour algorithm, ``sac`` (D4RL's), ``td3`` or ``ppo``
+    :param algo: behaviour algorithm, ``sac`` (D4RL's), ``td3``, ``ppo`` or ``ppo_tanh``; discrete actions: ``ppo``
     :param train_steps: environment steps of behaviour-policy training
     :param medium_threshold: lowest level score (D4RL-normalized) of the medium checkpoint, about a third of expert
     :param medium_max_threshold: highest level score of the medium checkpoint
@@ -153,6 +161,9 @@ def collect(
         raise ValueError(f"level: expected one of {LEVELS}, got {level!r}")
     if algo not in ALGOS:
         raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    spec_env = gym.make(env_id)
+    check_algo_fits(algo, env_id, spec_env.action_space)
+    spec_env.close()
     n_envs = n_envs or DEFAULT_N_ENVS[algo]
     settings = _Settings(
         env_id=env_id,
@@ -224,16 +235,20 @@ def _card_header(settings: _Settings, level: str, options: dict[str, Any]) -> di
         "level": level,
         "seed": settings.seed,
         "collection_steps": settings.steps,
-        "versions": _versions(),
+        "versions": _versions(settings.env_id),
         "command": _command(options),
         "collection_options": _comparable(options),
     }
     if settings.note:
         card["note"] = settings.note
     spec_env = gym.make(settings.env_id)
-    card["action_low"] = np.asarray(spec_env.action_space.low, dtype=np.float32).tolist()  # type: ignore[attr-defined]
-    card["action_high"] = np.asarray(spec_env.action_space.high, dtype=np.float32).tolist()  # type: ignore[attr-defined]
+    space = spec_env.action_space
     spec_env.close()
+    if is_discrete(space):
+        card["action_space"] = discrete_space_to_json(space)  # type: ignore[arg-type]
+    else:
+        card["action_low"] = np.asarray(space.low, dtype=np.float32).tolist()  # type: ignore[attr-defined]
+        card["action_high"] = np.asarray(space.high, dtype=np.float32).tolist()  # type: ignore[attr-defined]
     return card
 
 
@@ -245,6 +260,7 @@ def _save_medium_expert(settings: _Settings, card_path: Path, card: dict[str, An
     card.update(
         behaviour_algo=settings.algo,
         behaviour_policy={part["level"]: part["behaviour_policy"] for part in part_cards},
+        **{key: part_cards[0][key] for key in ("reference_returns",) if key in part_cards[0]},
         **_data_fields(settings.env_id, arrays, card),
     )
     return save_concatenation_card(card_path, parts, card)
@@ -281,7 +297,7 @@ def _trained_level(settings: _Settings, level: str, card: dict[str, Any]) -> dic
         arrays = _replay_level(settings, run, chosen["medium"], card)
     else:
         arrays = _checkpoint_level(settings, run, chosen[level], level, card)
-    card.update(_behaviour_fields(run, settings.train_steps))
+    card.update(_behaviour_fields(run, settings.train_steps), **_reference_fields(run, chosen["expert"]))
     return arrays
 
 

@@ -29,6 +29,8 @@ def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwri
             raise ValueError(f"minari: dataset {dataset_id!r} already exists; pass --overwrite to replace it")
         minari.delete_dataset(dataset_id)
     arrays, card = load_arrays(path_or_card)
+    if card.get("action_space", {}).get("type") == "Discrete":
+        arrays["actions"] = arrays["actions"].reshape(-1)  # Minari's Discrete actions are one integer a step
     ends = episode_ends_of(arrays)
     starts = np.concatenate([[0], ends[:-1]])
     buffers = []

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from sb3_modt.data.collect.behaviour import TD3_COLLECTION_NOISE, _TrainingRun
+from sb3_modt.data.collect.behaviour import TD3_COLLECTION_NOISE, _TrainingRun, is_discrete, stored_actions
 
 
 def rollout(
@@ -25,25 +25,26 @@ def rollout(
     :param policy: maps an observation to an action; None samples uniform random actions
     """
     env = gym.make(env_id)
-    if not isinstance(env.action_space, gym.spaces.Box):
-        raise ValueError(f"{env_id}: D4RL-style collection needs a Box action space, got {env.action_space}")
-    env.action_space.seed(seed)
+    space = env.action_space
+    discrete = is_discrete(space)
+    if not (discrete or isinstance(space, gym.spaces.Box)):
+        raise ValueError(f"{env_id}: D4RL-style collection needs a Box or discrete action space, got {space}")
+    space.seed(seed)
     obs_dim = int(np.prod(env.observation_space.shape))  # type: ignore[arg-type]
-    act_dim = int(np.prod(env.action_space.shape))
     observations = np.empty((steps, obs_dim), dtype=np.float32)
     next_observations = np.empty((steps, obs_dim), dtype=np.float32)
-    actions = np.empty((steps, act_dim), dtype=np.float32)
+    # Box: float32 (steps, act_dim); Discrete: int64 (steps, 1); MultiDiscrete: int64 (steps, entries)
+    actions = stored_actions(np.zeros((steps, *(space.shape or ()))), steps, space)
     rewards = np.empty(steps, dtype=np.float32)
     terminals = np.zeros(steps, dtype=bool)
     timeouts = np.zeros(steps, dtype=bool)
     obs, _ = env.reset(seed=seed)
     for t in tqdm(range(steps), desc=desc, unit="step", disable=not progress, mininterval=1.0):
-        action = env.action_space.sample() if policy is None else policy(obs)
-        action = np.clip(
-            np.asarray(action, dtype=np.float32).reshape(env.action_space.shape),
-            env.action_space.low,
-            env.action_space.high,
-        )
+        action = space.sample() if policy is None else policy(obs)
+        if discrete:
+            action = np.asarray(action, dtype=np.int64).reshape(space.shape)
+        else:
+            action = np.clip(np.asarray(action, dtype=np.float32).reshape(space.shape), space.low, space.high)  # type: ignore[attr-defined]
         next_obs, reward, terminated, truncated, _ = env.step(action)
         observations[t], actions[t], rewards[t], next_observations[t] = (
             np.ravel(obs),

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.common.actions import SUPPORTED_ACTIONS
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _require
 
@@ -74,9 +75,16 @@ def load_minari_folder(path: str | os.PathLike, **options: Any) -> TrajectoryDat
 def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> TrajectoryDataset:
     where = data_path / "main_data.hdf5"
     observation_space, action_space = dataset.observation_space, dataset.action_space
-    for key, space in (("observation_space", observation_space), ("action_space", action_space)):
-        if not isinstance(space, spaces.Box):
-            raise DatasetError(f"{data_path / 'metadata.json'}: key {key!r} is {space}; only Box spaces are supported")
+    if not isinstance(observation_space, spaces.Box):
+        raise DatasetError(
+            f"{data_path / 'metadata.json'}: key 'observation_space' is {observation_space}; only Box observations "
+            "are supported"
+        )
+    discrete = isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete))
+    if not (discrete or isinstance(action_space, spaces.Box)):
+        raise DatasetError(
+            f"{data_path / 'metadata.json'}: key 'action_space' is {action_space}; supported: {SUPPORTED_ACTIONS}"
+        )
     observations, next_observations, actions, rewards, lengths, terminated = [], [], [], [], [], []
     try:
         for episode in dataset.iterate_episodes():
@@ -98,7 +106,7 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
             obs = np.asarray(episode.observations, dtype=np.float32).reshape(steps + 1, -1)
             observations.append(obs[:-1])
             next_observations.append(obs[1:])
-            actions.append(np.asarray(episode.actions, dtype=np.float32).reshape(steps, -1))
+            actions.append(_episode_actions(where, key, episode.actions, steps, action_space))
             rewards.append(np.asarray(episode.rewards, dtype=np.float32).reshape(-1))
             lengths.append(steps)
             terminated.append(bool(episode.terminations[-1]))
@@ -138,6 +146,19 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
         )
     except ValueError as error:
         raise DatasetError(f"{where}: {error}") from error
+
+
+def _episode_actions(where: Path, key: str, actions: Any, steps: int, space: spaces.Space) -> np.ndarray:
+    """An episode's actions: float32 ``(steps, act_dim)`` for a Box space; for a Discrete one int64 ``(steps,)``
+    and for a MultiDiscrete one ``(steps, entries)``, refused when they are not whole numbers."""
+    if isinstance(space, spaces.Box):
+        return np.asarray(actions, dtype=np.float32).reshape(steps, -1)
+    values = np.asarray(actions)
+    if values.dtype.kind == "f" and not np.array_equal(values, np.round(values)):
+        raise DatasetError(f"{where}: {key}/actions are not whole numbers, but the action space is {space}")
+    if values.dtype.kind not in "biuf":
+        raise DatasetError(f"{where}: {key}/actions have dtype {values.dtype}, expected integers for {space}")
+    return values.astype(np.int64).reshape(steps, *(space.shape or ()))
 
 
 def _require_minari() -> Any:

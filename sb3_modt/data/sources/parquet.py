@@ -20,6 +20,8 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
     Columns ``observations`` (list of lists), ``actions`` (list of lists), ``rewards`` (list) and
     ``dones`` (list; ``terminals`` is accepted too). The layout marks no timeouts: an episode counts
     as terminated when its last ``dones`` entry is true. ``path`` may be a folder of parquet files.
+    Integer actions (a list of integers per trajectory, or of one-integer lists) are discrete actions,
+    ``Discrete(max + 1)`` unless ``action_space`` says otherwise.
     """
     _require("pyarrow", "parquet files")
     import pyarrow as pa
@@ -104,7 +106,15 @@ def _steps(where: str, key: str, column: Any) -> np.ndarray:
     import pyarrow.compute as pc
 
     inner = column.flatten()
-    if pa.types.is_list(inner.type) or pa.types.is_large_list(inner.type) or pa.types.is_fixed_size_list(inner.type):
+    nested = (
+        pa.types.is_list(inner.type) or pa.types.is_large_list(inner.type) or pa.types.is_fixed_size_list(inner.type)
+    )
+    values = inner.type.value_type if nested else inner.type
+    if not any(
+        check(values) for check in (pa.types.is_integer, pa.types.is_floating, pa.types.is_boolean, pa.types.is_null)
+    ):
+        raise DatasetError(f"{where}: column {key!r} holds {values} values, expected numbers")
+    if nested:
         sizes = pc.list_value_length(inner).to_numpy(zero_copy_only=False)
         if len(sizes) and (sizes.min() != sizes.max() or inner.null_count):
             step = int(np.flatnonzero(sizes != sizes[0])[0]) if sizes.min() != sizes.max() else 0
