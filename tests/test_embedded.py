@@ -15,16 +15,19 @@ SHIPPED = tuple(f"{env}-{level}-mini" for env in ("hopper", "walker2d", "halfche
 # training envs of each env's ppo_tanh run: 8 as the README's PPO recipe; HalfCheetah rl-zoo's tuned single env
 N_ENVS = {"Hopper-v5": 8, "Walker2d-v5": 8, "HalfCheetah-v5": 1}
 MAX_BYTES = 60 * 1024 * 1024
+NEW_SPACES_BYTES = 20_000_000  # issue 32: 20 MB more for the discrete, image and dict datasets together
 
 
 def _card(name: str) -> dict:
     return json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
 
 
-def test_the_default_datasets_are_shipped_within_60_mb() -> None:
+def test_the_default_datasets_are_shipped_within_60_mb_and_the_new_spaces_within_20_mb_more() -> None:
     assert set(REQUIRED) <= set(SHIPPED) <= set(embedded_names())
     files = [path for path in EMBEDDED_DIR.iterdir() if path.suffix in (".npz", ".json")]
-    assert sum(path.stat().st_size for path in files) <= MAX_BYTES
+    mujoco = [path for path in files if path.name.split("-")[0] in ("hopper", "walker2d", "halfcheetah")]
+    assert sum(path.stat().st_size for path in mujoco) <= MAX_BYTES
+    assert sum(path.stat().st_size for path in files) - sum(path.stat().st_size for path in mujoco) <= NEW_SPACES_BYTES
 
 
 @pytest.mark.parametrize("name", REQUIRED)

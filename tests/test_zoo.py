@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch as th
 import yaml
+from gymnasium import spaces
 
 from sb3_modt import BC, MODT, MOTRDT, ODTO
 from sb3_modt.cli import main as cli
@@ -74,10 +75,14 @@ def trained_run(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
 
 def _dataset_for(env_id: str) -> TrajectoryDataset:
     env = gym.make(env_id)
-    arrays = _arrays(env.observation_space.shape[0], env.action_space.shape[0])
+    space = env.action_space
     env.close()
+    discrete = isinstance(space, gym.spaces.Discrete)
+    arrays = _arrays(env.observation_space.shape[0], 1 if discrete else space.shape[0])
+    if discrete:  # integer actions of the env's Discrete space
+        arrays["actions"] = np.random.default_rng(0).integers(space.n, size=len(arrays["rewards"]))
     return TrajectoryDataset.from_arrays(
-        **{k: v for k, v in arrays.items() if k != "timeouts"}, env_id=env_id, name="x"
+        **{k: v for k, v in arrays.items() if k != "timeouts"}, env_id=env_id, name="x", action_space=space
     )
 
 
@@ -97,14 +102,21 @@ def test_every_embedded_dataset_has_an_entry_for_its_env(algo: str) -> None:
     entries = load_file(algo)
     for name in embedded_names():
         card = json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
+        if "action_space" in card and spaces.Discrete not in ALGOS[algo].supported_action_spaces:
+            # MO-TRDT, IQL and CQL refuse discrete actions: no entry that could only fail
+            assert name not in entries, f"zoo_configs/{algo}.yml has an entry for the discrete {name}"
+            continue
         assert name in entries, f"zoo_configs/{algo}.yml has no entry for {name}"
         assert entries[name].env == card["env_id"]
-        # the prompt of the same table as the Hopper entry's (the paper's, or Chen et al.'s for DT/ODT-O)
+        # the prompt of the same table as the Hopper entry's (the paper's, or Chen et al.'s for DT/ODT-O);
+        # where D4RL has no scores, a prompt above the expert return the collector measured
         family = name.split("-")[0]
         target, hopper = entries[name].kwargs.get("target_return"), entries[f"hopper-{card['level']}-mini"]
         for table in (PAPER_TARGET_RETURNS, DT_TARGET_RETURNS):
-            if hopper.kwargs.get("target_return") == table["hopper"]:
+            if hopper.kwargs.get("target_return") == table["hopper"] and family in table:
                 assert target == table[family]
+        if target is not None and "reference_returns" in card:
+            assert target >= card["reference_returns"]["expert"], name
         assert (target is None) == (hopper.kwargs.get("target_return") is None)
 
 

@@ -102,6 +102,28 @@ halfcheetah-random-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
 
+# LunarLander-v3 (Discrete(4) actions; evaluating needs gymnasium[box2d]), made by `sb3-modt collect` with
+# PPO (benchmarks/data/make_embedded.sh), at the MuJoCo entries' CPU size.
+lunarlander-medium-mini:
+  env: LunarLander-v3
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+lunarlander-medium-replay-mini:
+  env: LunarLander-v3
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+lunarlander-expert-mini:
+  env: LunarLander-v3
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+lunarlander-medium-expert-mini:
+  env: LunarLander-v3
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Paper values.
 d4rl:halfcheetah-medium-v2:

@@ -159,6 +159,46 @@ halfcheetah-random-mini:
   warmup_steps: 500
   policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
 
+# LunarLander-v3 (Discrete(4) actions; evaluating needs gymnasium[box2d]), made by `sb3-modt collect` with
+# PPO (benchmarks/data/make_embedded.sh), at the MuJoCo entries' CPU size. D4RL has no scores for it: its
+# returns lie in about [-250, 300], so they are scaled by 0.01 (not MuJoCo's 0.001) before embedding, and the
+# prompt 300 lies above the expert set's mean return, as the MuJoCo prompts lie above theirs.
+lunarlander-medium-mini:
+  env: LunarLander-v3
+  target_return: 300
+  reward_scale: 0.01
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+lunarlander-medium-replay-mini:
+  env: LunarLander-v3
+  target_return: 300
+  reward_scale: 0.01
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+lunarlander-expert-mini:
+  env: LunarLander-v3
+  target_return: 300
+  reward_scale: 0.01
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
+lunarlander-medium-expert-mini:
+  env: LunarLander-v3
+  target_return: 300
+  reward_scale: 0.01
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False)"
+
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Published values.
 d4rl:halfcheetah-medium-v2:

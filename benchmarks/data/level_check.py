@@ -7,6 +7,9 @@
 Per env: medium's mean normalized return (target [20, 80]), the mean of medium-expert's better half of
 episodes (target >= medium + 20), medium-replay's 10th percentile (target < medium), and per dataset the
 fraction of action entries exactly on the bounds (target <= 5%).
+
+Envs without D4RL scores (the discrete LunarLander-v3 sets) get the table of raw returns instead, with the
+random and expert reference returns the collector measured (tests/test_embedded_discrete.py checks them).
 """
 
 from __future__ import annotations
@@ -60,6 +63,35 @@ def dataset_table(envs: list[str]) -> None:
     print(f"\n{total / 1e6:.1f} MB of npz files and cards")
 
 
+def _is_d4rl(env: str) -> bool:
+    return "action_space" not in json.loads((EMBEDDED_DIR / f"{env}-medium-mini.json").read_text())
+
+
+def raw_return_table(env: str) -> None:
+    """The datasets of an env D4RL has no scores for: raw returns, and the collector's reference returns."""
+    print("| dataset | transitions | episodes | return mean ± std | behaviour policy (30-episode evaluation) |")
+    print("|---|---:|---:|---|---|")
+    for level in ("medium", "medium-replay", "expert", "medium-expert"):
+        name = f"{env}-{level}-mini"
+        card = json.loads((EMBEDDED_DIR / f"{name}.json").read_text())
+        if level in ("medium", "expert"):
+            policy = card["behaviour_policy"]
+            behaviour = (
+                f"checkpoint at {_steps(policy['checkpoint_step'])} steps ({policy['eval_return_mean']:,.1f} ± "
+                f"{policy['eval_return_std']:,.1f}; level score {policy['level_score']:.1f})"
+            )
+        else:
+            behaviour = _behaviour(card).split(" (")[0] if level == "medium-expert" else _behaviour(card)
+        print(
+            f"| `{name}` | {card['n_transitions']:,} | {card['n_episodes']:,} | "
+            f"{card['return_mean']:,.1f} ± {card['return_std']:,.1f} | {behaviour} |"
+        )
+    references = card["reference_returns"]
+    size = sum(path.stat().st_size for path in EMBEDDED_DIR.glob(f"{env}-*") if path.suffix in (".npz", ".json"))
+    print(f"\nreference returns: random {references['random']:,.1f}, expert {references['expert']:,.1f}")
+    print(f"{size / 1e6:.2f} MB of npz files and cards")
+
+
 def main(envs: list[str]) -> None:
     print("| env | medium | medium-expert top half | medium-replay 10th pct | actions on bounds (max) |")
     print("|---|---:|---:|---:|---:|")
@@ -78,7 +110,14 @@ def main(envs: list[str]) -> None:
 if __name__ == "__main__":
     arguments = [arg for arg in sys.argv[1:] if arg != "--datasets"]
     found = sorted({p.name.split("-")[0] for p in EMBEDDED_DIR.glob("*-medium-mini.json")})
-    main(arguments or found)
-    if "--datasets" in sys.argv[1:]:
-        print()
-        dataset_table(arguments or found)
+    chosen = arguments or found
+    d4rl = [env for env in chosen if _is_d4rl(env)]
+    if d4rl:
+        main(d4rl)
+        if "--datasets" in sys.argv[1:]:
+            print()
+            dataset_table(d4rl)
+    for env in chosen:
+        if not _is_d4rl(env):
+            print()
+            raw_return_table(env)

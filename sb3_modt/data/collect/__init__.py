@@ -1,4 +1,6 @@
-"""D4RL-style dataset collection on any Gymnasium environment with a Box action space.
+"""D4RL-style dataset collection on any Gymnasium environment with a Box action space, or a Discrete /
+MultiDiscrete one (collected with PPO, the one behaviour algorithm here that acts in it; the datasets keep the
+env's integer actions and their card its ``action_space``).
 
 The recipe follows D4RL (Fu et al. 2020, section 5): train one behaviour policy, evaluate it
 periodically, keep checkpoints, then roll out fixed policies to make the levels:
@@ -7,7 +9,9 @@ periodically, keep checkpoints, then roll out fixed policies to make the levels:
     uniform random actions;
 ``medium``
     the first checkpoint whose evaluation reaches about a third of the expert level (D4RL-normalized,
-    ``medium_threshold``), confirmed by a longer evaluation, with actions sampled from its stochastic policy;
+    ``medium_threshold``; where D4RL has no scores, as for LunarLander, on the run-relative scale of the
+    random return and the expert's, both measured here and written in the card's ``reference_returns``),
+    confirmed by a longer evaluation, with actions sampled from its stochastic policy;
 ``medium-replay``
     every transition the behaviour policy generated during training up to the medium checkpoint
     (D4RL's replay buffer; for PPO the recorded rollouts), thinned evenly in time to ``steps`` when longer;
