@@ -94,3 +94,30 @@ def test_a_few_updates_train_on_the_shipped_data_and_act_in_its_action_space(cls
 def test_motrdt_refuses_the_shipped_discrete_data_saying_why() -> None:
     with pytest.raises(ValueError, match=r"MO-TRDT's action regions .* use MODT for discrete actions"):
         MOTRDT("TransformerPolicy", dataset=load_dataset("lunarlander-medium-mini"))
+
+
+ZOO_TINY = ["-params", 'policy_kwargs:"dict(embed_dim=16,n_layer=1,n_head=1,dropout=0.0)"', "batch_size:8"]
+ZOO_TINY += ["context_len:4", "warmup_steps:2"]
+
+
+def test_the_zoo_trains_modt_on_the_shipped_discrete_data_and_evaluates_it(tmp_path) -> None:
+    pytest.importorskip("Box2D")  # evaluation runs LunarLander-v3
+    from sb3_modt.cli import main
+
+    th.set_num_threads(1)
+    argv = ["train", "--algo", "modt", "--dataset", "lunarlander-medium-mini", "-f", str(tmp_path), "-n", "3"]
+    argv += ["--seed", "0", "--eval-freq", "3", "--eval-episodes", "1", "--verbose", "0", *ZOO_TINY]
+    assert main(argv) == 0
+    run = tmp_path / "modt" / "lunarlander-medium-mini_1"
+    assert (run / "lunarlander-medium-mini.zip").exists()
+    assert MODT.load(run / "lunarlander-medium-mini.zip").action_space == spaces.Discrete(4)
+
+
+def test_the_zoo_refuses_motrdt_on_the_shipped_discrete_data_with_one_error_line(tmp_path, capsys) -> None:
+    from sb3_modt.cli import main
+
+    argv = ["train", "--algo", "motrdt", "--dataset", "lunarlander-medium-mini", "-f", str(tmp_path), "-n", "1"]
+    assert main([*argv, "--verbose", "0", *ZOO_TINY]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sb3-modt train: error: ") and len(err.strip().splitlines()) == 1
+    assert "action space Discrete(4) is not supported by MOTRDT" in err and "use MODT for discrete actions" in err

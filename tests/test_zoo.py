@@ -165,6 +165,7 @@ def test_transformer_configs_hold_the_published_values_and_prompts(algo: str) ->
     assert default.kwargs.get("optimizer") == optimizer
     assert default.kwargs["warmup_steps"] == 10_000
     by_env = dict(zip(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), prompts))
+    by_env["LunarLander-v3"] = 300  # nothing published: above the expert return its collector measured (269.9)
     for name, hyperparams in entries.items():
         if name != "default":
             assert hyperparams.kwargs["target_return"] == by_env[hyperparams.env], name

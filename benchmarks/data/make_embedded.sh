@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Rebuild the datasets shipped in sb3_modt/data/embedded/: random, medium, medium-replay, expert and
-# medium-expert (= medium + expert, stored once) of Hopper-v5 and Walker2d-v5. Run from the repository
+# medium-expert (= medium + expert, stored once) of Hopper-v5, Walker2d-v5 and HalfCheetah-v5, and the
+# discrete-action LunarLander-v3's medium, medium-replay, expert and medium-expert. Run from the repository
 # root; each env is one resumable job (a killed run continues from its last checkpoint when the same
 # command runs again):
 #
-#     bash benchmarks/data/make_embedded.sh                # both envs, one after the other
-#     bash benchmarks/data/make_embedded.sh Walker2d-v5    # one env
+#     bash benchmarks/data/make_embedded.sh                   # every env, one after the other
+#     bash benchmarks/data/make_embedded.sh Walker2d-v5       # one env
+#     bash benchmarks/data/make_embedded.sh LunarLander-v3    # 29 min of training + 52 s (2-core EPYC, shared)
 #
 # One training run per env serves every level; it lives in collect_work/ (gitignored).
 #
@@ -64,7 +66,7 @@ NOTE_LUNARLANDER="Discrete actions: the behaviour learner is SB3's PPO with rl-z
 LUNARLANDER_PPO='{"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4, "ent_coef": 0.01}'
 lunarlander() {
     LEVELS="medium medium-replay expert medium-expert" ALGO=ppo NOTE="$NOTE_LUNARLANDER" \
-        collect_env LunarLander-v3 1000000 20000 50000 --n-envs 16 --algo-kwargs "$LUNARLANDER_PPO" \
+        collect_env LunarLander-v3 1000000 20000 30000 --n-envs 16 --algo-kwargs "$LUNARLANDER_PPO" \
         --medium-threshold 33.3333 --medium-max-threshold 70
 }
 
