@@ -80,3 +80,13 @@ def _one_thread_for_module_fixtures() -> None:
 @pytest.fixture(autouse=True)
 def _one_thread() -> None:
     th.set_num_threads(1)
+
+
+@pytest.fixture
+def minari_dir(tmp_path, monkeypatch):
+    """A fresh Minari datasets folder (``MINARI_DATASETS_PATH``), for the loader tests that write their own."""
+    pytest.importorskip("PIL")
+    pytest.importorskip("minari")
+    root = tmp_path / "minari"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    return root

@@ -199,15 +199,6 @@ def test_missing_d4rl_name_says_where_it_looked_and_how_to_get_it(tmp_path, monk
 
 
 # ---------------------------------------------------------------------------------------------- Minari
-@pytest.fixture
-def minari_dir(tmp_path, monkeypatch):
-    pytest.importorskip("PIL")
-    pytest.importorskip("minari")
-    root = tmp_path / "minari"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    return root
-
-
 def write_minari(dataset_id: str, arrays: dict[str, np.ndarray], **kwargs) -> None:
     episodes, start = [], 0
     for index, (length, terminated) in enumerate(zip(LENGTHS, TERMINATED)):

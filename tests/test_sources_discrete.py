@@ -98,15 +98,6 @@ def test_d4rl_actions_of_three_dims_are_refused_by_file(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- Minari
-@pytest.fixture
-def minari_dir(tmp_path, monkeypatch):
-    pytest.importorskip("PIL")
-    pytest.importorskip("minari")
-    root = tmp_path / "minari"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
-    return root
-
-
 def write_minari(dataset_id: str, arrays: dict[str, np.ndarray], action_space, actions=None) -> None:
     actions = arrays["actions"] if actions is None else actions
     episodes, start = [], 0

@@ -19,19 +19,12 @@ from collections.abc import Callable
 
 import torch as th
 from torch.profiler import ProfilerActivity, profile
+from update_efficiency import MINI9  # the same mini9 settings, from the script beside this one
 
 from sb3_modt import DT, MODT, MOTRDT, ODTO
 from sb3_modt.benchmark.results import machine_info
 from sb3_modt.data import load_dataset
 
-MINI9 = dict(
-    batch_size=64,
-    context_len=20,
-    learning_rate=1e-3,
-    warmup_steps=200,
-    grad_norm_interval=0,
-    policy_kwargs=dict(embed_dim=64, n_layer=2, n_head=4, dropout=0.1),
-)
 ALGORITHMS = {"DT": DT, "ODTO": ODTO, "MODT": MODT, "MOTRDT": MOTRDT}
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
 
