@@ -47,6 +47,7 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
+from sb3_modt.common.online import fine_tuning_problem
 from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.data import load_dataset
 from sb3_modt.data.dataset import TrajectoryDataset
@@ -162,18 +163,23 @@ def _online_steps(args: argparse.Namespace, hyperparams: Hyperparams) -> int:
     flag = getattr(args, "online_steps", None)
     steps = flag if flag is not None else hyperparams.online_timesteps
     cls = hyperparams.algorithm_class
-    head = hyperparams.kwargs.get(
-        "action_head", getattr(constructor_parameters(cls).get("action_head"), "default", None)
-    )
-    if steps > 0 and (not hasattr(cls, "learn_online") or head != "gaussian"):
-        problem = (
-            f"{cls.__name__}{f' (action_head {head!r})' if head else ''} cannot fine-tune online: ODT's procedure "
-            "needs a transformer with a Gaussian "
-            "action head (ODT-O, MO-DT, MO-TRDT)"
+    params = constructor_parameters(cls)
+
+    def setting(name: str) -> Any:
+        return hyperparams.kwargs.get(name, getattr(params.get(name), "default", None))
+
+    head = setting("action_head")
+    if steps > 0:
+        reason = (
+            fine_tuning_problem(head, setting("aux_gradient"))
+            if hasattr(cls, "learn_online")
+            else "ODT's procedure needs a transformer with a Gaussian action head"
         )
-        if flag is not None:
-            raise ConfigError("--online-steps", None, None, problem)
-        raise ConfigError(hyperparams.file, hyperparams.entry, "online_timesteps", problem)
+        if reason is not None:
+            problem = f"{cls.__name__}{f' (action_head {head!r})' if head else ''} cannot fine-tune online: {reason}"
+            if flag is not None:
+                raise ConfigError("--online-steps", None, None, problem)
+            raise ConfigError(hyperparams.file, hyperparams.entry, "online_timesteps", problem)
     n_timesteps = args.n_timesteps if args.n_timesteps is not None else hyperparams.n_timesteps
     if n_timesteps == 0 and steps == 0:
         raise ConfigError("-n", None, "n_timesteps", "0 gradient updates and no online steps: nothing to train")
