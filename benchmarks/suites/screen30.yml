@@ -33,8 +33,11 @@ algorithms:
   MO-DT: {class: MODT}
   MO-TRDT: {class: MOTRDT}
 ablations:
-  remedies:  # each is an option of MODT; `linear` is the paper's scalarization (the main table's MO-DT)
+  remedies:  # each is an option of MODT; `linear` is the paper's scalarization (the main table's MO-DT).
+              # Seeds 0 and 4: with GPT-2's initialisation linear holds on seed 0 (108.9) and falls on
+              # seed 4 (33.9), so a remedy is asked both whether it keeps a good run and rescues a fall
     algorithms: [MO-DT]
+    seeds: [0, 4]
     settings:
       linear: {}
       no_embeddings: {aux_gradient: no_embeddings}
