@@ -70,10 +70,12 @@ ablations:
   heads:  # Fig. 4a on the same dataset: Gaussian vs deterministic (MSE) state and return heads. At the default
           # floor (aux_log_std_min 0.0) the "Gaussian" heads sit at sigma = 1 on nearly every step from a few
           # hundred updates on (benchmarks/studies/sigma_floor.py), so this compares MSE with floored-sigma heads, not
-          # the paper's Gaussian ones; the label says so
+          # the paper's Gaussian ones; the label says so. `gaussian, floor -5` lowers the floor to
+          # log sigma = -5 (sigma 0.0067), where the heads are Gaussian as the paper says
     algorithms: [MO-DT, MO-TRDT]
     settings:
       gaussian at the sigma floor: {}
       deterministic: {head: deterministic}
+      gaussian, floor -5: {aux_log_std_min: -5.0}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
