@@ -46,6 +46,14 @@ ablations:
       sigma floor -5: {aux_log_std_min: -5.0}
       upgrad: {aux_gradient: upgrad}
       detached: {aux_gradient: detached}
+  weights:  # the paper's lambdas are constants in [0, 1] summing to 1 (1/3 each in its runs); J_DT alone
+            # (1, 0, 0; mini9's action_only) holds on every seed here, 1/3 each falls on seeds 1 and 4 with
+            # Chen's initialisation (mini9's defaults, kept here): does a smaller auxiliary weight hold?
+    algorithms: [MO-DT]
+    seeds: [1, 4]
+    settings:
+      lambda 1/3 each (mini9): {policy_kwargs: {init: chen}}
+      lambda 0.8/0.1/0.1: {loss_weights: [0.8, 0.1, 0.1], policy_kwargs: {init: chen}}
   init:  # gpt2 is the main table's setting (seeds 0-2 shared with it); chen is mini9's (its rows reused)
     algorithms: [MO-DT, MO-TRDT, ODT-O]
     seeds: [0, 1, 2, 3, 4]
