@@ -50,7 +50,7 @@ ablations:
             # (1, 0, 0; mini9's action_only) holds on every seed here, 1/3 each falls on seeds 1 and 4 with
             # Chen's initialisation (mini9's defaults, kept here): does a smaller auxiliary weight hold?
     algorithms: [MO-DT]
-    seeds: [1, 4]
+    seeds: [1, 4, 0, 2, 3]
     settings:
       lambda 1/3 each (mini9): {policy_kwargs: {init: chen}}
       lambda 0.8/0.1/0.1: {loss_weights: [0.8, 0.1, 0.1], policy_kwargs: {init: chen}}
