@@ -8,6 +8,7 @@
 #     bash benchmarks/data/make_embedded.sh                   # every env, one after the other
 #     bash benchmarks/data/make_embedded.sh Walker2d-v5       # one env
 #     bash benchmarks/data/make_embedded.sh LunarLander-v3    # 29 min of training + 52 s (2-core EPYC, shared)
+#     bash benchmarks/data/make_embedded.sh MiniGrid-DoorKey-5x5
 #
 # One training run per env serves every level; it lives in collect_work/ (gitignored).
 #
@@ -70,12 +71,28 @@ lunarlander() {
         --medium-threshold 33.3333 --medium-max-threshold 70
 }
 
+# MiniGrid-DoorKey-5x5 (Dict observations: a 7x7x3 uint8 view and a Discrete(4) direction; Discrete(7) actions;
+# needs minigrid): its mission string is the same sentence in every episode and is dropped by the wrapper the
+# id names (sb3_modt.envs.DropMission), at collection and at evaluation alike. Plain PPO with MultiInputPolicy
+# (MiniGrid's 7x7 view through the small MinAtarCNN of sb3_modt's MultiInputExtractor, 64 features) and rl-zoo's
+# MiniGrid hyperparameters (8 envs, n_steps 128, batch 64, 10 epochs, gamma 0.99, gae_lambda 0.95, lr 2.5e-4,
+# no entropy bonus); 163,840 steps. Levels on the run-relative scale, as for LunarLander.
+NOTE_MINIGRID="Dict observations without MiniGrid's mission (a Text entry, the same sentence in every episode of the env), dropped by sb3_modt.envs.DropMission. The behaviour learner is SB3's PPO (MultiInputPolicy, rl-zoo's MiniGrid hyperparameters). D4RL has no reference scores for MiniGrid: level_score and reference_returns use the random and expert returns this collector measured; returns are MiniGrid's raw ones (1 - 0.9 * steps / max_steps on reaching the goal, else 0)."
+MINIGRID_PPO='{"n_steps": 128, "batch_size": 64, "gae_lambda": 0.95, "gamma": 0.99, "n_epochs": 10, "ent_coef": 0.0,
+ "learning_rate": 0.00025, "clip_range": 0.2, "policy_kwargs": {"features_extractor_kwargs": {"cnn_output_dim": 64}}}'
+minigrid() {
+    LEVELS="medium medium-replay expert medium-expert" ALGO=ppo NOTE="$NOTE_MINIGRID" \
+        collect_env sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0 163840 4096 30000 --n-envs 8 \
+        --algo-kwargs "$MINIGRID_PPO" --prefix minigrid-doorkey-5x5 --medium-threshold 33.3333 --medium-max-threshold 70
+}
+
 case "${1:-all}" in
     Hopper-v5) hopper ;;
     Walker2d-v5) walker2d ;;
     HalfCheetah-v5) halfcheetah ;;
     LunarLander-v3) lunarlander ;;
-    all) hopper && walker2d && halfcheetah && lunarlander ;;
-    *) echo "usage: $0 [Hopper-v5|Walker2d-v5|HalfCheetah-v5|LunarLander-v3]" >&2; exit 2 ;;
+    MiniGrid-DoorKey-5x5) minigrid ;;
+    all) hopper && walker2d && halfcheetah && lunarlander && minigrid ;;
+    *) echo "usage: $0 [Hopper-v5|Walker2d-v5|HalfCheetah-v5|LunarLander-v3|MiniGrid-DoorKey-5x5]" >&2; exit 2 ;;
 esac
 du -ch sb3_modt/data/embedded/*.npz sb3_modt/data/embedded/*.json | tail -1

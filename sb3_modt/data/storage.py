@@ -17,6 +17,12 @@ A dataset ``<stem>`` is two files side by side:
                                                  episode's last step
     ===============================  ==========  ================================================
 
+    A dataset of ``Dict`` observations (MiniGrid's ``image`` and ``direction``) stores each key as its own
+    array in its own dtype, ``observations.<key>`` ``(N, *shape)`` and ``final_next_observations.<key>``
+    ``(E, *shape)`` (an image uint8, a ``Discrete`` entry int64 ``(N,)``), in place of the two float32 arrays;
+    its card declares the space as ``observation_space`` (the model files' JSON layout,
+    :func:`sb3_modt.common.save_util.space_to_json`) and has ``format_version`` 2.
+
     Episodes end where ``terminals | timeouts``; the file's last episode may end with neither flag
     (cut off by the collection budget, as in D4RL). Inside an episode the next observation of step
     ``t`` is the observation of step ``t + 1``, so only each episode's final next observation is
@@ -55,11 +61,12 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_modt.common.observations import ObservationCoding
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.files import atomic_write, atomic_write_json
 
 FORMAT = "sb3-modt-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: Dict observations (vector datasets are still written as version 1)
 EMBEDDED_DIR = Path(__file__).resolve().parent / "embedded"
 
 # key -> (dtype, ndim) of the stored arrays
@@ -74,6 +81,42 @@ ARRAY_KEYS: dict[str, tuple[type, int]] = {
 
 
 DISCRETE_ACTIONS = ("Discrete", "MultiDiscrete")
+OBSERVATION_KEYS = ("observations", "final_next_observations")  # one array per key of a Dict observation
+
+
+def observation_coding(card: Mapping[str, Any], where: Path) -> ObservationCoding | None:
+    """The Dict observation space a card declares (its coding), None for a dataset of flat vectors."""
+    data = card.get("observation_space")
+    if data is None:
+        return None
+    try:
+        coding = ObservationCoding.from_json(data)
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"{where}: observation_space {data!r:.120} cannot be read ({error})") from None
+    if coding.kind != "dict":
+        raise ValueError(f"{where}: observation_space is a {data.get('type')}; a card declares a Dict space only")
+    return coding
+
+
+def stored_layout(coding: ObservationCoding | None) -> dict[str, tuple[np.dtype, int]]:
+    """The arrays of a data file, key -> (dtype, ndim): :data:`ARRAY_KEYS`, a Dict's observations split by key."""
+    if coding is None:
+        return {key: (np.dtype(dtype), ndim) for key, (dtype, ndim) in ARRAY_KEYS.items()}
+    layout: dict[str, tuple[np.dtype, int]] = {}
+    for key, (dtype, ndim) in ARRAY_KEYS.items():
+        if key in OBSERVATION_KEYS:
+            for entry in coding.entries:
+                layout[f"{key}.{entry.key}"] = (entry.dtype, 1 + len(entry.shape))
+        else:
+            layout[key] = (np.dtype(dtype), ndim)
+    return layout
+
+
+def _joined(parts: Sequence[Any]) -> Any:
+    """Arrays (or dicts of arrays, key by key) concatenated along the first axis."""
+    if isinstance(parts[0], Mapping):
+        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+    return np.concatenate(parts)
 
 
 def discrete_space_to_json(space: spaces.Discrete | spaces.MultiDiscrete) -> dict[str, Any]:
@@ -155,10 +198,11 @@ def expand_next_observations(observations: np.ndarray, final_next: np.ndarray, e
     return next_observations
 
 
-def data_hash(arrays: Mapping[str, np.ndarray]) -> str:
-    """SHA-256 over the stored arrays' dtypes, shapes and bytes (independent of zip timestamps)."""
+def data_hash(arrays: Mapping[str, np.ndarray], layout: Mapping[str, Any] = ARRAY_KEYS) -> str:
+    """SHA-256 over the stored arrays' dtypes, shapes and bytes (independent of zip timestamps), in the order
+    of ``layout`` (:func:`stored_layout`)."""
     digest = hashlib.sha256()
-    for key in ARRAY_KEYS:
+    for key in layout:
         array = np.ascontiguousarray(arrays[key])
         digest.update(f"{key}:{array.dtype.str}:{array.shape};".encode())
         digest.update(array.tobytes())
@@ -183,10 +227,61 @@ def dataset_stats(rewards: np.ndarray, terminals: np.ndarray, timeouts: np.ndarr
     }
 
 
-def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
+def _dict_entries(name: str, value: Any, coding: ObservationCoding, rows: int | None) -> dict[str, np.ndarray]:
+    """A Dict observation's arrays, one per key of ``coding``, in their stored dtype (a cast that changes a value
+    is refused) and of ``rows`` rows when given."""
+    if not isinstance(value, Mapping) or sorted(value) != sorted(coding.keys):
+        got = sorted(value) if isinstance(value, Mapping) else type(value).__name__
+        raise ValueError(f"save_dataset: {name} must be a dict with the keys {sorted(coding.keys)}, got {got}")
+    out = {}
+    for entry in coding.entries:
+        given = np.asarray(value[entry.key])
+        array = np.ascontiguousarray(given.astype(entry.dtype))
+        if array.shape[1:] != entry.shape or (rows is not None and len(array) != rows):
+            expected = (rows if rows is not None else "N", *entry.shape)
+            raise ValueError(f"save_dataset: {name}[{entry.key!r}] has shape {given.shape}, expected {expected}")
+        if not np.array_equal(array, given):
+            raise ValueError(f"save_dataset: {name}[{entry.key!r}] holds values that {entry.dtype} cannot hold")
+        out[entry.key] = array
+    return out
+
+
+def _prepare_dict_observations(
+    arrays: Mapping[str, Any], coding: ObservationCoding, out: dict[str, np.ndarray]
+) -> None:
+    """Adds ``observations.<key>`` and ``final_next_observations.<key>`` to ``out`` (whose flags are set)."""
+    observations = _dict_entries("observations", arrays["observations"], coding, None)
+    n = len(observations[coding.keys[0]])
+    ends = episode_ends(out["terminals"], out["timeouts"])
+    if "final_next_observations" in arrays:
+        final = _dict_entries("final_next_observations", arrays["final_next_observations"], coding, len(ends))
+    elif "next_observations" in arrays:
+        following = _dict_entries("next_observations", arrays["next_observations"], coding, n)
+        inside = np.ones(n, dtype=bool)
+        inside[ends - 1] = False
+        rows = np.flatnonzero(inside)
+        for key, array in following.items():
+            same = (array[rows] == observations[key][rows + 1]).reshape(len(rows), -1).all(axis=1)
+            if not same.all():
+                bad = int(rows[np.flatnonzero(~same)[0]])
+                raise ValueError(
+                    f"next_observations[{key!r}]: row {bad} differs from observations[{key!r}][{bad + 1}] inside an "
+                    "episode; episodes must be stored back to back, each ending at terminals | timeouts"
+                )
+        final = {key: array[ends - 1] for key, array in following.items()}
+    else:
+        raise ValueError("save_dataset: need next_observations or final_next_observations")
+    for key in coding.keys:
+        out[f"observations.{key}"] = observations[key]
+        out[f"final_next_observations.{key}"] = final[key]
+
+
+def _prepare_arrays(arrays: Mapping[str, Any], coding: ObservationCoding | None = None) -> dict[str, np.ndarray]:
     missing = [key for key in ("observations", "actions", "rewards", "terminals", "timeouts") if key not in arrays]
     if missing:
         raise ValueError(f"save_dataset: missing arrays {missing}")
+    if coding is not None:
+        return _prepare_structured(arrays, coding)
     actions = np.asarray(arrays["actions"])
     out = {
         "observations": np.asarray(arrays["observations"], dtype=np.float32),
@@ -225,6 +320,25 @@ def _prepare_arrays(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
     return out
 
 
+def _prepare_structured(arrays: Mapping[str, Any], coding: ObservationCoding) -> dict[str, np.ndarray]:
+    """The stored arrays of a Dict-observation dataset (:func:`stored_layout`'s keys)."""
+    actions = np.asarray(arrays["actions"])
+    out = {
+        "actions": actions.astype(np.int64 if np.issubdtype(actions.dtype, np.integer) else np.float32),
+        "rewards": np.asarray(arrays["rewards"], dtype=np.float32).reshape(-1),
+        "terminals": np.asarray(arrays["terminals"], dtype=bool).reshape(-1),
+        "timeouts": np.asarray(arrays["timeouts"], dtype=bool).reshape(-1),
+    }
+    if out["actions"].ndim == 1:
+        out["actions"] = out["actions"][:, None]
+    _prepare_dict_observations(arrays, coding, out)
+    n = len(out[f"observations.{coding.keys[0]}"])
+    for key, array in out.items():
+        if not key.startswith("final_next_observations.") and len(array) != n:
+            raise ValueError(f"save_dataset: {key} has {len(array)} rows, observations has {n}")
+    return {key: out[key] for key in stored_layout(coding)}
+
+
 # ---------------------------------------------------------------------------------------------- writing
 def _write_card(card_path: Path, card: Mapping[str, Any]) -> None:
     try:
@@ -243,7 +357,12 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         actions need its ``action_space`` (:func:`discrete_space_to_json`)
     """
     card_path = card_path_for(path)
-    stored = _prepare_arrays(arrays)
+    if isinstance(arrays["observations"], Mapping) and "observation_space" not in card:
+        raise ValueError(
+            f"save_dataset: {card_path.name}: Dict observations need the card's observation_space (space_to_json)"
+        )
+    coding = observation_coding(card, card_path)
+    stored = _prepare_arrays(arrays, coding)
     if (stored["actions"].dtype == np.int64) != (discrete_space_from_card(card, card_path) is not None):
         raise ValueError(
             f"save_dataset: {card_path.name}: {stored['actions'].dtype} actions with the card's action_space "
@@ -251,17 +370,18 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         )
     card_path.parent.mkdir(parents=True, exist_ok=True)
     data_path = card_path.with_suffix(".npz")
+    layout = stored_layout(coding)
     full_card = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": 1 if coding is None else 2,
         "name": card.get("name", card_path.stem),
         **dict(card),
         "data_file": data_path.name,
         "n_transitions": len(stored["rewards"]),
-        "n_episodes": len(stored["final_next_observations"]),
-        "observation_dim": int(stored["observations"].shape[1]),
+        "n_episodes": int(len(episode_ends(stored["terminals"], stored["timeouts"]))),
+        **({"observation_dim": int(stored["observations"].shape[1])} if coding is None else {}),
         "action_dim": int(stored["actions"].shape[1]),
-        "data_sha256": data_hash(stored),
+        "data_sha256": data_hash(stored, layout),
     }
     card_path.unlink(missing_ok=True)  # a card only ever describes complete data
     atomic_write(data_path, lambda handle: np.savez_compressed(handle, **stored))  # type: ignore[arg-type]
@@ -288,7 +408,7 @@ def save_concatenation_card(
         relative.append(os.path.relpath(part_card.resolve(), card_path.parent.resolve()))
     full_card = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": 2 if "observation_space" in card else 1,
         "name": card.get("name", card_path.stem),
         **dict(card),
     }
@@ -336,16 +456,18 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
             if not (part["terminals"][-1] or part["timeouts"][-1]):
                 part["timeouts"] = part["timeouts"].copy()
                 part["timeouts"][-1] = True
-        arrays = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+        arrays = {key: _joined([part[key] for part in parts]) for key in parts[0]}
         return arrays, card
     data_path = card_path.parent / card.get("data_file", card_path.with_suffix(".npz").name)
     if not data_path.exists():
         raise ValueError(f"{data_path}: data file named by the card {card_path.name} not found")
+    coding = observation_coding(card, card_path)
+    layout = stored_layout(coding)
     try:
         with np.load(data_path, allow_pickle=False) as archive:
             files = list(getattr(archive, "files", []))
-            missing = [key for key in ARRAY_KEYS if key not in files]
-            stored = {} if missing else {key: archive[key] for key in ARRAY_KEYS}
+            missing = [key for key in layout if key not in files]
+            stored = {} if missing else {key: archive[key] for key in layout}
     except (zipfile.BadZipFile, OSError, EOFError, ValueError, TypeError, zlib.error, AttributeError) as error:
         raise ValueError(
             f"{data_path}: corrupt or unreadable dataset file ({type(error).__name__}: {error})"
@@ -353,7 +475,7 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
     if missing:
         raise ValueError(f"{data_path}: missing arrays {missing} (has {sorted(files)})")
     action_space = discrete_space_from_card(card, card_path)
-    for key, (dtype, ndim) in ARRAY_KEYS.items():
+    for key, (dtype, ndim) in layout.items():
         expected = np.int64 if key == "actions" and action_space is not None else dtype  # discrete: integers
         if stored[key].dtype != expected or stored[key].ndim != ndim:
             raise ValueError(
@@ -361,17 +483,30 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
                 f"expected {np.dtype(expected)} with {ndim} dims"
                 + (f" (the card declares the action space {action_space})" if key == "actions" and action_space else "")
             )
-    if "data_sha256" in card and data_hash(stored) != card["data_sha256"]:
+    if "data_sha256" in card and data_hash(stored, layout) != card["data_sha256"]:
         raise ValueError(f"{data_path}: contents do not match the card {card_path.name} (data_sha256 differs)")
     ends = episode_ends(stored["terminals"], stored["timeouts"])
-    if len(stored["final_next_observations"]) != len(ends):
-        raise ValueError(
-            f"{data_path}: {len(stored['final_next_observations'])} final next observations for {len(ends)} episodes"
+    n = len(stored["rewards"])
+    arrays: dict[str, Any] = {key: stored[key] for key in ("actions", "rewards", "terminals", "timeouts")}
+    for suffix in [""] if coding is None else [f".{key}" for key in coding.keys]:
+        observations, final = stored[f"observations{suffix}"], stored[f"final_next_observations{suffix}"]
+        if len(final) != len(ends):
+            raise ValueError(
+                f"{data_path}: {len(final)} final next observations{suffix} for {len(ends)} episodes"
+            )
+        if len(observations) != n:
+            raise ValueError(f"{data_path}: observations{suffix} has {len(observations)} rows, rewards has {n}")
+    if coding is None:
+        arrays["observations"] = stored["observations"]
+        arrays["next_observations"] = expand_next_observations(
+            stored["observations"], stored["final_next_observations"], ends
         )
-    arrays = {key: stored[key] for key in ("observations", "actions", "rewards", "terminals", "timeouts")}
-    arrays["next_observations"] = expand_next_observations(
-        stored["observations"], stored["final_next_observations"], ends
-    )
+    else:
+        arrays["observations"] = {key: stored[f"observations.{key}"] for key in coding.keys}
+        arrays["next_observations"] = {
+            key: expand_next_observations(stored[f"observations.{key}"], stored[f"final_next_observations.{key}"], ends)
+            for key in coding.keys
+        }
     return arrays, card
 
 
@@ -382,6 +517,11 @@ def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryData
         embedded dataset such as ``"hopper-medium-mini"``
     """
     arrays, card = load_arrays(path_or_card)
+    observation_space = None
+    if "observation_space" in card:
+        from sb3_modt.common.save_util import space_from_json
+
+        observation_space = space_from_json(card["observation_space"])
     action_space: spaces.Space | None = discrete_space_from_card(card, resolve_card(path_or_card))
     if action_space is None and "action_low" in card and "action_high" in card:
         action_space = spaces.Box(
@@ -397,6 +537,7 @@ def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryData
         timeouts=arrays["timeouts"],
         next_observations=arrays["next_observations"],
         action_space=action_space,
+        observation_space=observation_space,
         env_id=card.get("env_id"),
         name=card.get("name", resolve_card(path_or_card).stem),
         ref_min_score=card.get("ref_min_score"),

@@ -68,6 +68,65 @@ def check_algo_fits(algo: str, env_id: str, space: gym.spaces.Space) -> None:  #
         raise ValueError(f"{env_id} has a {space} action space; collect needs Box, Discrete or MultiDiscrete actions")
 
 
+class PackedObservations:
+    """Dict observations as one float32 row a step in the collector's buffers (each key raveled, in the space's key
+    order), so that recording, replay and thinning handle them as they handle vectors; :meth:`unpack` gives each
+    key's array back in its dtype before a dataset is saved. Exact for the values such spaces hold: uint8 images,
+    integer entries below 2**24 (MiniGrid's image and direction).
+
+    :param space: a Dict of Box, Discrete, MultiDiscrete and MultiBinary entries (no Text: drop it first)
+    """
+
+    def __init__(self, space: gym.spaces.Dict) -> None:
+        from sb3_modt.common.observations import ObservationCoding
+
+        self.space = space
+        self.entries = ObservationCoding.from_space(space).entries
+        for entry in self.entries:
+            sub = space.spaces[entry.key]
+            if np.issubdtype(entry.dtype, np.integer) and isinstance(sub, gym.spaces.Box):
+                if max(abs(float(np.min(sub.low))), float(np.max(sub.high))) >= 2**24:
+                    raise ValueError(f"observation key {entry.key!r}: integers beyond 2**24 ({sub}) cannot be collected")
+        self.sizes = [int(np.prod(entry.shape)) for entry in self.entries]
+        self.dim = sum(self.sizes)
+
+    def pack(self, observation: Any) -> np.ndarray:
+        """float32 ``(n, dim)`` of a batch of Dict observations (``{key: (n, *shape)}``), or ``(dim,)`` of one."""
+        single = np.asarray(observation[self.entries[0].key]).shape == self.entries[0].shape
+        rows = [
+            np.asarray(observation[entry.key], dtype=np.float32).reshape(-1 if not single else 1, size)
+            for entry, size in zip(self.entries, self.sizes)
+        ]
+        packed = np.concatenate(rows, axis=1)
+        return packed[0] if single else packed
+
+    def unpack(self, packed: np.ndarray) -> dict[str, np.ndarray]:
+        """Each key's array ``(n, *shape)`` in its stored dtype, from rows of :meth:`pack`."""
+        out, start = {}, 0
+        for entry, size in zip(self.entries, self.sizes):
+            values = packed[:, start : start + size].reshape(len(packed), *entry.shape)
+            out[entry.key] = values.astype(entry.dtype)
+            start += size
+        return out
+
+
+def observation_packer(env_id: str, space: gym.spaces.Space) -> PackedObservations | None:  # type: ignore[type-arg]
+    """The packing of a Dict observation space (None for a Box); an entry it cannot hold is refused, naming it."""
+    if not isinstance(space, gym.spaces.Dict):
+        return None
+    text = [key for key, sub in space.spaces.items() if isinstance(sub, gym.spaces.Text)]
+    if text:
+        raise ValueError(
+            f"{env_id}: the observation key {text[0]!r} is a Text space ({space.spaces[text[0]]}), which has no array "
+            "layout; drop it with a wrapper (MiniGrid's mission: sb3_modt.envs.DropMission, or the ids it registers, "
+            "e.g. 'sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0')"
+        )
+    try:
+        return PackedObservations(space)
+    except ValueError as error:
+        raise ValueError(f"{env_id}: {error}") from None
+
+
 def stored_actions(actions: Any, rows: int, space: gym.spaces.Space) -> np.ndarray:  # type: ignore[type-arg]
     """Actions as the datasets store them: float32 ``(rows, act_dim)`` for a Box, int64 ``(rows, entries)``
     for a discrete space (one column for ``Discrete``)."""
@@ -223,8 +282,13 @@ class _RecordAndCheckpoint(BaseCallback):
         self.terminal_obs: list[np.ndarray] = []
         self.next_obs_last: np.ndarray | None = None
 
+    def _flat(self, observation: Any) -> np.ndarray:
+        """float32 rows of observations: as they are for a Box, packed for a Dict (:class:`PackedObservations`)."""
+        packer = self.run.packer
+        return np.asarray(observation if packer is None else packer.pack(observation), dtype=np.float32)
+
     def _on_step(self) -> bool:
-        obs = np.asarray(self.model._last_obs, dtype=np.float32)  # (n_envs, obs_dim), before the step
+        obs = self._flat(self.model._last_obs)  # (n_envs, obs_dim), before the step
         actions = self.run.executed_actions(self.locals.get("clipped_actions", self.locals.get("actions")))
         dones = np.asarray(self.locals["dones"], dtype=bool)
         infos = self.locals["infos"]
@@ -237,8 +301,8 @@ class _RecordAndCheckpoint(BaseCallback):
         self.terminated.append(dones & ~truncated)
         self.truncated.append(truncated)
         for index in np.flatnonzero(dones):
-            self.terminal_obs.append(np.asarray(infos[index]["terminal_observation"], dtype=np.float32))
-        self.next_obs_last = np.asarray(self.locals["new_obs"], dtype=np.float32).copy()
+            self.terminal_obs.append(self._flat(infos[index]["terminal_observation"]))
+        self.next_obs_last = self._flat(self.locals["new_obs"]).copy()
         self.progress.update(len(dones))
         # PPO finishes its last rollout past the goal: those steps are neither checkpointed nor kept.
         due = self.pending is None and self.run.trained_steps < self.run.train_goal
@@ -300,10 +364,20 @@ class _TrainingRun:
         self.eval_episodes = eval_episodes
         self.n_envs = n_envs or DEFAULT_N_ENVS[algo]
         self.algo_kwargs = {**DEFAULT_ALGO_KWARGS[algo], **(algo_kwargs or {})}
+        self._packer: tuple[PackedObservations | None] | None = None
         self.state_path = self.dir / "state.json"
         self.state: dict[str, Any] = self._load_state()
         self.resumed_at: int | None = None
         self.train_goal = self.trained_steps
+
+    @property
+    def packer(self) -> PackedObservations | None:
+        """How the run's Dict observations are packed into rows (None for a Box), from the env's space."""
+        if self._packer is None:
+            spec_env = gym.make(self.env_id)
+            self._packer = (observation_packer(self.env_id, spec_env.observation_space),)
+            spec_env.close()
+        return self._packer[0]
 
     # -------------------------------------------------------------- state
     def _load_state(self) -> dict[str, Any]:
@@ -480,7 +554,15 @@ class _TrainingRun:
         if self.algo in ("sac", "td3"):
             # SB3's default size, grown so that the first run's history never wraps (D4RL kept all of it)
             kwargs.setdefault("buffer_size", max(1_000_000, train_steps))
-        model = _algo_class(self.algo)("MlpPolicy", env, seed=self.seed, device="cpu", verbose=0, **kwargs)
+        policy = "MlpPolicy"
+        if self.packer is not None:
+            # SB3's CombinedExtractor gives every image NatureCNN, whose convolutions need 36 pixels a side:
+            # MiniGrid's 7 x 7 view gets the small MinAtarCNN of this package's MultiInputExtractor instead.
+            from sb3_modt.common.extractors import MultiInputExtractor
+
+            policy = "MultiInputPolicy"
+            kwargs["policy_kwargs"] = {"features_extractor_class": MultiInputExtractor, **kwargs.get("policy_kwargs", {})}
+        model = _algo_class(self.algo)(policy, env, seed=self.seed, device="cpu", verbose=0, **kwargs)
         return model, env
 
     def load_model(self, checkpoint: dict[str, Any]) -> Any:

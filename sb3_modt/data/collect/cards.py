@@ -12,6 +12,7 @@ import numpy as np
 from sb3_modt.data.collect.behaviour import _TrainingRun
 from sb3_modt.data.scores import env_family, normalized_score, reference_scores
 from sb3_modt.data.storage import dataset_stats
+from sb3_modt.envs import env_spec
 
 
 def actions_on_bounds_fraction(actions: np.ndarray, low: Sequence[float], high: Sequence[float]) -> float:
@@ -41,10 +42,15 @@ def _versions(env_id: str | None = None) -> dict[str, str]:
         "torch": torch.__version__,
         "platform": platform.platform(),
     }
-    if env_id is not None and "box2d" in str(gymnasium.spec(env_id).entry_point):
+    entry_point = str(env_spec(env_id).entry_point) if env_id is not None else ""
+    if "box2d" in entry_point:
         import Box2D
 
         versions["box2d"] = Box2D.__version__
+    if env_id is not None and "MiniGrid" in env_id:
+        import minigrid
+
+        versions["minigrid"] = minigrid.__version__
     return versions
 
 

@@ -13,7 +13,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_modt.data.collect.behaviour import ALGOS, DEFAULT_N_ENVS, _TrainingRun, check_algo_fits, is_discrete
+from sb3_modt.data.collect.behaviour import (
+    ALGOS,
+    DEFAULT_N_ENVS,
+    _TrainingRun,
+    check_algo_fits,
+    is_discrete,
+    observation_packer,
+)
 from sb3_modt.data.collect.cards import (
     _behaviour_fields,
     _checkpoint_summary,
@@ -26,9 +33,11 @@ from sb3_modt.data.collect.cards import (
 from sb3_modt.data.collect.levels import LEVELS, select_checkpoints
 from sb3_modt.data.collect.replay import episode_ends_of, replay_transitions, thin_episodes
 from sb3_modt.data.collect.rollouts import _policy_fn, rollout
+from sb3_modt.envs import env_spec
 from sb3_modt.data.storage import (
     card_path_for,
     discrete_space_to_json,
+    _joined,
     load_arrays,
     save_concatenation_card,
     save_dataset,
@@ -202,6 +211,10 @@ def _collect_level(settings: _Settings, level: str, overwrite: bool) -> Path:
     else:
         arrays = _trained_level(settings, level, card)
     card.update(_data_fields(settings.env_id, arrays, card))
+    packer = observation_packer(settings.env_id, _observation_space(settings.env_id))
+    if packer is not None:  # each key of a Dict observation back in its own array and dtype
+        for key in ("observations", "next_observations"):
+            arrays[key] = packer.unpack(arrays[key])  # type: ignore[assignment]
     if level == "random":
         card["behaviour_policy"]["eval_return_mean"] = card["return_mean"]
     path = save_dataset(card_path, arrays, card)
@@ -231,7 +244,7 @@ def _card_header(settings: _Settings, level: str, options: dict[str, Any]) -> di
     card: dict[str, Any] = {
         "name": settings.stem(level).name,
         "env_id": settings.env_id,
-        "env_version": gym.spec(settings.env_id).version,
+        "env_version": env_spec(settings.env_id).version,
         "level": level,
         "seed": settings.seed,
         "collection_steps": settings.steps,
@@ -242,8 +255,13 @@ def _card_header(settings: _Settings, level: str, options: dict[str, Any]) -> di
     if settings.note:
         card["note"] = settings.note
     spec_env = gym.make(settings.env_id)
-    space = spec_env.action_space
+    space, observation_space = spec_env.action_space, spec_env.observation_space
     spec_env.close()
+    if isinstance(observation_space, gym.spaces.Dict):
+        from sb3_modt.common.save_util import space_to_json
+
+        observation_packer(settings.env_id, observation_space)  # refuses a Text entry, naming it
+        card["observation_space"] = space_to_json(observation_space)
     if is_discrete(space):
         card["action_space"] = discrete_space_to_json(space)  # type: ignore[arg-type]
     else:
@@ -264,6 +282,13 @@ def _save_medium_expert(settings: _Settings, card_path: Path, card: dict[str, An
         **_data_fields(settings.env_id, arrays, card),
     )
     return save_concatenation_card(card_path, parts, card)
+
+
+def _observation_space(env_id: str) -> gym.spaces.Space:  # type: ignore[type-arg]
+    spec_env = gym.make(env_id)
+    space = spec_env.observation_space
+    spec_env.close()
+    return space
 
 
 def _level_seed(seed: int, level: str) -> int:
@@ -344,5 +369,5 @@ def load_arrays_of(parts: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[d
                 value = value.copy()
                 value[-1] = True
             pieces.append(value)
-        arrays[key] = np.concatenate(pieces)
+        arrays[key] = _joined(pieces)
     return arrays, [card for _, card in loaded]

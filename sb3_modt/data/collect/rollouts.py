@@ -9,7 +9,13 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from sb3_modt.data.collect.behaviour import TD3_COLLECTION_NOISE, _TrainingRun, is_discrete, stored_actions
+from sb3_modt.data.collect.behaviour import (
+    TD3_COLLECTION_NOISE,
+    _TrainingRun,
+    is_discrete,
+    observation_packer,
+    stored_actions,
+)
 
 
 def rollout(
@@ -23,14 +29,19 @@ def rollout(
     """``steps`` transitions of one env, episodes back to back (the last one cut off with neither flag).
 
     :param policy: maps an observation to an action; None samples uniform random actions
+
+    Dict observations are returned packed into float32 rows (:class:`~sb3_modt.data.collect.behaviour.PackedObservations`),
+    as the training run records them; the policy is given the env's own observation.
     """
     env = gym.make(env_id)
+    packer = observation_packer(env_id, env.observation_space)
+    flat = np.ravel if packer is None else packer.pack
     space = env.action_space
     discrete = is_discrete(space)
     if not (discrete or isinstance(space, gym.spaces.Box)):
         raise ValueError(f"{env_id}: D4RL-style collection needs a Box or discrete action space, got {space}")
     space.seed(seed)
-    obs_dim = int(np.prod(env.observation_space.shape))  # type: ignore[arg-type]
+    obs_dim = int(np.prod(env.observation_space.shape)) if packer is None else packer.dim  # type: ignore[arg-type]
     observations = np.empty((steps, obs_dim), dtype=np.float32)
     next_observations = np.empty((steps, obs_dim), dtype=np.float32)
     # Box: float32 (steps, act_dim); Discrete: int64 (steps, 1); MultiDiscrete: int64 (steps, entries)
@@ -47,10 +58,10 @@ def rollout(
             action = np.clip(np.asarray(action, dtype=np.float32).reshape(space.shape), space.low, space.high)  # type: ignore[attr-defined]
         next_obs, reward, terminated, truncated, _ = env.step(action)
         observations[t], actions[t], rewards[t], next_observations[t] = (
-            np.ravel(obs),
+            flat(obs),
             np.ravel(action),
             reward,
-            np.ravel(next_obs),
+            flat(next_obs),
         )
         terminals[t], timeouts[t] = terminated, truncated and not terminated
         obs = env.reset()[0] if terminated or truncated else next_obs
