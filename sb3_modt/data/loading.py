@@ -40,18 +40,25 @@ def load_dataset(source: Any, **options: Any) -> TrajectoryDataset:
         ``observation_space``, ``metadata`` override what the source says; ``env`` (an env or env id)
         checks the dataset's spaces against that env; ``max_episode_steps`` (default 1000) splits
         flat files that have no ``timeouts``; ``scaled_actions`` (SB3 replay buffers only, default True)
-        says the buffer holds actions scaled to [-1, 1], as SB3's off-policy algorithms store them
+        says the buffer holds actions scaled to [-1, 1], as SB3's off-policy algorithms store them;
+        ``drop_keys`` (Minari datasets only) loads Dict observations without these keys (MiniGrid's ``mission``,
+        a Text entry that is refused otherwise)
     :return: the dataset
     """
     env = options.pop("env", None)
     max_episode_steps = options.pop("max_episode_steps", D4RL_MAX_EPISODE_STEPS)
     scaled_actions = options.pop("scaled_actions", None)
+    drop_keys = options.pop("drop_keys", None)
     unknown = sorted(set(options) - set(_DATASET_OPTIONS))
     if unknown:
         raise TypeError(
             f"load_dataset: unknown option(s) {unknown}; known: "
-            f"{[*_DATASET_OPTIONS, 'env', 'max_episode_steps', 'scaled_actions']}"
+            f"{[*_DATASET_OPTIONS, 'env', 'max_episode_steps', 'scaled_actions', 'drop_keys']}"
         )
+    if drop_keys is not None:
+        if not _is_minari_source(source):
+            raise TypeError(f"load_dataset: drop_keys applies to Minari datasets only, not to {source!r:.80}")
+        options["drop_keys"] = drop_keys
     if scaled_actions is not None and not _looks_like_replay_buffer(source):
         raise TypeError(
             f"load_dataset: scaled_actions applies to Stable-Baselines3 replay buffers only, not to a "
@@ -65,6 +72,17 @@ def load_dataset(source: Any, **options: Any) -> TrajectoryDataset:
     if env is not None:
         check_spaces(dataset, env)
     return dataset
+
+
+def _is_minari_source(source: Any) -> bool:
+    """A ``minari:`` id or a Minari dataset's folder."""
+    if not isinstance(source, (str, os.PathLike)):
+        return False
+    text = os.fspath(source)
+    if text.startswith("minari:"):
+        return True
+    path = Path(text).expanduser()
+    return (path / "data" / "metadata.json").is_file() or (path / "metadata.json").is_file()
 
 
 def _dispatch(

@@ -22,6 +22,7 @@ import yaml
 
 from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.data.scores import normalized_score
+from sb3_modt.envs import is_registered
 from sb3_modt.zoo.config import ALGOS
 from sb3_modt.zoo.train import latest_run_id, run_name
 
@@ -76,7 +77,7 @@ def _env_of_run(run_path: Path, dataset: str, model: OfflineAlgorithm) -> str:
 
 def _check_env(env_id: str, model: OfflineAlgorithm, model_path: Path, where: str) -> None:
     """A registered Gymnasium id, or an error naming it (and the closest registered ids)."""
-    if env_id in gym.envs.registry:
+    if is_registered(env_id):  # a "module:Env-vN" id too (the shipped MiniGrid data's)
         return
     close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=3)
     hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""

@@ -50,6 +50,7 @@ from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.online import fine_tuning_problem
 from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.data import load_dataset
+from sb3_modt.envs import is_registered
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.evaluation import OfflineEvalCallback, make_vec_env
 from sb3_modt.files import atomic_write_text
@@ -291,7 +292,7 @@ def _callbacks(args: argparse.Namespace, env_id: str, save_path: Path) -> tuple[
 
 
 def _check_env_id(hyperparams: Hyperparams, env_id: str) -> None:
-    if env_id not in gym.envs.registry:
+    if not is_registered(env_id):  # a "module:Env-vN" id too (the shipped MiniGrid data's)
         close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,9 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_modt.common.actions import SUPPORTED_ACTIONS
+from sb3_modt.common.observations import take
 from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.data.storage import _joined
 from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _require
 
 
@@ -72,14 +75,71 @@ def load_minari_folder(path: str | os.PathLike, **options: Any) -> TrajectoryDat
     return _from_minari(dataset, data_path, options)
 
 
+# The entries of a Dict observation that load as arrays (a Text entry, MiniGrid's mission, does not).
+_DICT_ENTRIES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+
+
+def _observation_space(data_path: Path, space: Any, drop_keys: Sequence[str]) -> spaces.Box | spaces.Dict:
+    """The space observations load as: a Box as it is; a Dict (Minari's MiniGrid layout: one HDF5 group per
+    episode, one array per key) without ``drop_keys``, refusing an entry that has no array layout, naming it."""
+    where = data_path / "metadata.json"
+    if isinstance(space, spaces.Box):
+        if drop_keys:
+            raise DatasetError(f"{where}: drop_keys={list(drop_keys)} given, but the observations are a {space}")
+        return space
+    if not isinstance(space, spaces.Dict):
+        raise DatasetError(
+            f"{where}: key 'observation_space' is {space}; supported: Box observations, or a Dict of "
+            "Box, Discrete, MultiDiscrete and MultiBinary entries"
+        )
+    unknown = sorted(set(drop_keys) - set(space.spaces))
+    if unknown:
+        raise DatasetError(f"{where}: drop_keys names {unknown}, not keys of the observation space {space}")
+    kept = {}
+    for key, entry in space.spaces.items():
+        if key in drop_keys:
+            continue
+        if not isinstance(entry, _DICT_ENTRIES) or (isinstance(entry, spaces.MultiDiscrete) and entry.nvec.ndim != 1):
+            hint = " (MiniGrid's mission: one sentence per env family, which sb3_modt.envs drops too)"
+            raise DatasetError(
+                f"{where}: observation key {key!r} is {entry}, which has no array layout here; supported entries: "
+                f"Box, Discrete, MultiDiscrete, MultiBinary. Load without it: load_dataset(..., drop_keys=[{key!r}])"
+                + (hint if key == "mission" else "")
+            )
+        kept[key] = entry
+    if not kept:
+        raise DatasetError(f"{where}: no observation key is left once {list(drop_keys)} are dropped")
+    return spaces.Dict(kept)
+
+
+def _episode_observations(where: Path, key: str, observations: Any, rows: int, space: spaces.Space) -> Any:
+    """An episode's ``rows`` observations: float32 ``(rows, obs_dim)`` for a Box, each kept key's array for a Dict."""
+    if isinstance(space, spaces.Box):
+        value = np.asarray(observations)
+        if len(value) != rows:
+            raise DatasetError(f"{where}: {key}/observations has {len(value)} rows, expected {rows}")
+        return value.astype(np.float32).reshape(rows, -1)
+    assert isinstance(space, spaces.Dict)
+    if not isinstance(observations, dict):
+        raise DatasetError(f"{where}: {key}/observations is not a group of per-key arrays, but the space is a Dict")
+    arrays = {}
+    for name in space.spaces:
+        if name not in observations:
+            raise DatasetError(f"{where}: {key}/observations has no key {name!r} (has {sorted(observations)})")
+        value = np.asarray(observations[name])
+        if len(value) != rows:
+            raise DatasetError(f"{where}: {key}/observations/{name} has {len(value)} rows, expected {rows}")
+        arrays[name] = value
+    return arrays
+
+
 def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> TrajectoryDataset:
     where = data_path / "main_data.hdf5"
-    observation_space, action_space = dataset.observation_space, dataset.action_space
-    if not isinstance(observation_space, spaces.Box):
-        raise DatasetError(
-            f"{data_path / 'metadata.json'}: key 'observation_space' is {observation_space}; only Box observations "
-            "are supported"
-        )
+    drop_keys = options.pop("drop_keys", None) or ()
+    if isinstance(drop_keys, str):
+        drop_keys = (drop_keys,)
+    observation_space = _observation_space(data_path, dataset.observation_space, tuple(drop_keys))
+    action_space = dataset.action_space
     discrete = isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete))
     if not (discrete or isinstance(action_space, spaces.Box)):
         raise DatasetError(
@@ -93,7 +153,6 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
             if steps == 0:
                 raise DatasetError(f"{where}: {key} is empty (0 steps)")
             for field, value, rows in (
-                ("observations", episode.observations, steps + 1),
                 ("actions", episode.actions, steps),
                 ("terminations", episode.terminations, steps),
                 ("truncations", episode.truncations, steps),
@@ -103,9 +162,9 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
                         f"{where}: {key}/{field} has {len(value)} rows, expected {rows} "
                         f"({key}/rewards has {steps} steps)"
                     )
-            obs = np.asarray(episode.observations, dtype=np.float32).reshape(steps + 1, -1)
-            observations.append(obs[:-1])
-            next_observations.append(obs[1:])
+            obs = _episode_observations(where, key, episode.observations, steps + 1, observation_space)
+            observations.append(take(obs, slice(None, -1)))
+            next_observations.append(take(obs, slice(1, None)))
             actions.append(_episode_actions(where, key, episode.actions, steps, action_space))
             rewards.append(np.asarray(episode.rewards, dtype=np.float32).reshape(-1))
             lengths.append(steps)
@@ -121,7 +180,7 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
     metadata = dataset.storage.metadata
     env_spec = getattr(dataset, "env_spec", None)
     options.setdefault("name", dataset.id)
-    options.setdefault("env_id", getattr(env_spec, "id", None))
+    options.setdefault("env_id", _env_id(getattr(env_spec, "id", None), tuple(drop_keys)))
     if options.get("ref_min_score") is None and options.get("ref_max_score") is None:
         options["ref_min_score"] = metadata.get("ref_min_score")
         options["ref_max_score"] = metadata.get("ref_max_score")
@@ -131,21 +190,33 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
         "minari_id": dataset.id,
         "minari_version": dataset.minari_version,
     }
+    if drop_keys:
+        card["dropped_observation_keys"] = list(drop_keys)
     options["metadata"] = {**card, **dict(options.get("metadata") or {})}
     options.setdefault("observation_space", observation_space)
     options.setdefault("action_space", action_space)
     try:
         return TrajectoryDataset(
-            np.concatenate(observations),
+            _joined(observations),
             np.concatenate(actions),
             np.concatenate(rewards),
             np.cumsum(lengths),
             np.array(terminated),
-            next_observations=np.concatenate(next_observations),
+            next_observations=_joined(next_observations),
             **options,
         )
     except ValueError as error:
         raise DatasetError(f"{where}: {error}") from error
+
+
+def _env_id(env_id: str | None, drop_keys: tuple[str, ...]) -> str | None:
+    """The env to evaluate in: a MiniGrid id whose mission was dropped is the one :mod:`sb3_modt.envs` registers
+    without it, where there is one."""
+    from sb3_modt.envs import MINIGRID_IDS, MODULE, no_mission_id
+
+    if env_id in MINIGRID_IDS and drop_keys == ("mission",):
+        return f"{MODULE}:{no_mission_id(env_id)}"
+    return env_id
 
 
 def _episode_actions(where: Path, key: str, actions: Any, steps: int, space: spaces.Space) -> np.ndarray:
