@@ -74,9 +74,17 @@ def trained_run(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
 
 
 def _dataset_for(env_id: str) -> TrajectoryDataset:
+    if "MiniGrid" in env_id:
+        pytest.importorskip("minigrid")
     env = gym.make(env_id)
     space = env.action_space
     env.close()
+    if isinstance(env.observation_space, gym.spaces.Dict):  # MiniGrid's view and direction: the shipped data
+        from sb3_modt.data import load_dataset
+        from sb3_modt.data.storage import EMBEDDED_DIR
+
+        name = next(p.stem for p in sorted(EMBEDDED_DIR.glob("*.json")) if json.loads(p.read_text())["env_id"] == env_id)
+        return load_dataset(name)
     discrete = isinstance(space, gym.spaces.Discrete)
     arrays = _arrays(env.observation_space.shape[0], 1 if discrete else space.shape[0])
     if discrete:  # integer actions of the env's Discrete space
@@ -166,6 +174,7 @@ def test_transformer_configs_hold_the_published_values_and_prompts(algo: str) ->
     assert default.kwargs["warmup_steps"] == 10_000
     by_env = dict(zip(("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"), prompts))
     by_env["LunarLander-v3"] = 300  # nothing published: above the expert return its collector measured (269.9)
+    by_env["sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0"] = 1.0  # MiniGrid's returns lie in [0, 1)
     for name, hyperparams in entries.items():
         if name != "default":
             assert hyperparams.kwargs["target_return"] == by_env[hyperparams.env], name

@@ -126,6 +126,32 @@ lunarlander-medium-expert-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
 
+# MiniGrid-DoorKey-5x5 without its mission (Dict observations; Discrete(7) actions; evaluating needs minigrid),
+# made by `sb3-modt collect` with PPO (benchmarks/data/make_embedded.sh), at the LunarLander entries' CPU size.
+minigrid-doorkey-5x5-medium-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+minigrid-doorkey-5x5-medium-replay-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+minigrid-doorkey-5x5-expert-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
+minigrid-doorkey-5x5-medium-expert-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  n_timesteps: !!float 5e3
+  batch_size: 64
+
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Paper values.
 d4rl:halfcheetah-medium-v2:

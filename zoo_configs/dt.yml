@@ -198,6 +198,51 @@ lunarlander-medium-expert-mini:
   warmup_steps: 500
   policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
 
+# MiniGrid-DoorKey-5x5 without its mission (Dict observations: the 7x7x3 view and the direction; Discrete(7)
+# actions; evaluating needs minigrid), made by `sb3-modt collect` with PPO (benchmarks/data/make_embedded.sh),
+# at the LunarLander entries' CPU size. The env id names the module that registers the env without the mission.
+# D4RL has no scores for MiniGrid: its raw returns lie in [0, 1) (1 - 0.9 * steps / max_steps at the goal),
+# so they are embedded unscaled, and the prompt 1 lies above the expert set's mean return.
+minigrid-doorkey-5x5-medium-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  target_return: 1.0
+  reward_scale: 1.0
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+minigrid-doorkey-5x5-medium-replay-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  target_return: 1.0
+  reward_scale: 1.0
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+minigrid-doorkey-5x5-expert-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  target_return: 1.0
+  reward_scale: 1.0
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
+minigrid-doorkey-5x5-medium-expert-mini:
+  env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
+  policy: MultiInputPolicy
+  target_return: 1.0
+  reward_scale: 1.0
+  n_timesteps: !!float 5e3
+  batch_size: 64
+  warmup_steps: 500
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Published values.
 d4rl:halfcheetah-medium-v2:

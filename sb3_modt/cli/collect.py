@@ -7,7 +7,7 @@ import json
 import logging
 import sys
 
-from sb3_modt.data.collect.behaviour import ALGOS, check_algo_fits
+from sb3_modt.data.collect.behaviour import ALGOS, check_algo_fits, observation_packer
 from sb3_modt.data.collect.collection import collect, default_prefix
 from sb3_modt.data.collect.levels import LEVELS
 from sb3_modt.data.collect.minari_export import export_minari
@@ -75,6 +75,7 @@ def _check_env(env_id: str, algo: str) -> None:
         raise ValueError(f"--env: {error}") from None
     try:
         check_algo_fits(algo, env_id, env.action_space)
+        observation_packer(env_id, env.observation_space)  # a Text entry (MiniGrid's mission) is refused here
     except ValueError as error:
         raise ValueError(f"--env: {error}") from None
     finally:

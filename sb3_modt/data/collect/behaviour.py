@@ -114,12 +114,14 @@ def observation_packer(env_id: str, space: gym.spaces.Space) -> PackedObservatio
     """The packing of a Dict observation space (None for a Box); an entry it cannot hold is refused, naming it."""
     if not isinstance(space, gym.spaces.Dict):
         return None
-    text = [key for key, sub in space.spaces.items() if isinstance(sub, gym.spaces.Text)]
-    if text:
+    entries = (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)
+    other = [key for key, sub in space.spaces.items() if not isinstance(sub, entries)]
+    if other:
         raise ValueError(
-            f"{env_id}: the observation key {text[0]!r} is a Text space ({space.spaces[text[0]]}), which has no array "
-            "layout; drop it with a wrapper (MiniGrid's mission: sb3_modt.envs.DropMission, or the ids it registers, "
-            "e.g. 'sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0')"
+            f"{env_id}: the observation key {other[0]!r} is a {type(space.spaces[other[0]]).__name__} space, which has "
+            "no array layout (a Dict's entries may be Box, Discrete, MultiDiscrete or MultiBinary); drop it with a "
+            "wrapper (MiniGrid's Text mission: sb3_modt.envs.DropMission, or the ids it registers, e.g. "
+            "'sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0')"
         )
     try:
         return PackedObservations(space)

@@ -172,6 +172,7 @@ def collect(
         raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
     spec_env = gym.make(env_id)
     check_algo_fits(algo, env_id, spec_env.action_space)
+    observation_packer(env_id, spec_env.observation_space)  # a Text entry (MiniGrid's mission) is refused first
     spec_env.close()
     n_envs = n_envs or DEFAULT_N_ENVS[algo]
     settings = _Settings(

@@ -7,7 +7,9 @@ import os
 import numpy as np
 
 from sb3_modt.data.collect.replay import episode_ends_of
-from sb3_modt.data.storage import load_arrays
+from sb3_modt.common.observations import take
+from sb3_modt.data.storage import _joined, load_arrays
+from sb3_modt.envs import env_spec
 
 
 def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwrite: bool = False) -> str:
@@ -35,7 +37,7 @@ def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwri
     starts = np.concatenate([[0], ends[:-1]])
     buffers = []
     for index, (start, end) in enumerate(zip(starts, ends)):
-        observations = np.concatenate([arrays["observations"][start:end], arrays["next_observations"][end - 1 : end]])
+        observations = _joined([take(arrays["observations"], slice(start, end)), take(arrays["next_observations"], slice(end - 1, end))])
         terminations = arrays["terminals"][start:end].copy()
         truncations = arrays["timeouts"][start:end].copy()
         truncations[-1] = not terminations[-1]  # a cut-off episode is a truncation for Minari
@@ -49,7 +51,8 @@ def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwri
                 truncations=truncations,
             )
         )
-    env_id = card["env_id"]
+    # Minari reads the id with gymnasium.spec, which takes no "module:" form: the module registers it here first.
+    env_id = env_spec(card["env_id"]).id
     minari.create_dataset_from_buffers(
         dataset_id,
         buffers,

@@ -211,11 +211,13 @@ def _from_minari(dataset: Any, data_path: Path, options: dict[str, Any]) -> Traj
 
 def _env_id(env_id: str | None, drop_keys: tuple[str, ...]) -> str | None:
     """The env to evaluate in: a MiniGrid id whose mission was dropped is the one :mod:`sb3_modt.envs` registers
-    without it, where there is one."""
+    without it, where there is one, named with its module so that ``gymnasium.make`` finds it anywhere."""
     from sb3_modt.envs import MINIGRID_IDS, MODULE, no_mission_id
 
     if env_id in MINIGRID_IDS and drop_keys == ("mission",):
         return f"{MODULE}:{no_mission_id(env_id)}"
+    if env_id in {no_mission_id(base) for base in MINIGRID_IDS}:  # exported by sb3-modt collect --minari
+        return f"{MODULE}:{env_id}"
     return env_id
 
 
