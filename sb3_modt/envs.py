@@ -70,7 +70,6 @@ def _register() -> None:
             gym.register(env_id, entry_point=f"{MODULE}:make_without_mission", kwargs={"base_id": base_id})
 
 
-
 def env_spec(env_id: str) -> Any:
     """``gymnasium.spec`` of an id, a ``"module:Env-vN"`` one included (``gymnasium.make``'s form, which imports
     the module that registers the env; ``gymnasium.spec`` itself does not read it)."""

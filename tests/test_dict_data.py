@@ -42,7 +42,9 @@ def flat(parts: list[dict[str, np.ndarray]]) -> dict[str, object]:
     """D4RL-style flat arrays of ``parts``: episodes back to back, Dict observations key by key."""
     observations = {key: np.concatenate([e[key][:-1] for e in parts]) for key in ("direction", "image")}
     following = {key: np.concatenate([e[key][1:] for e in parts]) for key in ("direction", "image")}
-    terminals = np.concatenate([np.eye(1, len(e["rewards"]), len(e["rewards"]) - 1)[0] * e["terminated"] for e in parts])
+    terminals = np.concatenate(
+        [np.eye(1, len(e["rewards"]), len(e["rewards"]) - 1)[0] * e["terminated"] for e in parts]
+    )
     timeouts = np.zeros(len(terminals), dtype=bool)
     timeouts[np.cumsum(LENGTHS)[1] - 1] = True
     return {
@@ -147,7 +149,9 @@ def test_minari_dict_observations_load_key_by_key(minari_dir: Path) -> None:
 
 def test_minari_text_mission_is_refused_naming_the_key_unless_dropped(minari_dir: Path) -> None:
     write_minari("test/minigrid/mission-v0", minari_episodes(True), WITH_MISSION, spaces.Discrete(7))
-    with pytest.raises(DatasetError, match=r"metadata.json: observation key 'mission' is Text.*drop_keys=\['mission'\]"):
+    with pytest.raises(
+        DatasetError, match=r"metadata.json: observation key 'mission' is Text.*drop_keys=\['mission'\]"
+    ):
         load_dataset("minari:test/minigrid/mission-v0")
     dataset = load_dataset("minari:test/minigrid/mission-v0", drop_keys=["mission"])
     assert dataset.observation_space == SPACE and dataset.num_transitions == sum(LENGTHS)

@@ -31,7 +31,12 @@ SPACE = spaces.Dict({"direction": spaces.Discrete(4), "image": spaces.Box(0, 255
 LEVELS = ("medium", "medium-replay", "expert", "medium-expert")
 NAMES = tuple(f"minigrid-doorkey-5x5-{level}-mini" for level in LEVELS)
 MAX_BYTES = 2_000_000  # of the 20 MB issue 32 allows for all its new data
-TINY = {**TINY_COLLECT, "n_envs": 4, "algo_kwargs": {"n_steps": 64, "policy_kwargs": {"features_extractor_kwargs": {"cnn_output_dim": 16}}}}  # fmt: skip
+SMALL_CNN = {"policy_kwargs": {"features_extractor_kwargs": {"cnn_output_dim": 16}}}
+TINY = {**TINY_COLLECT, "n_envs": 4, "algo_kwargs": {"n_steps": 64, **SMALL_CNN}}
+
+
+def _run(work: Path) -> _TrainingRun:
+    return _TrainingRun(ENV, "ppo", 0, work, eval_freq=512, eval_episodes=2, n_envs=4, algo_kwargs=TINY["algo_kwargs"])  # type: ignore[arg-type]
 
 
 def _card(name: str) -> dict:
@@ -80,9 +85,11 @@ def test_each_collected_level_keeps_the_dict_observations_key_by_key(tiny: dict[
 def test_the_collected_observations_are_the_env_s_own(tiny: dict[str, Path]) -> None:
     """The first episode of a policy level starts from the env's reset with the level's seed: its first view matches."""
     dataset = load_dataset(str(tiny["medium-replay"]))
-    run = _TrainingRun(ENV, "ppo", 0, tiny["work"], eval_freq=512, eval_episodes=2, n_envs=4, algo_kwargs=TINY["algo_kwargs"])  # type: ignore[arg-type]  # fmt: skip
-    replay = replay_transitions(run, json.loads(tiny["medium-replay"].read_text())["behaviour_policy"]["medium"]["checkpoint_step"])  # fmt: skip
-    assert replay["observations"].dtype == np.float32 and replay["observations"].shape[1] == 1 + 7 * 7 * 3  # packed: the direction, then the view
+    medium_step = json.loads(tiny["medium-replay"].read_text())["behaviour_policy"]["medium"]["checkpoint_step"]
+    replay = replay_transitions(_run(tiny["work"]), medium_step)
+    assert (
+        replay["observations"].dtype == np.float32 and replay["observations"].shape[1] == 1 + 7 * 7 * 3
+    )  # packed: the direction, then the view
     arrays = rollout(ENV, 20, seed=5, progress=False)
     env = gym.make(ENV)
     first, _ = env.reset(seed=5)
@@ -92,13 +99,15 @@ def test_the_collected_observations_are_the_env_s_own(tiny: dict[str, Path]) -> 
 
 
 def test_collecting_minigrid_with_its_text_mission_is_refused_naming_the_key(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match=r"observation key 'mission' is a MissionSpace space, which has no array layout.*DropMission"):
+    with pytest.raises(
+        ValueError, match=r"observation key 'mission' is a MissionSpace space, which has no array layout.*DropMission"
+    ):
         collect("MiniGrid-DoorKey-5x5-v0", "medium", out=tmp_path, work_dir=tmp_path / "work", **TINY)  # type: ignore[arg-type]
     assert not (tmp_path / "work").exists()
 
 
 def test_the_collector_s_ppo_sees_the_view_through_the_small_cnn(tiny: dict[str, Path]) -> None:
-    run = _TrainingRun(ENV, "ppo", 0, tiny["work"], eval_freq=512, eval_episodes=2, n_envs=4, algo_kwargs=TINY["algo_kwargs"])  # type: ignore[arg-type]  # fmt: skip
+    run = _run(tiny["work"])
     model = run.load_model(run.checkpoints[-1])
     extractor = model.policy.features_extractor
     assert isinstance(extractor, MultiInputExtractor) and isinstance(extractor.extractors["image"], MinAtarCNN)
@@ -117,10 +126,15 @@ def test_minari_export_round_trips_the_dict_observations(tiny: dict[str, Path], 
     np.testing.assert_array_equal(theirs.actions, ours.actions)
 
 
-def test_cli_refuses_minigrid_with_its_mission_in_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_refuses_minigrid_with_its_mission_in_one_error_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from sb3_modt.cli import main
 
-    assert main(["collect", "--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert (
+        main(["collect", "--env", "MiniGrid-DoorKey-5x5-v0", "--algo", "ppo", "--out", str(tmp_path), "--no-progress"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("sb3-modt collect: error: --env: MiniGrid-DoorKey-5x5-v0: the observation key 'mission'")
     assert len(err.strip().splitlines()) == 1
@@ -150,7 +164,9 @@ def test_each_loads_by_name_as_its_card_says(name: str) -> None:
 
 
 def test_levels_are_ordered_by_return_as_their_cards_say() -> None:
-    medium, replay, expert = (_card(f"minigrid-doorkey-5x5-{level}-mini") for level in ("medium", "medium-replay", "expert"))  # fmt: skip
+    medium, replay, expert = (
+        _card(f"minigrid-doorkey-5x5-{level}-mini") for level in ("medium", "medium-replay", "expert")
+    )
     references = expert["reference_returns"]
     assert references["random"] < medium["behaviour_policy"]["eval_return_mean"] < references["expert"]
     assert medium["behaviour_policy"]["level_score_scale"] == "run-relative"

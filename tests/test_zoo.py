@@ -83,7 +83,9 @@ def _dataset_for(env_id: str) -> TrajectoryDataset:
         from sb3_modt.data import load_dataset
         from sb3_modt.data.storage import EMBEDDED_DIR
 
-        name = next(p.stem for p in sorted(EMBEDDED_DIR.glob("*.json")) if json.loads(p.read_text())["env_id"] == env_id)
+        name = next(
+            p.stem for p in sorted(EMBEDDED_DIR.glob("*.json")) if json.loads(p.read_text())["env_id"] == env_id
+        )
         return load_dataset(name)
     discrete = isinstance(space, gym.spaces.Discrete)
     arrays = _arrays(env.observation_space.shape[0], 1 if discrete else space.shape[0])

@@ -378,7 +378,7 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         **dict(card),
         "data_file": data_path.name,
         "n_transitions": len(stored["rewards"]),
-        "n_episodes": int(len(episode_ends(stored["terminals"], stored["timeouts"]))),
+        "n_episodes": len(episode_ends(stored["terminals"], stored["timeouts"])),
         **({"observation_dim": int(stored["observations"].shape[1])} if coding is None else {}),
         "action_dim": int(stored["actions"].shape[1]),
         "data_sha256": data_hash(stored, layout),
@@ -485,29 +485,37 @@ def load_arrays(path_or_card: str | os.PathLike[str]) -> tuple[dict[str, np.ndar
             )
     if "data_sha256" in card and data_hash(stored, layout) != card["data_sha256"]:
         raise ValueError(f"{data_path}: contents do not match the card {card_path.name} (data_sha256 differs)")
+    loaded: dict[str, Any] = {key: stored[key] for key in ("actions", "rewards", "terminals", "timeouts")}
+    loaded.update(_expanded_observations(stored, coding, data_path))  # a Dict's observations: one array per key
+    return loaded, card
+
+
+def _expanded_observations(
+    stored: Mapping[str, np.ndarray], coding: ObservationCoding | None, data_path: Path
+) -> dict[str, Any]:
+    """``observations`` and the rebuilt ``next_observations`` of a data file's arrays (a Dict's key by key),
+    after checking their row counts."""
     ends = episode_ends(stored["terminals"], stored["timeouts"])
     n = len(stored["rewards"])
-    arrays: dict[str, Any] = {key: stored[key] for key in ("actions", "rewards", "terminals", "timeouts")}
-    for suffix in [""] if coding is None else [f".{key}" for key in coding.keys]:
+    suffixes = [""] if coding is None else [f".{key}" for key in coding.keys]
+    for suffix in suffixes:
         observations, final = stored[f"observations{suffix}"], stored[f"final_next_observations{suffix}"]
         if len(final) != len(ends):
-            raise ValueError(
-                f"{data_path}: {len(final)} final next observations{suffix} for {len(ends)} episodes"
-            )
+            raise ValueError(f"{data_path}: {len(final)} final next observations{suffix} for {len(ends)} episodes")
         if len(observations) != n:
             raise ValueError(f"{data_path}: observations{suffix} has {len(observations)} rows, rewards has {n}")
-    if coding is None:
-        arrays["observations"] = stored["observations"]
-        arrays["next_observations"] = expand_next_observations(
-            stored["observations"], stored["final_next_observations"], ends
+    expanded = {
+        suffix: expand_next_observations(
+            stored[f"observations{suffix}"], stored[f"final_next_observations{suffix}"], ends
         )
-    else:
-        arrays["observations"] = {key: stored[f"observations.{key}"] for key in coding.keys}
-        arrays["next_observations"] = {
-            key: expand_next_observations(stored[f"observations.{key}"], stored[f"final_next_observations.{key}"], ends)
-            for key in coding.keys
-        }
-    return arrays, card
+        for suffix in suffixes
+    }
+    if coding is None:
+        return {"observations": stored["observations"], "next_observations": expanded[""]}
+    return {
+        "observations": {key: stored[f"observations.{key}"] for key in coding.keys},
+        "next_observations": {key: expanded[f".{key}"] for key in coding.keys},
+    }
 
 
 def load_package_dataset(path_or_card: str | os.PathLike[str]) -> TrajectoryDataset:

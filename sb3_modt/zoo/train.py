@@ -50,8 +50,8 @@ from sb3_modt.common.offline_algorithm import OfflineAlgorithm
 from sb3_modt.common.online import fine_tuning_problem
 from sb3_modt.common.signatures import constructor_parameters
 from sb3_modt.data import load_dataset
-from sb3_modt.envs import is_registered
 from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.envs import is_registered
 from sb3_modt.evaluation import OfflineEvalCallback, make_vec_env
 from sb3_modt.files import atomic_write_text
 from sb3_modt.zoo.config import ConfigError, Hyperparams, load_hyperparams

@@ -86,7 +86,9 @@ class PackedObservations:
             sub = space.spaces[entry.key]
             if np.issubdtype(entry.dtype, np.integer) and isinstance(sub, gym.spaces.Box):
                 if max(abs(float(np.min(sub.low))), float(np.max(sub.high))) >= 2**24:
-                    raise ValueError(f"observation key {entry.key!r}: integers beyond 2**24 ({sub}) cannot be collected")
+                    raise ValueError(
+                        f"observation key {entry.key!r}: integers beyond 2**24 ({sub}) cannot be collected"
+                    )
         self.sizes = [int(np.prod(entry.shape)) for entry in self.entries]
         self.dim = sum(self.sizes)
 
@@ -563,7 +565,10 @@ class _TrainingRun:
             from sb3_modt.common.extractors import MultiInputExtractor
 
             policy = "MultiInputPolicy"
-            kwargs["policy_kwargs"] = {"features_extractor_class": MultiInputExtractor, **kwargs.get("policy_kwargs", {})}
+            kwargs["policy_kwargs"] = {
+                "features_extractor_class": MultiInputExtractor,
+                **kwargs.get("policy_kwargs", {}),
+            }
         model = _algo_class(self.algo)(policy, env, seed=self.seed, device="cpu", verbose=0, **kwargs)
         return model, env
 

@@ -33,15 +33,15 @@ from sb3_modt.data.collect.cards import (
 from sb3_modt.data.collect.levels import LEVELS, select_checkpoints
 from sb3_modt.data.collect.replay import episode_ends_of, replay_transitions, thin_episodes
 from sb3_modt.data.collect.rollouts import _policy_fn, rollout
-from sb3_modt.envs import env_spec
 from sb3_modt.data.storage import (
+    _joined,
     card_path_for,
     discrete_space_to_json,
-    _joined,
     load_arrays,
     save_concatenation_card,
     save_dataset,
 )
+from sb3_modt.envs import env_spec
 
 logger = logging.getLogger("sb3_modt.data.collect")
 

@@ -6,8 +6,8 @@ import os
 
 import numpy as np
 
-from sb3_modt.data.collect.replay import episode_ends_of
 from sb3_modt.common.observations import take
+from sb3_modt.data.collect.replay import episode_ends_of
 from sb3_modt.data.storage import _joined, load_arrays
 from sb3_modt.envs import env_spec
 
@@ -37,7 +37,9 @@ def export_minari(path_or_card: str | os.PathLike[str], dataset_id: str, overwri
     starts = np.concatenate([[0], ends[:-1]])
     buffers = []
     for index, (start, end) in enumerate(zip(starts, ends)):
-        observations = _joined([take(arrays["observations"], slice(start, end)), take(arrays["next_observations"], slice(end - 1, end))])
+        observations = _joined(
+            [take(arrays["observations"], slice(start, end)), take(arrays["next_observations"], slice(end - 1, end))]
+        )
         terminations = arrays["terminals"][start:end].copy()
         truncations = arrays["timeouts"][start:end].copy()
         truncations[-1] = not terminations[-1]  # a cut-off episode is a truncation for Minari

@@ -30,8 +30,9 @@ def rollout(
 
     :param policy: maps an observation to an action; None samples uniform random actions
 
-    Dict observations are returned packed into float32 rows (:class:`~sb3_modt.data.collect.behaviour.PackedObservations`),
-    as the training run records them; the policy is given the env's own observation.
+    Dict observations are returned packed into float32 rows
+    (:class:`~sb3_modt.data.collect.behaviour.PackedObservations`), as the training run records them; the
+    policy is given the env's own observation.
     """
     env = gym.make(env_id)
     packer = observation_packer(env_id, env.observation_space)

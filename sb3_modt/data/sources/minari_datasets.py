@@ -14,8 +14,8 @@ from gymnasium import spaces
 from sb3_modt.common.actions import SUPPORTED_ACTIONS
 from sb3_modt.common.observations import take
 from sb3_modt.data.dataset import TrajectoryDataset
-from sb3_modt.data.storage import _joined
 from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _require
+from sb3_modt.data.storage import _joined
 
 
 def minari_root() -> Path:
@@ -95,7 +95,7 @@ def _observation_space(data_path: Path, space: Any, drop_keys: Sequence[str]) ->
     unknown = sorted(set(drop_keys) - set(space.spaces))
     if unknown:
         raise DatasetError(f"{where}: drop_keys names {unknown}, not keys of the observation space {space}")
-    kept = {}
+    kept: dict[str, spaces.Space] = {}  # type: ignore[type-arg]
     for key, entry in space.spaces.items():
         if key in drop_keys:
             continue
