@@ -117,7 +117,9 @@ def _episode_observations(where: Path, key: str, observations: Any, rows: int, s
     if isinstance(space, spaces.Box):
         value = np.asarray(observations)
         if len(value) != rows:
-            raise DatasetError(f"{where}: {key}/observations has {len(value)} rows, expected {rows}")
+            raise DatasetError(
+                f"{where}: {key}/observations has {len(value)} rows, expected {rows} ({key}/rewards has {rows - 1} steps)"
+            )
         return value.astype(np.float32).reshape(rows, -1)
     assert isinstance(space, spaces.Dict)
     if not isinstance(observations, dict):
@@ -128,7 +130,10 @@ def _episode_observations(where: Path, key: str, observations: Any, rows: int, s
             raise DatasetError(f"{where}: {key}/observations has no key {name!r} (has {sorted(observations)})")
         value = np.asarray(observations[name])
         if len(value) != rows:
-            raise DatasetError(f"{where}: {key}/observations/{name} has {len(value)} rows, expected {rows}")
+            raise DatasetError(
+                f"{where}: {key}/observations/{name} has {len(value)} rows, expected {rows} "
+                f"({key}/rewards has {rows - 1} steps)"
+            )
         arrays[name] = value
     return arrays
 
