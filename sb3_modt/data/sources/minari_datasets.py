@@ -118,7 +118,8 @@ def _episode_observations(where: Path, key: str, observations: Any, rows: int, s
         value = np.asarray(observations)
         if len(value) != rows:
             raise DatasetError(
-                f"{where}: {key}/observations has {len(value)} rows, expected {rows} ({key}/rewards has {rows - 1} steps)"
+                f"{where}: {key}/observations has {len(value)} rows, expected {rows} "
+                f"({key}/rewards has {rows - 1} steps)"
             )
         return value.astype(np.float32).reshape(rows, -1)
     assert isinstance(space, spaces.Dict)
