@@ -8,8 +8,10 @@ Per env: medium's mean normalized return (target [20, 80]), the mean of medium-e
 episodes (target >= medium + 20), medium-replay's 10th percentile (target < medium), and per dataset the
 fraction of action entries exactly on the bounds (target <= 5%).
 
-Envs without D4RL scores (the discrete LunarLander-v3 sets) get the table of raw returns instead, with the
-random and expert reference returns the collector measured (tests/test_embedded_discrete.py checks them).
+Envs without D4RL scores (the discrete LunarLander-v3 sets, the Dict-observation MiniGrid-DoorKey-5x5 ones) get
+the table of raw returns instead, with the random and expert reference returns the collector measured
+(tests/test_embedded_discrete.py and tests/test_minigrid.py check them); returns under 10 in size (MiniGrid's lie in
+[0, 1)) are printed with three decimals.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def normalized(name: str) -> np.ndarray:
 
 
 def _steps(value: int) -> str:
+    if value % 1000:
+        return f"{value:,}"
     return f"{value / 1e6:g}M" if value >= 1_000_000 else f"{value / 1e3:g}k"
 
 
@@ -67,6 +71,11 @@ def _is_d4rl(env: str) -> bool:
     return "action_space" not in json.loads((EMBEDDED_DIR / f"{env}-medium-mini.json").read_text())
 
 
+def _raw(value: float) -> str:
+    """A raw return: one decimal, or three where returns are small (MiniGrid's lie in [0, 1))."""
+    return f"{value:,.3f}" if abs(value) < 10 else f"{value:,.1f}"
+
+
 def raw_return_table(env: str) -> None:
     """The datasets of an env D4RL has no scores for: raw returns, and the collector's reference returns."""
     print("| dataset | transitions | episodes | return mean ± std | behaviour policy (30-episode evaluation) |")
@@ -77,18 +86,18 @@ def raw_return_table(env: str) -> None:
         if level in ("medium", "expert"):
             policy = card["behaviour_policy"]
             behaviour = (
-                f"checkpoint at {_steps(policy['checkpoint_step'])} steps ({policy['eval_return_mean']:,.1f} ± "
-                f"{policy['eval_return_std']:,.1f}; level score {policy['level_score']:.1f})"
+                f"checkpoint at {_steps(policy['checkpoint_step'])} steps ({_raw(policy['eval_return_mean'])} ± "
+                f"{_raw(policy['eval_return_std'])}; level score {policy['level_score']:.1f})"
             )
         else:
             behaviour = _behaviour(card).split(" (")[0] if level == "medium-expert" else _behaviour(card)
         print(
             f"| `{name}` | {card['n_transitions']:,} | {card['n_episodes']:,} | "
-            f"{card['return_mean']:,.1f} ± {card['return_std']:,.1f} | {behaviour} |"
+            f"{_raw(card['return_mean'])} ± {_raw(card['return_std'])} | {behaviour} |"
         )
     references = card["reference_returns"]
     size = sum(path.stat().st_size for path in EMBEDDED_DIR.glob(f"{env}-*") if path.suffix in (".npz", ".json"))
-    print(f"\nreference returns: random {references['random']:,.1f}, expert {references['expert']:,.1f}")
+    print(f"\nreference returns: random {_raw(references['random'])}, expert {_raw(references['expert'])}")
     print(f"{size / 1e6:.2f} MB of npz files and cards")
 
 
@@ -109,7 +118,7 @@ def main(envs: list[str]) -> None:
 
 if __name__ == "__main__":
     arguments = [arg for arg in sys.argv[1:] if arg != "--datasets"]
-    found = sorted({p.name.split("-")[0] for p in EMBEDDED_DIR.glob("*-medium-mini.json")})
+    found = sorted({p.name.removesuffix("-medium-mini.json") for p in EMBEDDED_DIR.glob("*-medium-mini.json")})
     chosen = arguments or found
     d4rl = [env for env in chosen if _is_d4rl(env)]
     if d4rl:
