@@ -163,6 +163,24 @@ def test_each_loads_by_name_as_its_card_says(name: str) -> None:
     assert 0.0 <= dataset.episode_returns.min() and dataset.episode_returns.max() < 1.0
 
 
+@pytest.mark.parametrize("level", ["medium", "expert"])
+def test_replaying_a_shipped_level_s_actions_gives_back_its_observations_and_rewards(level: str) -> None:
+    """A policy level is one env rolled out from the reset with the level's seed: the env, fed the stored actions,
+    shows the stored views and directions and pays the stored rewards (the first 1,000 steps)."""
+    from sb3_modt.data.collect.collection import _level_seed
+
+    dataset = load_dataset(f"minigrid-doorkey-5x5-{level}-mini")
+    env = gym.make(ENV)
+    observation, _ = env.reset(seed=_level_seed(0, level))
+    for t in range(1000):
+        np.testing.assert_array_equal(observation["image"], dataset.observations["image"][t])  # type: ignore[index]
+        assert observation["direction"] == dataset.observations["direction"][t]  # type: ignore[index]
+        observation, reward, terminated, truncated, _ = env.step(int(dataset.actions[t]))
+        assert reward == pytest.approx(float(dataset.rewards[t]), abs=1e-6)
+        if terminated or truncated:
+            observation, _ = env.reset()
+
+
 def test_levels_are_ordered_by_return_as_their_cards_say() -> None:
     medium, replay, expert = (
         _card(f"minigrid-doorkey-5x5-{level}-mini") for level in ("medium", "medium-replay", "expert")
