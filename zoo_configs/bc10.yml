@@ -128,29 +128,35 @@ lunarlander-medium-expert-mini:
 
 # MiniGrid-DoorKey-5x5 without its mission (Dict observations; Discrete(7) actions; evaluating needs minigrid),
 # made by `sb3-modt collect` with PPO (benchmarks/data/make_embedded.sh), at the LunarLander entries' CPU size.
+# The view holds object, colour and state indices (0..10), not pixels: normalize_images=False feeds them as
+# they are (SB3's 1/255 scaling left BC at a return of 0 after 2,000 updates at lr 1e-4; raw indices: 0.86).
 minigrid-doorkey-5x5-medium-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
   n_timesteps: !!float 5e3
   batch_size: 64
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', dropout=0.1, normalize_images=False)"
 
 minigrid-doorkey-5x5-medium-replay-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
   n_timesteps: !!float 5e3
   batch_size: 64
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', dropout=0.1, normalize_images=False)"
 
 minigrid-doorkey-5x5-expert-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
   n_timesteps: !!float 5e3
   batch_size: 64
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', dropout=0.1, normalize_images=False)"
 
 minigrid-doorkey-5x5-medium-expert-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
   n_timesteps: !!float 5e3
   batch_size: 64
+  policy_kwargs: "dict(net_arch=[256, 256], activation='relu', dropout=0.1, normalize_images=False)"
 
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Paper values.

@@ -202,7 +202,10 @@ lunarlander-medium-expert-mini:
 # actions; evaluating needs minigrid), made by `sb3-modt collect` with PPO (benchmarks/data/make_embedded.sh),
 # at the LunarLander entries' CPU size. The env id names the module that registers the env without the mission.
 # D4RL has no scores for MiniGrid: its raw returns lie in [0, 1) (1 - 0.9 * steps / max_steps at the goal),
-# so they are embedded unscaled, and the prompt 1 lies above the expert set's mean return.
+# so they are embedded unscaled, and the prompt 1 lies above the expert set's mean return. The view holds
+# object, colour and state indices (0..10), not pixels: normalize_images=False feeds them as they are, where
+# SB3's 1/255 scaling left BC at an action NLL of 0.60 and a return of 0 after 2,000 updates at lr 1e-4 (raw
+# indices: 0.03 and 0.86; README, "Dict observations: MiniGrid-DoorKey-5x5").
 minigrid-doorkey-5x5-medium-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
@@ -211,7 +214,7 @@ minigrid-doorkey-5x5-medium-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 minigrid-doorkey-5x5-medium-replay-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
@@ -221,7 +224,7 @@ minigrid-doorkey-5x5-medium-replay-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 minigrid-doorkey-5x5-expert-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
@@ -231,7 +234,7 @@ minigrid-doorkey-5x5-expert-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 minigrid-doorkey-5x5-medium-expert-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
@@ -241,7 +244,7 @@ minigrid-doorkey-5x5-medium-expert-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True)"
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 # D4RL v2 gym locomotion datasets (~/.d4rl/datasets or $D4RL_DATASET_DIR), evaluated on the Gymnasium v5
 # envs (same spaces as v2; D4RL's reference scores are an approximation there). Published values.
