@@ -83,3 +83,16 @@ def test_a_main_table_run_alone_renders_no_empty_ablation_and_says_what_is_missi
     assert "## Ablation" not in report
     n_ablation = len(suite.ablation_runs(suite.ablations[0]))
     assert f"(main table 2 of 2; ablation n_bins 0 of {n_ablation})" in report
+
+
+def test_the_report_says_which_reference_returns_normalize_the_scores() -> None:
+    """Datasets with their own ref_min_score/ref_max_score (envs D4RL has no scores for) are not called D4RL's."""
+    from sb3_modt.benchmark.report import score_scale
+    from sb3_modt.benchmark.suite import load_suite
+
+    assert "D4RL-normalized" in score_scale(load_suite("mini9"))
+    own = score_scale(load_suite("spaces32_lunarlander"))
+    assert "own reference returns" in own and "D4RL-normalized" not in own
+    suite = load_suite("spaces32_lunarlander")
+    suite.datasets[0].options.pop("ref_min_score")  # one dataset without them: the scores are not all its own
+    assert "D4RL-normalized" in score_scale(suite)

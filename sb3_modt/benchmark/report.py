@@ -103,10 +103,8 @@ def render_suite(
     table = score_table(main, datasets, algorithms)
     reported = reported_scores(datasets, algorithms) if suite.reported == "paper" else None
     write("table.md", render_markdown(table, reported=reported))
-    write(
-        "table.tex",
-        render_latex(table, reported=reported, caption=f"{suite.name}: D4RL-normalized score, mean ± std over seeds"),
-    )
+    caption = f"{suite.name}: {score_scale(suite, short=True)} score, mean ± std over seeds"
+    write("table.tex", render_latex(table, reported=reported, caption=caption))
     write("table.csv", table_csv(table, reported))
     # Aggregates compare like with like: only the datasets on which every algorithm has a run.
     complete = complete_datasets(main, datasets, algorithms)
@@ -214,10 +212,25 @@ def _status(frame: pd.DataFrame, suite: Suite) -> str:
         if "cpu_time_s" in mine and mine["cpu_time_s"].notna().all():
             # Wall time grows with whatever else runs on the machine; CPU time does not.
             text += f" CPU time, summed over runs: {float(mine['cpu_time_s'].sum()) / 60:.1f} min."
-    return (
-        text
-        + " Scores are D4RL-normalized with the v2 reference returns applied to Gymnasium v5 envs (an approximation).\n"
+    return text + " " + score_scale(suite) + "\n"
+
+
+def score_scale(suite: Suite, short: bool = False) -> str:
+    """What the suite's normalized scores are: D4RL's, or, where every dataset names its own reference returns
+    (``ref_min_score`` and ``ref_max_score`` options: envs D4RL has no scores for), those; ``short``: the
+    adjective alone, for a caption."""
+    own = bool(suite.datasets) and all(
+        d.options.get("ref_min_score") is not None and d.options.get("ref_max_score") is not None
+        for d in suite.datasets
     )
+    if short:
+        return "normalized" if own else "D4RL-normalized"
+    if own:
+        return (
+            "Scores are normalized by each dataset's own reference returns (the suite's ref_min_score and "
+            "ref_max_score: 0 and 100), not D4RL's, which has none for these envs; raw returns are in results.csv."
+        )
+    return "Scores are D4RL-normalized with the v2 reference returns applied to Gymnasium v5 envs (an approximation)."
 
 
 def _machines(frame: pd.DataFrame) -> str:

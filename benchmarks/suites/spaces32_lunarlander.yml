@@ -1,0 +1,41 @@
+# Issue 32's study on the shipped discrete-action LunarLander-v3 data:
+# BC, 10%BC, DT, ODT-O and MO-DT (MO-TRDT refuses discrete actions: its regions would be the actions
+# themselves) at the zoo entries' CPU size (embedding 64, 2 blocks, 2 heads, K=20, batch 64), 5 seeds,
+# each run evaluated over 20 episodes after 1,000 and 2,000 updates of one training. Scores are on the
+# datasets' own level scale (0: the collector's random policy, 100: its expert: the cards' reference_returns,
+# copied below as each dataset's ref_min_score and ref_max_score), not D4RL's, which has no such envs; the raw
+# returns are in results.csv.
+# Price it first:   python benchmarks/suite_cost.py spaces32_lunarlander --from benchmarks/results/mini9
+#   nice -n 10 sb3-modt benchmark spaces32_lunarlander --threads 1 --workers 1 --out benchmarks/results/spaces32_lunarlander
+name: spaces32_lunarlander
+description: >
+  BC, 10%BC, DT, ODT-O and MO-DT on the shipped lunarlander medium, medium-replay and medium-expert data, a small
+  transformer (embedding 64, 2 blocks, 2 heads, K=20, batch 64), 5 seeds, 20 evaluation episodes after
+  1,000 and 2,000 updates.
+seeds: [0, 1, 2, 3, 4]
+budgets: [1000, 2000]
+eval_episodes: 20
+eval_envs: 10
+datasets:
+  - {name: lunarlander-medium-mini, ref_min_score: -189.1598, ref_max_score: 269.8508}
+  - {name: lunarlander-medium-replay-mini, ref_min_score: -189.1598, ref_max_score: 269.8508}
+  - {name: lunarlander-medium-expert-mini, ref_min_score: -189.1598, ref_max_score: 269.8508}
+defaults:
+  transformer:
+    batch_size: 64
+    context_len: 20
+    learning_rate: 0.001
+    warmup_steps: 200
+    target_return: 300
+    reward_scale: 0.01
+    policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 2, dropout: 0.1}
+  mlp:
+    batch_size: 256
+    learning_rate: 0.001
+    policy_kwargs: {net_arch: [256, 256], dropout: 0.1}
+algorithms:
+  BC: {class: BC}
+  10%BC: {class: BC, kwargs: {top_fraction: 0.1}}
+  DT: {class: DT}
+  ODT-O: {class: ODTO}
+  MO-DT: {class: MODT}
