@@ -90,3 +90,43 @@ def minari_dir(tmp_path, monkeypatch):
     root = tmp_path / "minari"
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
     return root
+
+
+def interrupted_then_resumed(make_run, monkeypatch) -> tuple[object, list[dict], int]:  # type: ignore[no-untyped-def]
+    """A collector's behaviour run killed while training towards its third checkpoint (of 512 steps), then
+    resumed to 2,048 steps: ``(the resumed run, the checkpoints the killed run left, steps trained on
+    resuming)``. Asserts what every env shares: the killed run kept 512 and 1,024, the resumed one
+    continued from 1,024's policy (not from scratch) and ends with all four checkpoints."""
+    from sb3_modt.data import collect as collect_module
+    from sb3_modt.data.collect import _TrainingRun
+
+    real_checkpoint = _TrainingRun.checkpoint
+    calls = {"n": 0}
+
+    def dying_checkpoint(self, model, chunk) -> None:  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt  # killed while training towards the third checkpoint
+        real_checkpoint(self, model, chunk)
+
+    monkeypatch.setattr(_TrainingRun, "checkpoint", dying_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        make_run().train(2048, progress=False)
+    monkeypatch.setattr(_TrainingRun, "checkpoint", real_checkpoint)
+    kept = [dict(c) for c in make_run().checkpoints]
+    assert [c["step"] for c in kept] == [512, 1024]
+
+    trained = {"steps": 0}
+    algo_class = collect_module._algo_class("ppo")
+    real_learn = algo_class.learn
+
+    def counting_learn(model, total_timesteps, **kwargs):  # type: ignore[no-untyped-def]
+        trained["steps"] += total_timesteps
+        assert model.num_timesteps == 1024  # continues from the checkpoint's policy, not from scratch
+        return real_learn(model, total_timesteps, **kwargs)
+
+    monkeypatch.setattr(algo_class, "learn", counting_learn)
+    resumed = make_run()
+    resumed.train(2048, progress=False)
+    assert [c["step"] for c in resumed.checkpoints] == [512, 1024, 1536, 2048]
+    return resumed, kept, trained["steps"]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_COLLECT
+from conftest import TINY_COLLECT, interrupted_then_resumed
 
 from sb3_modt.data import collect as collect_module
 from sb3_modt.data.collect import LEVELS, _TrainingRun, collect, replay_transitions, run_dir_for, thin_episodes
@@ -204,36 +204,8 @@ def test_existing_dataset_made_by_the_same_command_is_kept(tiny: dict[str, Path]
 
 
 def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real_checkpoint = _TrainingRun.checkpoint
-    calls = {"n": 0}
-
-    def dying_checkpoint(self: _TrainingRun, model, chunk) -> None:  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt  # killed while training towards the third checkpoint
-        real_checkpoint(self, model, chunk)
-
-    monkeypatch.setattr(_TrainingRun, "checkpoint", dying_checkpoint)
-    with pytest.raises(KeyboardInterrupt):
-        _run(tmp_path).train(2048, progress=False)
-    monkeypatch.setattr(_TrainingRun, "checkpoint", real_checkpoint)
-    interrupted = _run(tmp_path)
-    assert [c["step"] for c in interrupted.checkpoints] == [512, 1024]
-    kept = [dict(c) for c in interrupted.checkpoints]
-
-    trained = {"steps": 0}
-    real_learn = collect_module._algo_class("ppo").learn
-
-    def counting_learn(model, total_timesteps, **kwargs):  # type: ignore[no-untyped-def]
-        trained["steps"] += total_timesteps
-        assert model.num_timesteps == 1024  # continues from the checkpoint's policy, not from scratch
-        return real_learn(model, total_timesteps, **kwargs)
-
-    monkeypatch.setattr(collect_module._algo_class("ppo"), "learn", counting_learn)
-    resumed = _run(tmp_path)
-    resumed.train(2048, progress=False)
-    assert trained["steps"] == 1024
-    assert [c["step"] for c in resumed.checkpoints] == [512, 1024, 1536, 2048]
+    resumed, kept, trained = interrupted_then_resumed(lambda: _run(tmp_path), monkeypatch)
+    assert trained == 1024
     assert resumed.checkpoints[:2] == kept
     assert resumed.checkpoints[2]["resumed_before"] and not resumed.checkpoints[3]["resumed_before"]
     files = sorted(p.name for p in (run_dir_for(tmp_path, ENV, "ppo", 0) / "checkpoints").iterdir())

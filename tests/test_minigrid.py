@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_COLLECT
+from conftest import TINY_COLLECT, interrupted_then_resumed
 from gymnasium import spaces
 
 from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
@@ -99,23 +99,7 @@ def test_the_collected_observations_are_the_env_s_own(tiny: dict[str, Path]) -> 
 
 
 def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real_checkpoint = _TrainingRun.checkpoint
-    calls = {"n": 0}
-
-    def dying_checkpoint(self: _TrainingRun, model, chunk) -> None:  # type: ignore[no-untyped-def]
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt  # killed while training towards the third checkpoint
-        real_checkpoint(self, model, chunk)
-
-    monkeypatch.setattr(_TrainingRun, "checkpoint", dying_checkpoint)
-    with pytest.raises(KeyboardInterrupt):
-        _run(tmp_path).train(2048, progress=False)
-    monkeypatch.setattr(_TrainingRun, "checkpoint", real_checkpoint)
-    resumed = _run(tmp_path)
-    assert [c["step"] for c in resumed.checkpoints] == [512, 1024]
-    resumed.train(2048, progress=False)  # the MultiInputPolicy checkpoint loads and trains on
-    assert [c["step"] for c in resumed.checkpoints] == [512, 1024, 1536, 2048]
+    resumed, _, _ = interrupted_then_resumed(lambda: _run(tmp_path), monkeypatch)  # the MultiInputPolicy one loads
     replay = replay_transitions(resumed, 2048)
     assert len(replay["rewards"]) == 2048 and replay["observations"].shape == (2048, 1 + 7 * 7 * 3)
 
