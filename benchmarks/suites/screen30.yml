@@ -54,6 +54,7 @@ ablations:
     settings:
       lambda 1/3 each (mini9): {policy_kwargs: {init: chen}}
       lambda 0.8/0.1/0.1: {loss_weights: [0.8, 0.1, 0.1], policy_kwargs: {init: chen}}
+      lambda 0.9/0.05/0.05: {loss_weights: [0.9, 0.05, 0.05], policy_kwargs: {init: chen}}
   init:  # gpt2 is the main table's setting (seeds 0-2 shared with it); chen is mini9's (its rows reused)
     algorithms: [MO-DT, MO-TRDT, ODT-O]
     seeds: [0, 1, 2, 3, 4]
