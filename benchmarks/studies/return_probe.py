@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--loss-weights", default="", help="comma-separated lambdas (default: the class's)")
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
 
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     model = {"MODT": MODT, "MOTRDT": MOTRDT}[args.algorithm](
         "TransformerPolicy", dataset=dataset, batch_size=64, context_len=20, learning_rate=1e-3, warmup_steps=200,
         seed=args.seed, policy_kwargs={"embed_dim": 64, "n_layer": 2, "n_head": 4, "dropout": 0.1},
+        **({"loss_weights": [float(w) for w in args.loss_weights.split(",")]} if args.loss_weights else {}),
     )  # fmt: skip
     paper_prompt = float(model.target_return)
     best = float(max(episode.rewards.sum() for episode in dataset.episodes))
@@ -106,7 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     prompts = [float(p) for p in args.prompts.split(",")] if args.prompts else [best, 2 * best, paper_prompt]
 
     error, baseline, slope = training_fit(model)
-    print(f"{args.algorithm}, {args.dataset}, {args.updates} updates (mini settings), seed {args.seed}")
+    print(f"{args.algorithm}, {args.dataset}, {args.updates} updates (mini settings), seed {args.seed}, "
+          f"loss weights {model.loss_weights}")  # fmt: skip
     print(f"best episode return in the data: {best:,.0f}; paper's prompt: {paper_prompt:,.0f}\n")
     print("On training windows (2,048 windows): mean |ĝ_{t+1} - g_{t+1}| = "
           f"{error:,.1f} (a constant guess: {baseline:,.1f}); slope of ĝ_{{t+1}} on g_t = {slope:.2f}\n")  # fmt: skip
