@@ -55,6 +55,14 @@ ablations:
       lambda 1/3 each (mini9): {policy_kwargs: {init: chen}}
       lambda 0.8/0.1/0.1: {loss_weights: [0.8, 0.1, 0.1], policy_kwargs: {init: chen}}
       lambda 0.9/0.05/0.05: {loss_weights: [0.9, 0.05, 0.05], policy_kwargs: {init: chen}}
+  remedies_chen:  # with GPT-2's initialisation ODT-O itself falls on seed 4 (33.5), so the remedies' seed-4 runs
+                  # there do not test the auxiliary objectives; with Chen's (mini9's default) ODT-O and J_DT alone
+                  # hold every seed and the paper's linear rule falls on seeds 1 and 4: the remedies there
+    algorithms: [MO-DT]
+    seeds: [1, 4]
+    settings:
+      linear (mini9): {policy_kwargs: {init: chen}}
+      detached: {aux_gradient: detached, policy_kwargs: {init: chen}}
   init:  # gpt2 is the main table's setting (seeds 0-2 shared with it); chen is mini9's (its rows reused)
     algorithms: [MO-DT, MO-TRDT, ODT-O]
     seeds: [0, 1, 2, 3, 4]
