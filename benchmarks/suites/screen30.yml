@@ -59,7 +59,7 @@ ablations:
                   # there do not test the auxiliary objectives; with Chen's (mini9's default) ODT-O and J_DT alone
                   # hold every seed and the paper's linear rule falls on seeds 1 and 4: the remedies there
     algorithms: [MO-DT]
-    seeds: [1, 4]
+    seeds: [1, 4, 0, 2, 3]
     settings:
       linear (mini9): {policy_kwargs: {init: chen}}
       detached: {aux_gradient: detached, policy_kwargs: {init: chen}}
