@@ -24,11 +24,14 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from sb3_modt.benchmark.suite import Run, load_suite
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from screen_compare import rows_by_key
 
 ROOT = Path(__file__).resolve().parents[2]
 DATASET = "hopper-medium-expert-mini"
@@ -55,18 +58,6 @@ class Configuration:
         return "meets" if mean >= GATE_MEAN else f"out: mean {mean:.1f}"
 
 
-def _finished(path: Path) -> dict[str, dict[str, Any]]:
-    """A results file's finished rows by run key (the last row of a key wins, as the tables read them)."""
-    rows: dict[str, dict[str, Any]] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            if line.strip():
-                row = json.loads(line)
-                if row.get("status") == "ok":
-                    rows[row["key"]] = row
-    return rows
-
-
 def _labelled_runs(suite_name: str) -> list[tuple[str, Run]]:
     """Every run of the suite on :data:`DATASET` with its label, ``suite: part/setting``."""
     suite = load_suite(suite_name)
@@ -85,7 +76,8 @@ def gather(suite_names: list[str]) -> list[Configuration]:
     by_key: dict[str, Configuration] = {}  # run key -> configuration (a reused row joins its source's)
     configurations: list[Configuration] = []
     for suite_name in suite_names:
-        rows = _finished(ROOT / "benchmarks" / "results" / suite_name / "results.jsonl")
+        path = ROOT / "benchmarks" / "results" / suite_name / "results.jsonl"
+        rows = rows_by_key(path) if path.exists() else {}
         for label, run in _labelled_runs(suite_name):
             identity = json.dumps([run.class_name, run.kwargs], sort_keys=True, default=str)
             configuration = by_key.get(run.key) or by_settings.get(identity)
