@@ -79,3 +79,13 @@ ablations:
       gaussian, floor -5: {aux_log_std_min: -5.0}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
+  aux_gradient:  # issue 30's remedy that meets its hopper-medium-expert gate (screen30's remedies_chen: MO-DT
+                 # 107.7, worst seed 107.2): the state and return heads learn on detached features, so the
+                 # shared layers and the input embeddings learn from J_DT alone and §4.3's predicted returns
+                 # stay available. `linear (paper)` is the main table's runs (same keys); hopper-medium-expert's
+                 # MO-DT detached runs are screen30's (same keys):
+                 #   sb3-modt benchmark mini9 --only aux_gradient --reuse-from benchmarks/results/screen30 --dry-run
+    algorithms: [MO-DT, MO-TRDT]
+    settings:
+      linear (paper): {}
+      detached: {aux_gradient: detached}
