@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -36,3 +37,53 @@ def test_a_reused_row_is_one_configuration_with_its_source() -> None:
     assert sorted(modt[0].scores) == [0, 1, 2, 3, 4]
     odto = next(c for c in configurations if "mini9: ODT-O" in c.labels)
     assert odto.verdict() == "meets"  # mini9's ODT-O: 106.6 to 108.6 on its five seeds
+
+
+def _fake_results(tmp_path: Path, shift: float, pairs: set[tuple[str, int]] | None) -> Path:
+    """mini9's ODT-O and DT rows, and MO-DT / detached rows that are ODT-O's scores plus ``shift`` on ``pairs``
+    (every pair when None)."""
+    from screen_compare import rows_by_key
+
+    from sb3_modt.benchmark.suite import load_suite
+
+    suite = load_suite("mini9")
+    real = rows_by_key(Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "mini9" / "results.jsonl")
+    main = {(r.dataset.name, r.algorithm, r.seed): r for r in suite.main_runs()}
+    lines = [real[r.key] for r in main.values() if r.algorithm in ("ODT-O", "DT")]
+    ablation = next(a for a in suite.ablations if a.name == "aux_gradient")
+    for run in suite.ablation_runs(ablation):
+        if run.algorithm != "MO-DT" or run.setting != "aux_gradient/detached":
+            continue
+        if pairs is not None and (run.dataset.name, run.seed) not in pairs:
+            continue
+        odto = real[main[(run.dataset.name, "ODT-O", run.seed)].key]
+        score = odto["normalized_mean"] + shift
+        lines.append({**odto, "key": run.key, "algorithm": "MO-DT", "setting": run.setting, "normalized_mean": score,
+                      "budget_scores": [{"updates": 5000, "normalized_mean": score}]})  # fmt: skip
+    path = tmp_path / "results.jsonl"
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    return path
+
+
+def test_the_whole_target_compares_a_partial_column_on_its_own_pairs(tmp_path: Path) -> None:
+    """Two points above ODT-O on three (dataset, seed) pairs: +2.0 exactly against ODT-O on those pairs (not on
+    its 45 runs), and open while runs are missing."""
+    script = _script()
+    pairs = {("hopper-medium-expert-mini", 0), ("hopper-medium-expert-mini", 1), ("walker2d-medium-mini", 0)}
+    target = script.whole_target(results=_fake_results(tmp_path, 2.0, pairs), reps=200)
+    detached = next(t for t in target if t.column == "MO-DT / detached")
+    assert (detached.runs, detached.expected, detached.datasets) == (3, 45, 2)
+    assert abs(detached.differences["ODT-O"][0] - 2.0) < 1e-9
+    assert detached.verdict() == "open"
+    assert next(t for t in target if t.column == "MO-TRDT / detached").verdict() == "no runs"
+
+
+def test_the_whole_target_rules_out_a_finished_column_below_odt_o(tmp_path: Path) -> None:
+    script = _script()
+    target = script.whole_target(results=_fake_results(tmp_path, -1.0, None), reps=200)
+    detached = next(t for t in target if t.column == "MO-DT / detached")
+    assert detached.runs == detached.expected == 45
+    assert abs(detached.differences["ODT-O"][0] + 1.0) < 1e-9
+    assert detached.verdict() == "out: ODT-O -1.0"
+    header, rows = script.whole_table(target)
+    assert header[4].startswith("IQM - IQM(ODT-O)") and rows[1][-1] == "out: ODT-O -1.0"

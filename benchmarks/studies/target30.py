@@ -15,8 +15,16 @@ per configuration the score of each seed at the last budget, the mean, the worst
 - ``out: mean 90.1``: 5 seeds or more, none below 80, mean below 95;
 - ``open``: fewer than 5 seeds, none below 80 yet.
 
+The whole target (``--whole``) is read from one ablation of mini9 (by default ``aux_gradient``, the remedy
+that meets the gate, beside the paper's linear rule): per column, IQM over the runs finished so far,
+IQM - IQM(ODT-O) and IQM - IQM(DT) with 95% stratified-bootstrap CIs, each baseline taken from mini9's
+main table on the same (dataset, seed) pairs only (so a half-finished column is compared like with like),
+the hopper-medium-expert gate, and the verdict: ``meets`` when every run is finished, both differences
+are at or above 0 (DT's above) and the gate is met; ``open`` while runs are missing and nothing failed.
+
     python benchmarks/studies/target30.py                       # mini9 and screen30
     python benchmarks/studies/target30.py --markdown
+    python benchmarks/studies/target30.py --whole --markdown    # mini9's aux_gradient ablation
 """
 
 from __future__ import annotations
@@ -28,7 +36,12 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pandas as pd
+
+from sb3_modt.benchmark.report import ablation_rows
+from sb3_modt.benchmark.statistics import interquartile_mean, iqm_difference
 from sb3_modt.benchmark.suite import Run, load_suite
+from sb3_modt.benchmark.tables import label_runs, load_results
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from screen_compare import rows_by_key
@@ -109,12 +122,102 @@ def table(configurations: list[Configuration]) -> tuple[list[str], list[list[str
     return header, rows
 
 
+@dataclass
+class TargetRow:
+    """Issue 30's whole target for one column of the ablation: ``differences`` maps a baseline to
+    ``(IQM - IQM(baseline), CI low, CI high)`` on the column's own (dataset, seed) pairs."""
+
+    column: str
+    runs: int
+    expected: int
+    datasets: int
+    iqm: float = float("nan")
+    differences: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    gate: Configuration | None = None
+
+    def verdict(self) -> str:
+        if not self.runs:
+            return "no runs"
+        gate = self.gate.verdict() if self.gate is not None else "no runs"
+        if gate.startswith("out"):
+            return f"out: gate {gate[5:]}"
+        below = [
+            f"{name} {d[0]:+.1f}" for name, d in self.differences.items() if d[0] < 0 or (name == "DT" and d[0] <= 0)
+        ]
+        if self.runs < self.expected:
+            return "open" + (f" (so far below {', '.join(below)})" if below else "")
+        if below:
+            return f"out: {', '.join(below)}"
+        return "meets" if gate == "meets" else f"out: gate {gate}"
+
+
+def whole_target(
+    suite_name: str = "mini9",
+    ablation_name: str = "aux_gradient",
+    baselines: tuple[str, ...] = ("ODT-O", "DT"),
+    results: Path | None = None,
+    reps: int = 5000,
+) -> list[TargetRow]:
+    """The whole target for each column of ``ablation_name`` (see the module's docstring)."""
+    suite = load_suite(suite_name)
+    frame = load_results(results or ROOT / "benchmarks" / "results" / suite_name / "results.jsonl")
+    ablation = next((a for a in suite.ablations if a.name == ablation_name), None)
+    if ablation is None:
+        raise SystemExit(f"{suite_name} has no ablation {ablation_name!r}: {[a.name for a in suite.ablations]}")
+    rows, columns, datasets = ablation_rows(label_runs(frame, suite.ablation_runs(ablation)), suite, ablation)
+    main = label_runs(frame, suite.main_runs())
+    main = main[main["algorithm"].isin(baselines)].assign(column=lambda f: f["algorithm"])
+    expected = len(suite.ablation_runs(ablation)) // max(len(columns), 1)
+    target = []
+    for column in columns:
+        own = rows[(rows["column"] == column) & rows["normalized_mean"].notna()]
+        row = TargetRow(column, len(own), expected, own["dataset"].nunique())
+        target.append(row)
+        if own.empty:
+            continue
+        row.iqm = float(interquartile_mean(own["normalized_mean"].to_numpy(dtype=float)))
+        pairs = set(zip(own["dataset"], own["seed"]))
+        same_pairs = main[[pair in pairs for pair in zip(main["dataset"], main["seed"])]]
+        present = [d for d in datasets if d in set(own["dataset"])]
+        both = pd.concat([own, same_pairs], ignore_index=True)
+        for baseline in baselines:
+            difference = iqm_difference(both, baseline, [column], present, reps=reps, column="column")
+            if column in difference.index:
+                d = difference.loc[column]
+                row.differences[baseline] = (float(d["difference"]), float(d["low"]), float(d["high"]))
+        gate = own[own["dataset"] == DATASET]
+        row.gate = Configuration(column, [column], dict(zip(gate["seed"], gate["normalized_mean"].astype(float))))
+    return target
+
+
+def whole_table(target: list[TargetRow]) -> tuple[list[str], list[list[str]]]:
+    baselines = list(dict.fromkeys(name for row in target for name in row.differences))
+    header = ["column", "runs", "datasets", "IQM", *(f"IQM - IQM({b}) [95% CI]" for b in baselines)]
+    header += [f"{DATASET} mean / worst", "verdict"]
+    rows = []
+    for t in target:
+        if not t.runs:
+            rows.append([t.column, f"0 of {t.expected}", "0", "-", *("-" for _ in baselines), "-", t.verdict()])
+            continue
+        cells = [f"{d[0]:+.1f} [{d[1]:+.1f}, {d[2]:+.1f}]" if (d := t.differences.get(b)) else "-" for b in baselines]
+        scores = t.gate.scores if t.gate is not None else {}
+        gate = f"{statistics.fmean(scores.values()):.1f} / {min(scores.values()):.1f}" if scores else "-"
+        rows.append([t.column, f"{t.runs} of {t.expected}", str(t.datasets), f"{t.iqm:.1f}", *cells, gate, t.verdict()])
+    return header, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("suites", nargs="*", default=["mini9", "screen30"], help="suites (benchmarks/results/<name>)")
     parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    parser.add_argument("--whole", action="store_true", help="the whole target over mini9's nine datasets")
+    parser.add_argument("--ablation", default="aux_gradient", help="with --whole: the mini9 ablation to read")
+    parser.add_argument("--baselines", default="ODT-O,DT", help="with --whole: mini9 main-table columns")
     args = parser.parse_args(argv)
-    header, rows = table(gather(args.suites))
+    if args.whole:
+        header, rows = whole_table(whole_target("mini9", args.ablation, tuple(args.baselines.split(","))))
+    else:
+        header, rows = table(gather(args.suites))
     if args.markdown:
         print("| " + " | ".join(header) + " |")
         print("|" + "---|" * len(header))

@@ -38,7 +38,7 @@ from sb3_modt.benchmark.tables import (
 from sb3_modt.files import atomic_write_text
 
 
-def _ablation_rows(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> tuple[pd.DataFrame, list, list]:
+def ablation_rows(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> tuple[pd.DataFrame, list, list]:
     """The ablation's runs with a ``column`` label ``<algorithm> / <setting>``, its columns and datasets."""
     rows = labelled[labelled["setting"].str.startswith(f"{ablation.name}/")].copy()
     rows["column"] = rows["algorithm"] + " / " + rows["setting"].str.slice(len(ablation.name) + 1)
@@ -49,14 +49,14 @@ def _ablation_rows(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> 
 
 def ablation_table(labelled: pd.DataFrame, suite: Suite, ablation: Ablation) -> ScoreTable:
     """The ablation's table: datasets as rows, ``<algorithm> / <setting>`` as columns."""
-    rows, columns, datasets = _ablation_rows(labelled, suite, ablation)
+    rows, columns, datasets = ablation_rows(labelled, suite, ablation)
     return score_table(rows, datasets, columns, column="column")
 
 
 def render_ablation_aggregates(labelled: pd.DataFrame, suite: Suite, ablation: Ablation, reps: int = 5000) -> str:
     """IQM and mean over all datasets of each setting (95% stratified bootstrap CIs), with the median
     share of the shared-layer gradient that the action objective carried at the end of training."""
-    rows, columns, datasets = _ablation_rows(labelled, suite, ablation)
+    rows, columns, datasets = ablation_rows(labelled, suite, ablation)
     if rows.empty:
         return ""
     aggregates = aggregate_scores(rows, columns, datasets, reps=reps, column="column", backend="numpy")
