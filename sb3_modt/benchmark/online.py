@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import os
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_modt.benchmark.claims import RunCheckpoint
+from sb3_modt.benchmark.phase import budget_callback
 from sb3_modt.benchmark.plots import plot_online_curve
 from sb3_modt.benchmark.suite import OnlineSpec, Run, Suite
 from sb3_modt.benchmark.tables import TOTAL, ScoreTable, label_runs, render_latex_cells, score_table
@@ -44,43 +44,20 @@ def _online_callback(
     resumed: dict[str, Any] | None,
     state: Callable[[], dict[str, Any]],
 ) -> Any:
-    """An SB3 callback of ``learn_online`` that evaluates the policy when the env steps reach each budget of
-    ``spec``, saves the run every :data:`ONLINE_CHECKPOINT_EVERY` env steps and at each budget but the last,
-    and counts the fine-tuning time without those pauses. ``state()`` is what a save adds besides the
-    online scores (the phase, the offline record, the times); ``resumed`` is a saved state.
+    """The online phase's callback of ``learn_online`` (:func:`~sb3_modt.benchmark.phase.budget_callback`):
+    it evaluates the policy when the env steps reach each budget of ``spec``, saves the run every
+    :data:`ONLINE_CHECKPOINT_EVERY` env steps and at each budget but the last, and counts the fine-tuning
+    time without those pauses. ``state()`` is what a save adds besides the online scores (the phase, the
+    offline record, the times); ``resumed`` is a saved state.
 
     A run resumed mid-round replays that round from its start: the budgets it evaluated already are not
     evaluated again (the model does not change within a round, so they would score the same)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class OnlineCallback(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.scores: list[dict[str, Any]] = list((resumed or {}).get("online_scores", []))
-            self.train_time_s = float((resumed or {}).get("online_train_time_s", 0.0))
-            self._since = time.perf_counter()
-
-        def _on_step(self) -> bool:
-            steps, n_envs = self.model.num_timesteps, self.training_env.num_envs
-            done = {int(entry["steps"]) for entry in self.scores}
-            reached = [b for b in spec.budgets if b <= steps and b not in done]
-            periodic = steps // ONLINE_CHECKPOINT_EVERY > (steps - n_envs) // ONLINE_CHECKPOINT_EVERY
-            save = checkpoint is not None and steps < spec.steps and (bool(reached) or periodic)
-            if reached or save:
-                self.train_time_s += time.perf_counter() - self._since
-                for budget in reached:
-                    scores = evaluate_model(self.model)
-                    self.scores.append({"steps": budget, "train_time_s": self.train_time_s, **scores})
-                    logger.info("%s: online step %d of %d, normalized score %.1f", run.run_id, steps, spec.steps,
-                                scores["normalized_mean"])  # fmt: skip
-                if checkpoint is not None and save:
-                    checkpoint.save(
-                        self.model, {**state(), "online_scores": self.scores, "online_train_time_s": self.train_time_s}
-                    )
-                self._since = time.perf_counter()
-            return True
-
-    return OnlineCallback()
+    resumed = resumed or {}
+    return budget_callback(
+        run.run_id, "steps", spec.steps, spec.budgets, evaluate_model, checkpoint, ONLINE_CHECKPOINT_EVERY,
+        lambda scores, train_time_s: {**state(), "online_scores": scores, "online_train_time_s": train_time_s},
+        logger, scores=resumed.get("online_scores", []), train_time_s=resumed.get("online_train_time_s", 0.0),
+    )  # fmt: skip
 
 
 def finetune_run(

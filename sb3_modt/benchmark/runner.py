@@ -29,6 +29,7 @@ from typing import Any
 
 from sb3_modt.benchmark.claims import RunCheckpoint, RunClaim, model_path
 from sb3_modt.benchmark.online import OFFLINE_PREFIX, finetune_run
+from sb3_modt.benchmark.phase import budget_callback
 from sb3_modt.benchmark.results import RESULTS_FILE, ResultsFile, machine_info, pending_runs
 from sb3_modt.benchmark.suite import ONLINE, Run, Suite, algorithm_classes, default_policy
 
@@ -73,59 +74,22 @@ def _training_callback(
     resumed: dict[str, Any] | None,
     spent: Callable[[], dict[str, Any]],
 ) -> Any:
-    """An SB3 callback that evaluates the model after each of ``run.budgets`` updates, inside one ``learn``,
-    saves it to ``checkpoint`` every :data:`CHECKPOINT_EVERY` updates and at each budget but the last, and
-    counts the training time without those pauses.
+    """The offline phase's callback (:func:`~sb3_modt.benchmark.phase.budget_callback`): it evaluates the model
+    after each of ``run.budgets`` updates, inside one ``learn``, saves it to ``checkpoint`` every
+    :data:`CHECKPOINT_EVERY` updates and at each budget but the last, and counts the training time without
+    those pauses.
 
     Training draws its dropout from the model's own random state and the evaluation envs are seeded,
     so the scores at the last budget are those of a run without the earlier evaluations. ``spent()``
     adds the run's wall and CPU seconds so far to a checkpoint's state; ``resumed`` is such a state.
     """
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class TrainingCallback(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.scores: list[dict[str, Any]] = list((resumed or {}).get("scores", []))
-            self.train_time_s = float((resumed or {}).get("train_time_s", 0.0))
-            self._since = time.perf_counter()
-            # (when, at which update) of the last progress line
-            self._reported: tuple[float, int | None] = (time.perf_counter(), None)
-
-        def _report(self, updates: int) -> None:
-            """A progress line for this run every PROGRESS_EVERY_S seconds: updates, rate and time left."""
-            now = time.perf_counter()
-            when, at = self._reported
-            if now - when < PROGRESS_EVERY_S:
-                return
-            if at is not None and updates > at:
-                rate = (updates - at) / (now - when)
-                left = (run.updates - updates) / rate
-                logger.info(
-                    "%s: %d/%d updates, %.1f updates/s, about %d:%02d left (evaluations not counted)",
-                    run.run_id, updates, run.updates, rate, left // 60, left % 60,
-                )  # fmt: skip
-            self._reported = (now, updates)
-
-        def _on_step(self) -> bool:
-            updates = self.model.num_timesteps
-            self._report(updates)
-            evaluate = updates in run.budgets
-            save = checkpoint is not None and updates < run.updates and (evaluate or updates % CHECKPOINT_EVERY == 0)
-            if evaluate or save:
-                self.train_time_s += time.perf_counter() - self._since
-                if evaluate:
-                    scores = evaluate_model(self.model)
-                    self.scores.append({"updates": updates, "train_time_s": self.train_time_s, **scores})
-                if checkpoint is not None and save:
-                    checkpoint.save(self.model, {"scores": self.scores, "train_time_s": self.train_time_s, **spent()})
-                self._since = time.perf_counter()
-            return True
-
-        def _on_training_end(self) -> None:
-            self.train_time_s += time.perf_counter() - self._since
-
-    return TrainingCallback()
+    resumed = resumed or {}
+    return budget_callback(
+        run.run_id, "updates", run.updates, run.budgets, evaluate_model, checkpoint, CHECKPOINT_EVERY,
+        lambda scores, train_time_s: {"scores": scores, "train_time_s": train_time_s, **spent()}, logger,
+        scores=resumed.get("scores", []), train_time_s=resumed.get("train_time_s", 0.0),
+        progress_every_s=PROGRESS_EVERY_S,
+    )  # fmt: skip
 
 
 def _learn_offline(
