@@ -46,17 +46,10 @@ def test_each_loads_by_name_with_the_env_s_integer_actions_and_matches_its_card(
     assert load_dataset(f"embedded:{name}").num_transitions == dataset.num_transitions
 
 
-def test_levels_are_ordered_by_return_as_their_cards_say() -> None:
+def test_the_levels_are_apart_and_medium_replay_starts_near_random() -> None:
+    """Beyond the order every run-relative family keeps (tests/test_embedded_levels.py)."""
     medium, replay, expert = (_card(f"lunarlander-{level}-mini") for level in ("medium", "medium-replay", "expert"))
     references = expert["reference_returns"]
-    assert "not D4RL scores" in references["how"]
-    assert references["random"] < medium["behaviour_policy"]["eval_return_mean"] < references["expert"]
-    # medium: a checkpoint a third to 70% of the way from random to expert, on the run-relative scale
-    assert medium["behaviour_policy"]["level_score_scale"] == "run-relative"
-    assert 100 / 3 - 0.01 <= medium["behaviour_policy"]["level_score"] <= 70
-    assert references["expert"] == pytest.approx(expert["behaviour_policy"]["eval_return_mean"])
-    # the data follows its behaviour policies: expert above medium, medium-replay's early policies below it
-    assert replay["return_mean"] < medium["return_mean"] < expert["return_mean"]
     assert expert["return_mean"] - medium["return_mean"] >= 0.25 * (references["expert"] - references["random"])
     replay_returns = load_dataset("lunarlander-medium-replay-mini").episode_returns
     assert np.percentile(replay_returns, 10) < references["random"] + 0.5 * (

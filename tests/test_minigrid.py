@@ -187,17 +187,6 @@ def test_replaying_a_shipped_level_s_actions_gives_back_its_observations_and_rew
             observation, _ = env.reset()
 
 
-def test_levels_are_ordered_by_return_as_their_cards_say() -> None:
-    medium, replay, expert = (
-        _card(f"minigrid-doorkey-5x5-{level}-mini") for level in ("medium", "medium-replay", "expert")
-    )
-    references = expert["reference_returns"]
-    assert references["random"] < medium["behaviour_policy"]["eval_return_mean"] < references["expert"]
-    assert medium["behaviour_policy"]["level_score_scale"] == "run-relative"
-    assert 100 / 3 - 0.01 <= medium["behaviour_policy"]["level_score"] <= 70
-    assert replay["return_mean"] < medium["return_mean"] < expert["return_mean"]
-
-
 # ---------------------------------------------------------------------- training on it
 def _make(cls: type, name: str = "minigrid-doorkey-5x5-medium-mini") -> MODT | BC:
     dataset = load_dataset(name)
