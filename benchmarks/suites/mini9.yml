@@ -89,3 +89,12 @@ ablations:
     settings:
       linear (paper): {}
       detached: {aux_gradient: detached}
+  dt_init:  # issue 30's Deliver 0, the strongest DT: GPT-2's N(0, 0.02) initialisation of every layer (the
+            # timestep embedding included) against Chen et al.'s (nn.Embedding's N(0, 1); the main table's). On
+            # hopper-medium-expert-mini, seeds 0-2 (screen30): 85.0 +- 29.8 against 54.3. The GPT-2 runs there
+            # are screen30's (same keys):
+            #   sb3-modt benchmark mini9 --only dt_init --reuse-from benchmarks/results/screen30 --dry-run
+    algorithms: [DT]
+    settings:
+      Chen's (main table): {}
+      GPT-2's: {policy_kwargs: {init: gpt2}}
