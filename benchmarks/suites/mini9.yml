@@ -89,6 +89,10 @@ ablations:
     settings:
       linear (paper): {}
       detached: {aux_gradient: detached}
+      anneal 2500: {aux_anneal_updates: 2500}  # the auxiliary gradient into the shared layers from full weight to 0
+                                               # over 2,500 updates, detached after: halfcheetah-medium-replay
+                                               # learns faster with it (2,500 updates: MO-DT 20.2, ODT-O 7.2),
+                                               # hopper-medium-expert falls after 2,500 (mini9 seed 1: 91.8, 21.0)
   dt_init:  # issue 30's Deliver 0, the strongest DT: GPT-2's N(0, 0.02) initialisation of every layer (the
             # timestep embedding included) against Chen et al.'s (nn.Embedding's N(0, 1); the main table's). On
             # hopper-medium-expert-mini, seeds 0-2 (screen30): 85.0 +- 29.8 against 54.3. The GPT-2 runs there
