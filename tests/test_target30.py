@@ -87,3 +87,12 @@ def test_the_whole_target_rules_out_a_finished_column_below_odt_o(tmp_path: Path
     assert detached.verdict() == "out: ODT-O -1.0"
     header, rows = script.whole_table(target)
     assert header[4].startswith("IQM - IQM(ODT-O)") and rows[1][-1] == "out: ODT-O -1.0"
+
+
+def test_the_whole_target_on_chosen_seeds_counts_their_runs_and_stays_open(tmp_path: Path) -> None:
+    script = _script()
+    target = script.whole_target(results=_fake_results(tmp_path, -1.0, None), reps=200, seeds={0})
+    detached = next(t for t in target if t.column == "MO-DT / detached")
+    assert (detached.runs, detached.datasets) == (9, 9)  # seed 0 on each dataset, of the column's 45
+    assert abs(detached.differences["ODT-O"][0] + 1.0) < 1e-9
+    assert detached.verdict() == "open (so far below ODT-O -1.0)"

@@ -144,7 +144,7 @@ class TargetRow:
         below = [
             f"{name} {d[0]:+.1f}" for name, d in self.differences.items() if d[0] < 0 or (name == "DT" and d[0] <= 0)
         ]
-        if self.runs < self.expected:
+        if self.runs < self.expected or gate == "open":
             return "open" + (f" (so far below {', '.join(below)})" if below else "")
         if below:
             return f"out: {', '.join(below)}"
@@ -157,8 +157,10 @@ def whole_target(
     baselines: tuple[str, ...] = ("ODT-O", "DT"),
     results: Path | None = None,
     reps: int = 5000,
+    seeds: set[int] | None = None,
 ) -> list[TargetRow]:
-    """The whole target for each column of ``ablation_name`` (see the module's docstring)."""
+    """The whole target for each column of ``ablation_name`` (see the module's docstring); with ``seeds``,
+    on those seeds' runs alone (while a column is running, its first seeds weigh every dataset alike)."""
     suite = load_suite(suite_name)
     frame = load_results(results or ROOT / "benchmarks" / "results" / suite_name / "results.jsonl")
     ablation = next((a for a in suite.ablations if a.name == ablation_name), None)
@@ -168,6 +170,8 @@ def whole_target(
     main = label_runs(frame, suite.main_runs())
     main = main[main["algorithm"].isin(baselines)].assign(column=lambda f: f["algorithm"])
     expected = len(suite.ablation_runs(ablation)) // max(len(columns), 1)
+    if seeds is not None:  # the verdicts stay open: the column's other seeds are still to count
+        rows, main = rows[rows["seed"].isin(seeds)], main[main["seed"].isin(seeds)]
     target = []
     for column in columns:
         own = rows[(rows["column"] == column) & rows["normalized_mean"].notna()]
@@ -213,9 +217,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--whole", action="store_true", help="the whole target over mini9's nine datasets")
     parser.add_argument("--ablation", default="aux_gradient", help="with --whole: the mini9 ablation to read")
     parser.add_argument("--baselines", default="ODT-O,DT", help="with --whole: mini9 main-table columns")
+    parser.add_argument("--seeds", help="with --whole: only these seeds' runs, comma-separated (e.g. 0)")
     args = parser.parse_args(argv)
     if args.whole:
-        header, rows = whole_table(whole_target("mini9", args.ablation, tuple(args.baselines.split(","))))
+        seeds = None if args.seeds is None else {int(seed) for seed in args.seeds.split(",")}
+        target = whole_target("mini9", args.ablation, tuple(args.baselines.split(",")), seeds=seeds)
+        header, rows = whole_table(target)
     else:
         header, rows = table(gather(args.suites))
     if args.markdown:
