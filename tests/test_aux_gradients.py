@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
+import zipfile
 
 import pytest
 import torch as th
@@ -118,7 +120,7 @@ def test_detached_auxiliary_heads_learn_without_reaching_the_shared_layers(cls) 
 def test_annealing_takes_the_auxiliary_gradient_off_the_shared_layers_in_a_straight_line() -> None:
     assert [anneal_weight(n, 4) for n in (0, 1, 2, 4, 9)] == [1.0, 0.75, 0.5, 0.0, 0.0]
     assert anneal_weight(10**6, 0) == 1.0
-    model = make(MODT, fresh_dataset(), aux_anneal_updates=4)
+    model = make(MODT, fresh_dataset(), aux_gradient="linear", aux_anneal_updates=4)
     norms = []
     for _ in range(6):
         norms.append(model.measure_grad_norms(batch_size=16)["return_nll"])
@@ -153,8 +155,32 @@ def test_bad_rule_settings_are_refused_by_name() -> None:
         MODT("TransformerPolicy", dataset=dataset, aux_gradient="project", loss_weights=(0, 0.5, 0.5), **TINY_KWARGS)
     with pytest.raises(ValueError, match="aux_anneal_updates: expected a number of updates >= 0, got -1"):
         MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=-1, **TINY_KWARGS)
+    with pytest.raises(ValueError, match="aux_anneal_updates: 100 anneals .* but aux_gradient 'detached' sends none"):
+        MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=100, **TINY_KWARGS)  # MODT's default rule
     with pytest.raises(ValueError, match="init: 'xavier' is not one of"):
         MODT("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, "init": "xavier"}})
+
+
+def test_the_defaults_follow_the_measured_rule_and_older_files_keep_the_papers(tmp_path) -> None:
+    """MODT trains its auxiliary heads on detached features by default; DT (no auxiliary objective) and
+    MO-TRDT (not yet measured over all of mini9) keep the paper's sum; a file saved before ``aux_gradient``
+    existed trained the paper's sum, and loads as it."""
+    dataset = fresh_dataset()
+    assert MODT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "detached"
+    assert MOTRDT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "linear"
+    assert DT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "linear"
+    make(MODT, dataset, aux_gradient="linear").save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    for name in ("aux_gradient", "aux_anneal_updates"):
+        del data["settings"][name]
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "older.zip", "w") as archive:
+        for name, payload in entries.items():
+            archive.writestr(name, payload)
+    assert MODT.load(tmp_path / "older.zip", dataset=dataset).aux_gradient == "linear"
+    assert MODT.load(tmp_path / "model.zip", dataset=dataset).aux_gradient == "linear"
 
 
 # ---------------------------------------------------------------------------------------------- diagnostics
@@ -224,10 +250,13 @@ def test_gpt2_init_starts_every_linear_and_embedding_layer_at_n_0_002_and_chen_k
 
 
 def test_new_settings_at_their_neutral_value_keep_the_committed_run_keys() -> None:
-    plain = resolved_kwargs("MODT", {"policy_kwargs": {"embed_dim": 64}})
+    plain = resolved_kwargs("MOTRDT", {"policy_kwargs": {"embed_dim": 64}})
     neutral = resolved_kwargs(
-        "MODT", {"aux_gradient": "linear", "aux_anneal_updates": 0, "policy_kwargs": {"embed_dim": 64, "init": "chen"}}
+        "MOTRDT", {"aux_gradient": "linear", "aux_anneal_updates": 0, "policy_kwargs": {"embed_dim": 64, "init": "chen"}}
     )
     assert neutral == plain and "aux_gradient" not in plain and "init" not in plain["policy_kwargs"]
+    # MODT's default moved to "detached": its default runs get new keys, its runs of the paper's sum keep theirs
+    linear = resolved_kwargs("MODT", {"aux_gradient": "linear"})
+    assert "aux_gradient" not in linear and resolved_kwargs("MODT", {})["aux_gradient"] == "detached"
     assert resolved_kwargs("MODT", {"aux_gradient": "project"})["aux_gradient"] == "project"
     assert resolved_kwargs("MODT", {"policy_kwargs": {"init": "gpt2"}})["policy_kwargs"]["init"] == "gpt2"

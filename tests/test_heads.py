@@ -106,7 +106,7 @@ def test_every_action_likelihood_trains_and_acts_inside_the_bounds(likelihood, t
 # ---------------------------------------------------------------------------------------------- balance
 @pytest.mark.parametrize("cls", [MODT, MOTRDT], ids=lambda c: c.__name__)
 def test_objective_grad_norms_equal_each_weighted_term_backpropagated_alone(cls, toy_dataset) -> None:
-    model = cls("TransformerPolicy", dataset=toy_dataset, **TINY_KWARGS)
+    model = cls("TransformerPolicy", dataset=toy_dataset, aux_gradient="linear", **TINY_KWARGS)  # the paper's sum
     model.learn(10)
     norms = model.measure_grad_norms(batch_size=16)
     assert set(norms) == set(model._weights())
@@ -126,10 +126,10 @@ def test_objective_grad_norms_equal_each_weighted_term_backpropagated_alone(cls,
 
 
 def test_grad_norms_are_logged_per_objective_and_never_change_training(toy_dataset, tmp_path) -> None:
-    logged = MODT("TransformerPolicy", dataset=toy_dataset, grad_norm_interval=5, **TINY_KWARGS)
+    logged = MODT("TransformerPolicy", dataset=toy_dataset, grad_norm_interval=5, aux_gradient="linear", **TINY_KWARGS)
     logged.set_logger(configure(str(tmp_path), ["csv"]))
     logged.learn(20, log_interval=10)
-    plain = MODT("TransformerPolicy", dataset=toy_dataset, grad_norm_interval=0, **TINY_KWARGS)
+    plain = MODT("TransformerPolicy", dataset=toy_dataset, grad_norm_interval=0, aux_gradient="linear", **TINY_KWARGS)
     plain.learn(20)
     for a, b in zip(logged.policy.parameters(), plain.policy.parameters()):
         assert th.equal(a, b)
@@ -154,6 +154,7 @@ def test_a_near_deterministic_target_takes_the_shared_gradient_unless_sigma_is_f
             "TransformerPolicy",
             dataset=toy_dataset,
             aux_log_std_min=floor,
+            aux_gradient="linear",  # the paper's sum: the return head's gradient reaches the shared layers
             **{**TINY_KWARGS, "learning_rate": 3e-3, "warmup_steps": 1},
         )
         model.learn(150)

@@ -29,12 +29,15 @@ def test_the_verdicts_follow_the_gate() -> None:
 
 
 def test_a_reused_row_is_one_configuration_with_its_source() -> None:
-    """screen30's init/chen runs are mini9's rows copied by key: one configuration, each seed once."""
+    """screen30's init/chen runs are mini9's rows of the paper's sum copied by key: one configuration, each seed
+    once; mini9's main MO-DT column is MODT's default, the `detached` rows."""
     script = _script()
     configurations = script.gather(["mini9", "screen30"])
-    modt = [c for c in configurations if "mini9: MO-DT" in c.labels]
-    assert len(modt) == 1 and "screen30: init/chen" in modt[0].labels
-    assert sorted(modt[0].scores) == [0, 1, 2, 3, 4]
+    linear = [c for c in configurations if "mini9: aux_gradient/linear (paper)" in c.labels and c.class_name == "MODT"]
+    assert len(linear) == 1 and "screen30: init/chen" in linear[0].labels
+    assert sorted(linear[0].scores) == [0, 1, 2, 3, 4]
+    default = next(c for c in configurations if "mini9: MO-DT" in c.labels)
+    assert "mini9: aux_gradient/detached" in default.labels and "screen30: init/chen" not in default.labels
     odto = next(c for c in configurations if "mini9: ODT-O" in c.labels)
     assert odto.verdict() == "meets"  # mini9's ODT-O: 106.6 to 108.6 on its five seeds
 

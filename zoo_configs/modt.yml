@@ -33,8 +33,10 @@ default:
   nll_reduction: mean
   aux_log_std_min: 0.0
   # How the auxiliary objectives' gradients meet the action objective's on the shared layers (README,
-  # "Keeping the action objective first"): the paper's linear scalarization, never annealed.
-  aux_gradient: linear
+  # "Keeping the action objective first"). DEVIATION from the paper, measured: the state and return heads
+  # learn on detached features, so the shared layers learn from J_DT alone (MODT's default; over mini9 it
+  # holds hopper-medium-expert where the paper's sum falls). `-params aux_gradient:linear` is the paper's.
+  aux_gradient: detached
   aux_anneal_updates: 0
   return_mode: predicted
   reward_scale: 0.001  # returns are scaled before embedding, as DT does for MuJoCo

@@ -49,7 +49,7 @@ algorithms:
   IQL: {class: IQL}
   DT: {class: DT}
   ODT-O: {class: ODTO}
-  MO-DT: {class: MODT}
+  MO-DT: {class: MODT, kwargs: {aux_gradient: linear}}  # the paper's linear scalarization (MODT's default is detached)
   MO-TRDT: {class: MOTRDT}
 ablations:
   heads:

@@ -35,7 +35,7 @@ algorithms:
   10%BC: {class: BC, kwargs: {top_fraction: 0.1}}
   DT: {class: DT}
   ODT-O: {class: ODTO}
-  MO-DT: {class: MODT}
+  MO-DT: {class: MODT, kwargs: {aux_gradient: linear}}  # the paper's linear scalarization (MODT's default is detached)
   MO-TRDT: {class: MOTRDT}
 ablations:
   balance:        # the choices the paper leaves open that set how the objectives share the gradient

@@ -27,4 +27,4 @@ defaults:
     policy_kwargs: {net_arch: [256, 256], dropout: 0.1}
 algorithms:
   DT: {class: DT}
-  MO-DT: {class: MODT}
+  MO-DT: {class: MODT, kwargs: {aux_gradient: linear}}  # the paper's linear scalarization (MODT's default is detached)

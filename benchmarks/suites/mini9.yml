@@ -48,23 +48,23 @@ ablations:
            # return, 1x on HalfCheetah) gives 1x this data's expert, 5,948 (halfcheetah-expert-mini's best)
     algorithms: [MO-DT, MO-TRDT]
     settings:
-      paper's D4RL prompt 12000: {}
-      the paper's rule on this data 6000: {target_return: 6000}
+      paper's D4RL prompt 12000: {aux_gradient: linear}
+      the paper's rule on this data 6000: {target_return: 6000, aux_gradient: linear}
     datasets: [halfcheetah-medium-expert-mini]
   action_only:  # MO-DT's runs on hopper-medium-expert fall at some budgets where ODT-O's hold; with J_DT alone
                 # (the state and return objectives weighted 0; reward subtraction, as the untrained return
                 # head cannot give the next return) the code is MO-DT's and the objective ODT-O's
     algorithms: [MO-DT]
     settings:
-      MO-DT: {}
-      J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}
+      MO-DT: {aux_gradient: linear}
+      J_DT only: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract, aux_gradient: linear}
     datasets: [hopper-medium-expert-mini]
   return_mode:  # §4.3, on the dataset where the MO models gain most over DT: the next return from the return
                 # head (the paper's inference) vs DT's g - r; 3 seeds
     algorithms: [MO-DT, MO-TRDT]
     settings:
-      predicted: {}
-      subtract: {return_mode: subtract}
+      predicted: {aux_gradient: linear}
+      subtract: {return_mode: subtract, aux_gradient: linear}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
   heads:  # Fig. 4a on the same dataset: Gaussian vs deterministic (MSE) state and return heads. At the default
@@ -74,9 +74,9 @@ ablations:
           # log sigma = -5 (sigma 0.0067), where the heads are Gaussian as the paper says
     algorithms: [MO-DT, MO-TRDT]
     settings:
-      gaussian at the sigma floor: {}
-      deterministic: {head: deterministic}
-      gaussian, floor -5: {aux_log_std_min: -5.0}
+      gaussian at the sigma floor: {aux_gradient: linear}
+      deterministic: {head: deterministic, aux_gradient: linear}
+      gaussian, floor -5: {aux_log_std_min: -5.0, aux_gradient: linear}
     seeds: [0, 1, 2]
     datasets: [walker2d-medium-replay-mini]
   aux_gradient:  # issue 30's remedy that meets its hopper-medium-expert gate (screen30's remedies_chen: MO-DT
@@ -87,9 +87,9 @@ ablations:
                  #   sb3-modt benchmark mini9 --only aux_gradient --reuse-from benchmarks/results/screen30 --dry-run
     algorithms: [MO-DT, MO-TRDT]
     settings:
-      linear (paper): {}
+      linear (paper): {aux_gradient: linear}
       detached: {aux_gradient: detached}
-      anneal 2500: {aux_anneal_updates: 2500}  # the auxiliary gradient into the shared layers from full weight to 0
+      anneal 2500: {aux_anneal_updates: 2500, aux_gradient: linear}  # the auxiliary gradient into the shared layers from full weight to 0
                                                # over 2,500 updates, detached after: halfcheetah-medium-replay
                                                # learns faster with it (2,500 updates: MO-DT 20.2, ODT-O 7.2),
                                                # hopper-medium-expert falls after 2,500 (mini9 seed 1: 91.8, 21.0)

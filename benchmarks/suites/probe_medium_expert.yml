@@ -16,5 +16,5 @@ defaults:
     warmup_steps: 200
     policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4, dropout: 0.1}
 algorithms:
-  MO-DT-action-only: {class: MODT, kwargs: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract}}
-  MO-DT-tanh-mean: {class: MODT, kwargs: {action_likelihood: tanh}}
+  MO-DT-action-only: {class: MODT, kwargs: {loss_weights: [1.0, 0.0, 0.0], return_mode: subtract, aux_gradient: linear}}
+  MO-DT-tanh-mean: {class: MODT, kwargs: {action_likelihood: tanh, aux_gradient: linear}}

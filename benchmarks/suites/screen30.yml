@@ -30,7 +30,7 @@ defaults:
 algorithms:
   DT: {class: DT}
   ODT-O: {class: ODTO}
-  MO-DT: {class: MODT}
+  MO-DT: {class: MODT, kwargs: {aux_gradient: linear}}  # the paper's linear scalarization (MODT's default is detached)
   MO-TRDT: {class: MOTRDT}
 ablations:
   remedies:  # each is an option of MODT; `linear` is the paper's scalarization (the main table's MO-DT).

@@ -27,5 +27,5 @@ defaults:
     warmup_steps: 200
     policy_kwargs: {embed_dim: 64, n_layer: 2, n_head: 4, dropout: 0.1, init: gpt2}
 algorithms:
-  MO-DT: {class: MODT}
+  MO-DT: {class: MODT, kwargs: {aux_gradient: linear}}  # the paper's linear scalarization (MODT's default is detached)
   MO-TRDT: {class: MOTRDT}

@@ -97,7 +97,10 @@ class MODT(OfflineAlgorithm):
     :param aux_gradient: how the auxiliary objectives' gradients (``J_1``, ``J_2``, MO-TRDT's ``J_3``) meet
         the action objective's on the shared layers: ``"linear"`` (the paper's linear scalarization),
         ``"detached"``, ``"no_embeddings"``, ``"project"``, ``"gate"`` or ``"upgrad"``; the table and the
-        sources are in :mod:`sb3_modt.common.aux_gradients`
+        sources are in :mod:`sb3_modt.common.aux_gradients`. The default, ``"detached"`` (the auxiliary heads
+        learn on detached features, the shared layers from ``J_DT`` alone), is the measured one: over mini9's
+        nine datasets it holds hopper-medium-expert, where ``"linear"`` falls (README, "Do the state and
+        return objectives help here?"); ``"linear"`` is the paper's
     :param aux_anneal_updates: the auxiliary objectives' gradient into the shared layers falls in a straight
         line from its full weight to 0 over this many updates, after which their heads learn on detached
         features (so §4.3's predicted returns stay available); 0 never
@@ -133,9 +136,11 @@ class MODT(OfflineAlgorithm):
     # The loss as data (sb3_modt.common.objectives); its length is that of loss_weights.
     objectives: ClassVar[tuple[Objective, ...]] = MODT_OBJECTIVES
     n_loss_terms: ClassVar[int] = len(MODT_OBJECTIVES)
-    # Files written before these settings existed trained online-dt's tanh-Gaussian, summed NLLs, floor -5.
+    # Files written before these settings existed trained online-dt's tanh-Gaussian, summed NLLs, floor -5,
+    # and the paper's linear scalarization.
     _settings_of_older_files: ClassVar[dict[str, Any]] = {
         "action_likelihood": "tanh", "nll_reduction": "sum", "aux_log_std_min": -5.0, "optimizer": "lamb",
+        "aux_gradient": "linear",
     }  # fmt: skip
     # A preset's transformer size; policy_kwargs entries override it one by one.
     default_policy_kwargs: ClassVar[dict[str, Any]] = {}
@@ -161,7 +166,7 @@ class MODT(OfflineAlgorithm):
         nll_reduction: str = "mean",
         aux_log_std_min: float = 0.0,
         state_from: str = "action",
-        aux_gradient: str = "linear",
+        aux_gradient: str = "detached",
         aux_anneal_updates: int = 0,
         grad_norm_interval: int = 100,
         eval_context_len: int | None = None,
@@ -217,6 +222,11 @@ class MODT(OfflineAlgorithm):
             )
         if aux_anneal_updates < 0:
             raise ValueError(f"aux_anneal_updates: expected a number of updates >= 0, got {aux_anneal_updates}")
+        if aux_anneal_updates and aux_gradient == "detached":
+            raise ValueError(
+                f"aux_anneal_updates: {aux_anneal_updates} anneals the auxiliary gradient into the shared layers, "
+                "but aux_gradient 'detached' sends none there; pass aux_gradient='linear' (or another rule) with it"
+            )
         self.aux_gradient, self.aux_anneal_updates = aux_gradient, aux_anneal_updates
         if grad_norm_interval < 0:
             raise ValueError(f"grad_norm_interval: expected a number of updates >= 0, got {grad_norm_interval}")
@@ -609,6 +619,7 @@ class DT(MODT):
         action_head: str = "deterministic",
         action_likelihood: str = "censored",  # unused by the deterministic head; for action_head="gaussian"
         return_mode: str = "subtract",
+        aux_gradient: str = "linear",  # no auxiliary objective to keep apart; "linear" keeps DT's run keys
         **kwargs: Any,
     ) -> None:
         super().__init__(**_passed_on(locals()))

@@ -30,6 +30,9 @@ class MOTRDT(MODT):
 
     :param n_bins: bins ``b`` per action dimension (3 in the paper)
     :param loss_weights: ``(λ0, λ1, λ2, λ3)`` of ``J_DT``, ``J_1``, ``J_2`` and ``J_3`` (regions); 1/4 each
+    :param aux_gradient: as :class:`~sb3_modt.MODT`'s; MO-TRDT's default stays the paper's ``"linear"`` until
+        mini9's five seeds of ``"detached"`` are in for it (README, "Do the state and return objectives help
+        here?")
     """
 
     # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t), the BCE of the ordinal region code, read where the
@@ -50,12 +53,13 @@ class MOTRDT(MODT):
         *,
         n_bins: int = 3,
         loss_weights: Sequence[float] = (0.25, 0.25, 0.25, 0.25),
+        aux_gradient: str = "linear",
         **kwargs: Any,
     ) -> None:
         if n_bins < 2:
             raise ValueError(f"n_bins: MO-TRDT needs at least 2 bins per action dimension, got {n_bins}")
         self._n_bins = n_bins
-        super().__init__(policy, env, dataset, loss_weights=loss_weights, **kwargs)
+        super().__init__(policy, env, dataset, loss_weights=loss_weights, aux_gradient=aux_gradient, **kwargs)
 
     @property
     def n_bins(self) -> int:  # type: ignore[override]
