@@ -155,7 +155,7 @@ def test_bad_rule_settings_are_refused_by_name() -> None:
         MODT("TransformerPolicy", dataset=dataset, aux_gradient="project", loss_weights=(0, 0.5, 0.5), **TINY_KWARGS)
     with pytest.raises(ValueError, match="aux_anneal_updates: expected a number of updates >= 0, got -1"):
         MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=-1, **TINY_KWARGS)
-    with pytest.raises(ValueError, match="aux_anneal_updates: 100 anneals .* but aux_gradient 'detached' sends none"):
+    with pytest.raises(ValueError, match=r"aux_anneal_updates: 100 anneals .* but aux_gradient 'detached' sends none"):
         MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=100, **TINY_KWARGS)  # MODT's default rule
     with pytest.raises(ValueError, match="init: 'xavier' is not one of"):
         MODT("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, "init": "xavier"}})
@@ -251,9 +251,8 @@ def test_gpt2_init_starts_every_linear_and_embedding_layer_at_n_0_002_and_chen_k
 
 def test_new_settings_at_their_neutral_value_keep_the_committed_run_keys() -> None:
     plain = resolved_kwargs("MOTRDT", {"policy_kwargs": {"embed_dim": 64}})
-    neutral = resolved_kwargs(
-        "MOTRDT", {"aux_gradient": "linear", "aux_anneal_updates": 0, "policy_kwargs": {"embed_dim": 64, "init": "chen"}}
-    )
+    neutral_settings = {"aux_gradient": "linear", "aux_anneal_updates": 0}
+    neutral = resolved_kwargs("MOTRDT", {**neutral_settings, "policy_kwargs": {"embed_dim": 64, "init": "chen"}})
     assert neutral == plain and "aux_gradient" not in plain and "init" not in plain["policy_kwargs"]
     # MODT's default moved to "detached": its default runs get new keys, its runs of the paper's sum keep theirs
     linear = resolved_kwargs("MODT", {"aux_gradient": "linear"})
