@@ -10,7 +10,8 @@ rule               the shared layers' gradient (``g_a``: the action objective's,
                    sum of the auxiliary ones; the heads always get their own objective's gradient)
 =================  ====================================================================================
 ``linear``         ``g_a + g_x`` (the paper's linear scalarization; one backward pass)
-``detached``       ``g_a``: the auxiliary heads learn on detached features (one backward pass)
+``detached``       ``g_a``: the auxiliary heads learn on detached features (one backward pass); MO-DT's
+                   default, measured over mini9 (README, "Do the state and return objectives help here?")
 ``no_embeddings``  ``g_a + g_x``, but ``g_a`` alone on the return and action embeddings (the inputs
                    the auxiliary objectives otherwise own)
 ``project``        ``g_a + g_x'`` per tensor, ``g_x'`` = ``g_x`` less its component against ``g_a`` where
