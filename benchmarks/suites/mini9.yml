@@ -82,17 +82,26 @@ ablations:
   aux_gradient:  # issue 30's remedy that meets its hopper-medium-expert gate (screen30's remedies_chen: MO-DT
                  # 107.7, worst seed 107.2): the state and return heads learn on detached features, so the
                  # shared layers and the input embeddings learn from J_DT alone and §4.3's predicted returns
-                 # stay available. `linear (paper)` is the main table's runs (same keys); hopper-medium-expert's
-                 # MO-DT detached runs are screen30's (same keys):
+                 # stay available. It meets the whole target for MO-DT and is MODT's default since 2026-12-22,
+                 # so MO-DT's `detached` runs are the main table's (same keys) and `linear (paper)` its runs
+                 # before (MO-TRDT's `linear (paper)` is still its main column); hopper-medium-expert's MO-DT
+                 # detached runs are screen30's (same keys):
                  #   sb3-modt benchmark mini9 --only aux_gradient --reuse-from benchmarks/results/screen30 --dry-run
     algorithms: [MO-DT, MO-TRDT]
     settings:
       linear (paper): {aux_gradient: linear}
       detached: {aux_gradient: detached}
-      anneal 2500: {aux_anneal_updates: 2500, aux_gradient: linear}  # the auxiliary gradient into the shared layers from full weight to 0
-                                               # over 2,500 updates, detached after: halfcheetah-medium-replay
-                                               # learns faster with it (2,500 updates: MO-DT 20.2, ODT-O 7.2),
-                                               # hopper-medium-expert falls after 2,500 (mini9 seed 1: 91.8, 21.0)
+  aux_anneal:  # the auxiliary gradient into the shared layers from full weight to 0 over 2,500 updates, detached
+               # after (Chen's initialisation), on the two datasets where the linear rule helps and hurts most,
+               # seed 1 (a falling one): halfcheetah-medium-replay learns faster with it (2,500 updates: MO-DT
+               # 20.2, ODT-O 7.2), hopper-medium-expert falls after 2,500 (mini9 seed 1: 91.8, 21.0). The
+               # runs were the aux_gradient ablation's `anneal 2500` column (same keys)
+    algorithms: [MO-DT]
+    settings:
+      linear (paper): {aux_gradient: linear}
+      anneal 2500: {aux_anneal_updates: 2500, aux_gradient: linear}
+    seeds: [1]
+    datasets: [hopper-medium-expert-mini, halfcheetah-medium-replay-mini]
   dt_init:  # issue 30's Deliver 0, the strongest DT: GPT-2's N(0, 0.02) initialisation of every layer (the
             # timestep embedding included) against Chen et al.'s (nn.Embedding's N(0, 1); the main table's). On
             # hopper-medium-expert-mini, seeds 0-2 (screen30): 85.0 +- 29.8 against 54.3. The GPT-2 runs there
