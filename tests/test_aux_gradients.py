@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
-import zipfile
 
 import pytest
 import torch as th
@@ -161,25 +159,15 @@ def test_bad_rule_settings_are_refused_by_name() -> None:
         MODT("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, "init": "xavier"}})
 
 
-def test_the_defaults_follow_the_measured_rule_and_older_files_keep_the_papers(tmp_path) -> None:
+def test_the_defaults_follow_the_measured_rule_and_a_file_keeps_its_own(tmp_path) -> None:
     """MODT trains its auxiliary heads on detached features by default; DT (no auxiliary objective) and
-    MO-TRDT (not yet measured over all of mini9) keep the paper's sum; a file saved before ``aux_gradient``
-    existed trained the paper's sum, and loads as it."""
+    MO-TRDT (not yet measured over all of mini9) keep the paper's sum; a file trained with the paper's sum loads
+    with it (files from before ``aux_gradient`` existed: tests/test_heads.py's older-file test)."""
     dataset = fresh_dataset()
     assert MODT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "detached"
     assert MOTRDT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "linear"
     assert DT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "linear"
     make(MODT, dataset, aux_gradient="linear").save(tmp_path / "model")
-    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
-        entries = {name: archive.read(name) for name in archive.namelist()}
-    data = json.loads(entries["data"])
-    for name in ("aux_gradient", "aux_anneal_updates"):
-        del data["settings"][name]
-    entries["data"] = json.dumps(data).encode()
-    with zipfile.ZipFile(tmp_path / "older.zip", "w") as archive:
-        for name, payload in entries.items():
-            archive.writestr(name, payload)
-    assert MODT.load(tmp_path / "older.zip", dataset=dataset).aux_gradient == "linear"
     assert MODT.load(tmp_path / "model.zip", dataset=dataset).aux_gradient == "linear"
 
 

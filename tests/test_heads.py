@@ -174,7 +174,14 @@ def test_a_model_file_from_before_the_balance_settings_loads_with_the_loss_it_wa
     with zipfile.ZipFile(path) as archive:
         entries = {name: archive.read(name) for name in archive.namelist()}
     data = json.loads(entries["data"])
-    for key in ("action_likelihood", "nll_reduction", "aux_log_std_min", "optimizer"):
+    for key in (
+        "action_likelihood",
+        "nll_reduction",
+        "aux_log_std_min",
+        "optimizer",
+        "aux_gradient",
+        "aux_anneal_updates",
+    ):
         del data["settings"][key]
     entries["data"] = json.dumps(data).encode()
     with zipfile.ZipFile(path, "w") as archive:
@@ -183,3 +190,4 @@ def test_a_model_file_from_before_the_balance_settings_loads_with_the_loss_it_wa
     loaded = MODT.load(path)
     assert (loaded.action_likelihood, loaded.nll_reduction, loaded.aux_log_std_min) == ("tanh", "sum", -5.0)
     assert loaded.policy.action_head.likelihood == "tanh" and loaded.policy.state_head.log_std_min == -5.0
+    assert loaded.aux_gradient == "linear"  # the paper's sum, before MODT's default became "detached"
