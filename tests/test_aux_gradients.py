@@ -161,7 +161,7 @@ def test_bad_rule_settings_are_refused_by_name() -> None:
 
 def test_the_defaults_follow_the_measured_rule_and_a_file_keeps_its_own(tmp_path) -> None:
     """MODT trains its auxiliary heads on detached features by default; DT (no auxiliary objective) and
-    MO-TRDT (not yet measured over all of mini9) keep the paper's sum; a file trained with the paper's sum loads
+    MO-TRDT (its detached rule below ODT-O over mini9) keep the paper's sum; a file trained with the paper's sum loads
     with it (files from before ``aux_gradient`` existed: tests/test_heads.py's older-file test)."""
     dataset = fresh_dataset()
     assert MODT("TransformerPolicy", dataset=dataset, **TINY_KWARGS).aux_gradient == "detached"
@@ -230,9 +230,10 @@ def test_gpt2_init_starts_every_linear_and_embedding_layer_at_n_0_002_and_chen_k
     chen = DT("TransformerPolicy", dataset=dataset, policy_kwargs=wide).policy
     for module in (gpt2.embed_timestep, gpt2.embed_state, gpt2.action_head.linear, gpt2.return_head.linear):
         assert float(module.weight.detach().std()) == pytest.approx(0.02, rel=0.15)
-    assert all(float(m.bias.abs().max()) == 0 for m in (gpt2.embed_state, gpt2.embed_return, gpt2.action_head.linear))
+    for module in (gpt2.embed_state, gpt2.embed_return, gpt2.action_head.linear):
+        assert float(module.bias.detach().abs().max()) == 0
     assert float(chen.embed_timestep.weight.detach().std()) == pytest.approx(1.0, rel=0.1)  # nn.Embedding's N(0, 1)
-    assert float(chen.embed_state.bias.abs().max()) > 0
+    assert float(chen.embed_state.bias.detach().abs().max()) > 0
     for a, b in zip(gpt2.transformer.parameters(), chen.transformer.parameters(), strict=True):
         assert a.shape == b.shape  # the blocks are GPT-2's in both
 

@@ -30,9 +30,9 @@ class MOTRDT(MODT):
 
     :param n_bins: bins ``b`` per action dimension (3 in the paper)
     :param loss_weights: ``(λ0, λ1, λ2, λ3)`` of ``J_DT``, ``J_1``, ``J_2`` and ``J_3`` (regions); 1/4 each
-    :param aux_gradient: as :class:`~sb3_modt.MODT`'s; MO-TRDT's default stays the paper's ``"linear"`` until
-        mini9's five seeds of ``"detached"`` are in for it (README, "Do the state and return objectives help
-        here?")
+    :param aux_gradient: as :class:`~sb3_modt.MODT`'s; MO-TRDT's default stays the paper's ``"linear"``:
+        over mini9 its ``"detached"`` holds hopper-medium-expert but is 1.7 IQM points below ODT-O, short of
+        the bar for moving a default (README, "Do the state and return objectives help here?")
     """
 
     # J_3: -log ξ(ā_t | g_<=t, s_<=t, ā_<t, a_<t), the BCE of the ordinal region code, read where the
