@@ -115,6 +115,22 @@ def test_detached_auxiliary_heads_learn_without_reaching_the_shared_layers(cls) 
         th.testing.assert_close(u, a)
 
 
+def test_detached_state_return_keeps_the_region_objective_alone_beside_the_actions_on_the_shared_layers() -> None:
+    model = make(MOTRDT, fresh_dataset(), aux_gradient="detached_state_return")
+    heads = [model.policy.state_head.linear.weight, model.policy.return_head.linear.weight]
+    before = [w.detach().clone() for w in heads]
+    model.learn(5)
+    assert not any(th.equal(b, w) for b, w in zip(before, heads, strict=True))  # the detached heads still learn
+    norms = model.measure_grad_norms(batch_size=16)
+    assert norms["state_nll"] == norms["return_nll"] == 0.0
+    assert norms["region_bce"] > 0 and norms["action_nll"] > 0
+    batch, _, _, g_a, g_x = _split_gradients(model)  # g_x is λ3's region gradient alone here
+    assert any(x is not None and float(x.abs().max()) > 0 for x in g_x)
+    for u, a, x in zip(_used_gradients(model, batch), g_a, g_x, strict=True):
+        expected = a if x is None else x if a is None else a + x
+        th.testing.assert_close(u, expected, rtol=1e-5, atol=1e-7)
+
+
 def test_annealing_takes_the_auxiliary_gradient_off_the_shared_layers_in_a_straight_line() -> None:
     assert [anneal_weight(n, 4) for n in (0, 1, 2, 4, 9)] == [1.0, 0.75, 0.5, 0.0, 0.0]
     assert anneal_weight(10**6, 0) == 1.0
@@ -155,6 +171,18 @@ def test_bad_rule_settings_are_refused_by_name() -> None:
         MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=-1, **TINY_KWARGS)
     with pytest.raises(ValueError, match=r"aux_anneal_updates: 100 anneals .* but aux_gradient 'detached' sends none"):
         MODT("TransformerPolicy", dataset=dataset, aux_anneal_updates=100, **TINY_KWARGS)  # MODT's default rule
+    with pytest.raises(
+        ValueError, match=r"'detached_state_return' keeps the objective\(s\) \['region_bce'\] .* MODT has"
+    ):
+        MODT("TransformerPolicy", dataset=dataset, aux_gradient="detached_state_return", **TINY_KWARGS)
+    with pytest.raises(ValueError, match=r"aux_anneal_updates: 9 anneals .* 'detached_state_return' sends none"):
+        MOTRDT(
+            "TransformerPolicy",
+            dataset=dataset,
+            aux_gradient="detached_state_return",
+            aux_anneal_updates=9,
+            **TINY_KWARGS,
+        )
     with pytest.raises(ValueError, match="init: 'xavier' is not one of"):
         MODT("TransformerPolicy", dataset=dataset, **{**TINY_KWARGS, "policy_kwargs": {**TINY, "init": "xavier"}})
 

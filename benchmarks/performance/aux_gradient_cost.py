@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     for rule, values in timings.items():
         median = statistics.median(values)
         ratio = f"  x{median / base:.2f} of linear" if base else ""
-        print(f"  {rule:14s} {median:8.1f} ms/update{ratio}")
+        print(f"  {rule:21s} {median:8.1f} ms/update{ratio}")
 
 
 if __name__ == "__main__":

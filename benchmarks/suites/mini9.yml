@@ -92,6 +92,21 @@ ablations:
     settings:
       linear (paper): {aux_gradient: linear}
       detached: {aux_gradient: detached}
+  detached_state_return:  # MO-TRDT's `detached` holds hopper-medium-expert but is 1.7 below ODT-O over mini9; with it
+                          # MO-TRDT's shared layers learn what ODT-O's do, plus the region tokens. Here the region
+                          # objective J_3 (a coarsening of the action, §4.2) keeps its gradient on the shared
+                          # layers, the state and return heads learn on detached features: the test of MO-TRDT's
+                          # own objective once the ones that model the env are kept off. Screened first on the four
+                          # datasets where `detached` and ODT-O differ most; the other two columns are the
+                          # aux_gradient ablation's rows (same keys):
+                          #   python benchmarks/suite_cost.py mini9 --only detached_state_return --from benchmarks/results/mini9
+    algorithms: [MO-TRDT]
+    settings:
+      linear (paper): {aux_gradient: linear}
+      detached: {aux_gradient: detached}
+      detached_state_return: {aux_gradient: detached_state_return}
+    datasets: [hopper-medium-expert-mini, halfcheetah-medium-replay-mini, halfcheetah-medium-expert-mini,
+               walker2d-medium-replay-mini]
   aux_anneal:  # the auxiliary gradient into the shared layers from full weight to 0 over 2,500 updates, detached
                # after (Chen's initialisation), on the two datasets where the linear rule helps and hurts most,
                # seed 1 (a falling one): halfcheetah-medium-replay learns faster with it (2,500 updates: MO-DT

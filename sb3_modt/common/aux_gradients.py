@@ -5,25 +5,28 @@ every shared tensor the auxiliary objectives (``J_1`` state, ``J_2`` return, MO-
 add their gradient to the action objective's (``J_DT``) whatever the angle between the two. The rules
 here keep the action objective first; each is an option of :class:`~sb3_modt.MODT` (``aux_gradient``):
 
-=================  ====================================================================================
-rule               the shared layers' gradient (``g_a``: the action objective's, ``g_x``: the weighted
-                   sum of the auxiliary ones; the heads always get their own objective's gradient)
-=================  ====================================================================================
-``linear``         ``g_a + g_x`` (the paper's linear scalarization; one backward pass)
-``detached``       ``g_a``: the auxiliary heads learn on detached features (one backward pass); MO-DT's
-                   default, measured over mini9 (README, "Do the state and return objectives help here?")
-``no_embeddings``  ``g_a + g_x``, but ``g_a`` alone on the return and action embeddings (the inputs
-                   the auxiliary objectives otherwise own)
-``project``        ``g_a + g_x'`` per tensor, ``g_x'`` = ``g_x`` less its component against ``g_a`` where
-                   they conflict (asymmetric PCGrad: Yu et al., 2020, https://arxiv.org/abs/2001.06782)
-``gate``           ``g_a + g_x`` per tensor where ``cos(g_a, g_x) >= 0``, ``g_a`` elsewhere (Du et al.,
-                   2018, "Adapting auxiliary losses using gradient similarity", https://arxiv.org/abs/1812.02224)
-``upgrad``         torchjd's UPGrad aggregation of the two gradients over all shared layers, preferences
-                   (1, 1) so that agreeing gradients are summed (Quinton and Rey, 2024, "Jacobian descent
-                   for multi-objective optimization", https://arxiv.org/abs/2406.16232)
-=================  ====================================================================================
+=========================  ====================================================================================
+rule                       the shared layers' gradient (``g_a``: the action objective's, ``g_x``: the weighted
+                           sum of the auxiliary ones; the heads always get their own objective's gradient)
+=========================  ====================================================================================
+``linear``                 ``g_a + g_x`` (the paper's linear scalarization; one backward pass)
+``detached``               ``g_a``: the auxiliary heads learn on detached features (one backward pass); MO-DT's
+                           default, measured over mini9 (README, "Do the state and return objectives help here?")
+``detached_state_return``  MO-TRDT only: ``g_a + g_3``, the region objective's gradient ``g_3`` kept, the
+                           state and return heads on detached features (one backward pass): the region code is
+                           a coarsening of the action (§4.2), an objective of the action side, not of the env
+``no_embeddings``          ``g_a + g_x``, but ``g_a`` alone on the return and action embeddings (the inputs
+                           the auxiliary objectives otherwise own)
+``project``                ``g_a + g_x'`` per tensor, ``g_x'`` = ``g_x`` less its component against ``g_a`` where
+                           they conflict (asymmetric PCGrad: Yu et al., 2020, https://arxiv.org/abs/2001.06782)
+``gate``                   ``g_a + g_x`` per tensor where ``cos(g_a, g_x) >= 0``, ``g_a`` elsewhere (Du et al.,
+                           2018, "Adapting auxiliary losses using gradient similarity", https://arxiv.org/abs/1812.02224)
+``upgrad``                 torchjd's UPGrad aggregation of the two gradients over all shared layers, preferences
+                           (1, 1) so that agreeing gradients are summed (Quinton and Rey, 2024, "Jacobian descent
+                           for multi-objective optimization", https://arxiv.org/abs/2406.16232)
+=========================  ====================================================================================
 
-Every rule but ``linear`` and ``detached`` needs ``g_a`` and ``g_x`` apart: two backward passes
+Every rule but ``linear`` and the two detached ones needs ``g_a`` and ``g_x`` apart: two backward passes
 through the transformer instead of one (``benchmarks/performance/aux_gradient_cost.py`` measures the cost).
 """
 
@@ -33,7 +36,11 @@ from collections.abc import Sequence
 
 import torch as th
 
-AUX_GRADIENTS = ("linear", "detached", "no_embeddings", "project", "gate", "upgrad")
+AUX_GRADIENTS = ("linear", "detached", "detached_state_return", "no_embeddings", "project", "gate", "upgrad")
+# The rules under which the detached rows send no gradient into the shared layers (one backward pass).
+DETACHED = ("detached", "detached_state_return")
+# The rows besides the action objective whose whole gradient a rule keeps on the shared layers.
+ATTACHED_ROWS: dict[str, tuple[str, ...]] = {"detached_state_return": ("region_bce",)}
 # The rules that need the action's and the auxiliary objectives' gradients apart (two backward passes).
 SEPARATING = ("no_embeddings", "project", "gate", "upgrad")
 # The input embeddings that "no_embeddings" keeps for the action objective alone.

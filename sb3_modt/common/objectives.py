@@ -21,7 +21,7 @@ reach the shared layers as ``aux_gradient`` and ``aux_anneal_updates`` say (:mod
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -97,18 +97,22 @@ def weighted_loss(
     hidden: dict[str, th.Tensor],
     batch: Batch,
     aux_weight: float = 1.0,
+    attached: Collection[str] = (),
 ) -> tuple[th.Tensor, dict[str, th.Tensor]]:
     """``Σ λ_i J_i`` over the rows of ``table`` with a positive weight, and each unweighted ``J_i`` by name.
 
     :param hidden: each row's hidden states (B, K, C), by row name
     :param aux_weight: the factor on the auxiliary rows' gradient into the shared layers (their heads get
         their whole gradient; 0: the heads learn on detached features)
+    :param attached: auxiliary rows whose whole gradient reaches the shared layers, as the action objective's does
     """
     weighted = [(row, weight) for row, weight in table if weight > 0]
     terms = {
         row.name: row.loss(
             policy,
-            hidden[row.name] if row.name == ACTION_OBJECTIVE else scale_gradient(hidden[row.name], aux_weight),
+            hidden[row.name]
+            if row.name == ACTION_OBJECTIVE or row.name in attached
+            else scale_gradient(hidden[row.name], aux_weight),
             batch,
         )
         for row, _ in weighted

@@ -124,7 +124,7 @@ def fine_tuning_problem(
     if aux_gradient in SEPARATING:
         return (
             f"aux_gradient: {aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "
-            "its entropy term to the summed loss and supports 'linear' and 'detached'"
+            "its entropy term to the summed loss and supports 'linear', 'detached' and 'detached_state_return'"
         )
     if action_head != "gaussian":
         return f"action_head: {action_head!r} has no entropy; online fine-tuning (ODT) needs the Gaussian head"

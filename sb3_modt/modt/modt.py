@@ -16,7 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_modt.common import objectives as objective_fns
-from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING, anneal_weight, combine
+from sb3_modt.common.aux_gradients import ATTACHED_ROWS, AUX_GRADIENTS, DETACHED, SEPARATING, anneal_weight, combine
 from sb3_modt.common.context import DecisionContext, check_state, episode_starts
 from sb3_modt.common.heads import masked_mean
 from sb3_modt.common.objectives import ACTION_OBJECTIVE, MODT_OBJECTIVES, STATE_FROM_RETURN, Batch, Objective
@@ -96,7 +96,8 @@ class MODT(OfflineAlgorithm):
         conditions on ``a_<=t``); ``"return"`` predicts ``s_t`` from the ``g_t`` token (a deviation)
     :param aux_gradient: how the auxiliary objectives' gradients (``J_1``, ``J_2``, MO-TRDT's ``J_3``) meet
         the action objective's on the shared layers: ``"linear"`` (the paper's linear scalarization),
-        ``"detached"``, ``"no_embeddings"``, ``"project"``, ``"gate"`` or ``"upgrad"``; the table and the
+        ``"detached"``, ``"detached_state_return"`` (MO-TRDT: its region objective ``J_3`` kept on the shared
+        layers), ``"no_embeddings"``, ``"project"``, ``"gate"`` or ``"upgrad"``; the table and the
         sources are in :mod:`sb3_modt.common.aux_gradients`. The default, ``"detached"`` (the auxiliary heads
         learn on detached features, the shared layers from ``J_DT`` alone), is the measured one: over mini9's
         nine datasets it holds hopper-medium-expert, where ``"linear"`` falls (README, "Do the state and
@@ -220,12 +221,19 @@ class MODT(OfflineAlgorithm):
             raise ValueError(
                 f"aux_gradient: {aux_gradient!r} puts the action objective first, but loss_weights[0] is 0"
             )
+        missing = sorted(set(ATTACHED_ROWS.get(aux_gradient, ())) - {row.name for row in self.objectives})
+        if missing:
+            raise ValueError(
+                f"aux_gradient: {aux_gradient!r} keeps the objective(s) {missing} on the shared layers, but "
+                f"{type(self).__name__} has none (MO-TRDT's region objective J_3); use 'detached'"
+            )
         if aux_anneal_updates < 0:
             raise ValueError(f"aux_anneal_updates: expected a number of updates >= 0, got {aux_anneal_updates}")
-        if aux_anneal_updates and aux_gradient == "detached":
+        if aux_anneal_updates and aux_gradient in DETACHED:
             raise ValueError(
                 f"aux_anneal_updates: {aux_anneal_updates} anneals the auxiliary gradient into the shared layers, "
-                "but aux_gradient 'detached' sends none there; pass aux_gradient='linear' (or another rule) with it"
+                f"but aux_gradient {aux_gradient!r} sends none there; pass aux_gradient='linear' (or another rule) "
+                "with it"
             )
         self.aux_gradient, self.aux_anneal_updates = aux_gradient, aux_anneal_updates
         if grad_norm_interval < 0:
@@ -306,9 +314,11 @@ class MODT(OfflineAlgorithm):
         """
         prepared = self.policy.prepare(batch)
         # The auxiliary rows' gradient into the shared layers, as aux_gradient and aux_anneal_updates say.
-        aux_weight = 0.0 if self.aux_gradient == "detached" else anneal_weight(self._n_updates, self.aux_anneal_updates)
+        aux_weight = 0.0 if self.aux_gradient in DETACHED else anneal_weight(self._n_updates, self.aux_anneal_updates)
         hidden = self._hidden(prepared)
-        loss, terms = objective_fns.weighted_loss(self.policy, self.objective_table(), hidden, prepared, aux_weight)
+        loss, terms = objective_fns.weighted_loss(
+            self.policy, self.objective_table(), hidden, prepared, aux_weight, ATTACHED_ROWS.get(self.aux_gradient, ())
+        )
         if self._online is not None:  # online fine-tuning: ODT's entropy bonus, weighted by the learned temperature
             head: Any = self.policy.action_head
             entropy = masked_mean(head.entropy(hidden[ACTION_OBJECTIVE]), prepared["mask"])
