@@ -34,7 +34,9 @@ default:
   nll_reduction: mean
   aux_log_std_min: 0.0
   # How the auxiliary objectives' gradients meet the action objective's on the shared layers (README,
-  # "Keeping the action objective first"): the paper's linear scalarization, never annealed.
+  # "Keeping the action objective first"): the paper's linear scalarization, never annealed (MOTRDT's default:
+  # `detached` holds hopper-medium-expert but is 1.7 IQM points below ODT-O over mini9; `-params
+  # aux_gradient:detached` or `aux_gradient:detached_state_return`, J_3 kept on the shared layers, try them).
   aux_gradient: linear
   aux_anneal_updates: 0
   return_mode: predicted
