@@ -85,8 +85,7 @@ ablations:
                  # stay available. It meets the whole target for MO-DT and is MODT's default since 2026-12-22,
                  # so MO-DT's `detached` runs are the main table's (same keys) and `linear (paper)` its runs
                  # before (MO-TRDT's `linear (paper)` stays its main column: its `detached` is below ODT-O over
-                 # mini9, IQM -1.7); hopper-medium-expert's MO-DT
-                 # detached runs are screen30's (same keys):
+                 # mini9, IQM -1.7); hopper-medium-expert's MO-DT detached runs are screen30's (same keys):
                  #   sb3-modt benchmark mini9 --only aux_gradient --reuse-from benchmarks/results/screen30 --dry-run
     algorithms: [MO-DT, MO-TRDT]
     settings:

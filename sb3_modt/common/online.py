@@ -46,7 +46,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_modt.common.aux_gradients import SEPARATING
+from sb3_modt.common.aux_gradients import AUX_GRADIENTS, SEPARATING
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.files import PathLike, atomic_write
 
@@ -122,9 +122,10 @@ def fine_tuning_problem(
             "with learn()"
         )
     if aux_gradient in SEPARATING:
+        supported = ", ".join(repr(rule) for rule in AUX_GRADIENTS if rule not in SEPARATING)
         return (
             f"aux_gradient: {aux_gradient!r} separates the objectives' gradients; online fine-tuning adds "
-            "its entropy term to the summed loss and supports 'linear', 'detached' and 'detached_state_return'"
+            f"its entropy term to the summed loss and supports {supported}"
         )
     if action_head != "gaussian":
         return f"action_head: {action_head!r} has no entropy; online fine-tuning (ODT) needs the Gaussian head"
