@@ -99,3 +99,34 @@ def test_the_whole_target_on_chosen_seeds_counts_their_runs_and_stays_open(tmp_p
     assert (detached.runs, detached.datasets) == (9, 9)  # seed 0 on each dataset, of the column's 45
     assert abs(detached.differences["ODT-O"][0] + 1.0) < 1e-9
     assert detached.verdict() == "open (so far below ODT-O -1.0)"
+
+
+def test_an_ablation_column_is_a_baseline_and_dt_s_must_be_beaten(tmp_path: Path) -> None:
+    """The strongest DT (dt_init's GPT-2 column) as a baseline: read from the ablation's rows on the column's own
+    pairs, and a DT baseline not beaten rules the column out even where ODT-O is beaten."""
+    from sb3_modt.benchmark.suite import load_suite
+
+    script = _script()
+    path = _fake_results(tmp_path, 2.0, None)
+    suite = load_suite("mini9")
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    odto = {(r["dataset"], r["seed"]): r for r in lines if r["algorithm"] == "ODT-O"}
+    ablation = next(a for a in suite.ablations if a.name == "dt_init")
+    for run in suite.ablation_runs(ablation):
+        if run.setting.endswith("GPT-2's"):  # three points above ODT-O: one above MO-DT / detached
+            score = odto[(run.dataset.name, run.seed)]["normalized_mean"] + 3.0
+            lines.append({**odto[(run.dataset.name, run.seed)], "key": run.key, "algorithm": "DT",
+                          "setting": run.setting, "normalized_mean": score,
+                          "budget_scores": [{"updates": 5000, "normalized_mean": score}]})  # fmt: skip
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    target = script.whole_target(results=path, reps=200, baselines=("ODT-O", "dt_init:DT / GPT-2's"))
+    detached = next(t for t in target if t.column == "MO-DT / detached")
+    assert abs(detached.differences["ODT-O"][0] - 2.0) < 1e-9
+    assert abs(detached.differences["DT / GPT-2's"][0] + 1.0) < 1e-9
+    assert detached.verdict() == "out: DT / GPT-2's -1.0"
+    try:
+        script.whole_target(results=path, reps=200, baselines=("dt_init:DT / nobody's",))
+    except SystemExit as error:
+        assert "nobody's" in str(error) and "DT / GPT-2's" in str(error)
+    else:
+        raise AssertionError("an unknown ablation column was accepted")

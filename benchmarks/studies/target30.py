@@ -25,6 +25,7 @@ are at or above 0 (DT's above) and the gate is met; ``open`` while runs are miss
     python benchmarks/studies/target30.py                       # mini9 and screen30
     python benchmarks/studies/target30.py --markdown
     python benchmarks/studies/target30.py --whole --markdown    # mini9's aux_gradient ablation
+    python benchmarks/studies/target30.py --whole --markdown --baselines "ODT-O,DT,dt_init:DT / GPT-2's"
 """
 
 from __future__ import annotations
@@ -141,14 +142,30 @@ class TargetRow:
         gate = self.gate.verdict() if self.gate is not None else "no runs"
         if gate.startswith("out"):
             return f"out: gate {gate[5:]}"
+        # DT's baselines (Chen's in the main table, an ablation's "DT / ..." column) must be beaten, ODT-O's matched
         below = [
-            f"{name} {d[0]:+.1f}" for name, d in self.differences.items() if d[0] < 0 or (name == "DT" and d[0] <= 0)
+            f"{name} {d[0]:+.1f}"
+            for name, d in self.differences.items()
+            if d[0] < 0 or (name.startswith("DT") and d[0] <= 0)
         ]
         if self.runs < self.expected or gate == "open":
             return "open" + (f" (so far below {', '.join(below)})" if below else "")
         if below:
             return f"out: {', '.join(below)}"
         return "meets" if gate == "meets" else f"out: gate {gate}"
+
+
+def _ablation_baseline(frame: pd.DataFrame, suite, spec: str) -> pd.DataFrame:
+    """The rows of the baseline ``"<ablation>:<column>"`` (e.g. ``"dt_init:DT / GPT-2's"``, the strongest DT),
+    labelled by the column's name."""
+    name, column = spec.split(":", 1)
+    ablation = next((a for a in suite.ablations if a.name == name), None)
+    if ablation is None:
+        raise SystemExit(f"baseline {spec!r}: {suite.name} has no ablation {name!r}")
+    rows, columns, _ = ablation_rows(label_runs(frame, suite.ablation_runs(ablation)), suite, ablation)
+    if column not in columns:
+        raise SystemExit(f"baseline {spec!r}: ablation {name!r} has no column {column!r}: {columns}")
+    return rows[rows["column"] == column]
 
 
 def whole_target(
@@ -169,6 +186,8 @@ def whole_target(
     rows, columns, datasets = ablation_rows(label_runs(frame, suite.ablation_runs(ablation)), suite, ablation)
     main = label_runs(frame, suite.main_runs())
     main = main[main["algorithm"].isin(baselines)].assign(column=lambda f: f["algorithm"])
+    main = pd.concat([main, *(_ablation_baseline(frame, suite, b) for b in baselines if ":" in b)], ignore_index=True)
+    baselines = tuple(b.split(":", 1)[-1] for b in baselines)
     expected = len(suite.ablation_runs(ablation)) // max(len(columns), 1)
     if seeds is not None:  # the verdicts stay open: the column's other seeds are still to count
         rows, main = rows[rows["seed"].isin(seeds)], main[main["seed"].isin(seeds)]
@@ -216,7 +235,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--markdown", action="store_true", help="print a Markdown table")
     parser.add_argument("--whole", action="store_true", help="the whole target over mini9's nine datasets")
     parser.add_argument("--ablation", default="aux_gradient", help="with --whole: the mini9 ablation to read")
-    parser.add_argument("--baselines", default="ODT-O,DT", help="with --whole: mini9 main-table columns")
+    parser.add_argument(
+        "--baselines",
+        default="ODT-O,DT",
+        help="with --whole: mini9 main-table columns, or an ablation's column as <ablation>:<column>, "
+        'e.g. "ODT-O,DT,dt_init:DT / GPT-2\'s" (the strongest DT)',
+    )
     parser.add_argument("--seeds", help="with --whole: only these seeds' runs, comma-separated (e.g. 0)")
     args = parser.parse_args(argv)
     if args.whole:
