@@ -99,6 +99,7 @@ ablations:
                           # datasets where `detached` and ODT-O differ most; the other two columns are the
                           # aux_gradient ablation's rows (same keys):
                           #   python benchmarks/suite_cost.py mini9 --only detached_state_return --from benchmarks/results/mini9
+                          # Stopped at 15 of 20 runs (2026-12-22): hopper-medium-expert seed 3 fell to 59.8, out of the gate.
     algorithms: [MO-TRDT]
     settings:
       linear (paper): {aux_gradient: linear}
