@@ -127,3 +127,15 @@ ablations:
     settings:
       Chen's (main table): {}
       GPT-2's: {policy_kwargs: {init: gpt2}}
+  prompt_detached:  # MO-TRDT's `detached` is 1.7 below ODT-O over mini9, and it loses most on HalfCheetah, where
+                    # the MO models are prompted at the paper's D4RL number, 12000 (twice this data's expert),
+                    # while DT and ODT-O get 6000. The paper's rule (the expert's return on HalfCheetah) gives
+                    # 6000 on this data; with the linear rule it lifted MO-TRDT there (the `prompt` ablation:
+                    # 42.3 +- 1.7 against 37.6 +- 8.1). The 12000 column is the aux_gradient ablation's rows
+                    # (same keys). Screened first on halfcheetah-medium-expert and -medium-replay, seeds 0-2:
+                    #   sb3-modt benchmark mini9 --only prompt_detached --seeds 3 --datasets halfcheetah-medium-expert-mini halfcheetah-medium-replay-mini
+    algorithms: [MO-TRDT]
+    settings:
+      detached, paper's D4RL prompt 12000: {aux_gradient: detached}
+      detached, the paper's rule on this data 6000: {aux_gradient: detached, target_return: 6000}
+    datasets: [halfcheetah-medium-mini, halfcheetah-medium-replay-mini, halfcheetah-medium-expert-mini]
