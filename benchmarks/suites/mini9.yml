@@ -134,6 +134,7 @@ ablations:
                     # 42.3 +- 1.7 against 37.6 +- 8.1). The 12000 column is the aux_gradient ablation's rows
                     # (same keys). Screened first on halfcheetah-medium-expert and -medium-replay, seeds 0-2:
                     #   sb3-modt benchmark mini9 --only prompt_detached --seeds 3 --datasets halfcheetah-medium-expert-mini halfcheetah-medium-replay-mini
+                    # Screened 2026-12-22 and not extended: the six runs sum 168.2 at 6000, 170.2 at 12000.
     algorithms: [MO-TRDT]
     settings:
       detached, paper's D4RL prompt 12000: {aux_gradient: detached}
