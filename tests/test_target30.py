@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "studies" / "target30.py"
 
 
@@ -124,9 +126,7 @@ def test_an_ablation_column_is_a_baseline_and_dt_s_must_be_beaten(tmp_path: Path
     assert abs(detached.differences["ODT-O"][0] - 2.0) < 1e-9
     assert abs(detached.differences["DT / GPT-2's"][0] + 1.0) < 1e-9
     assert detached.verdict() == "out: DT / GPT-2's -1.0"
-    try:
+    with pytest.raises(SystemExit, match=r"nobody's.*DT / GPT-2's"):
         script.whole_target(results=path, reps=200, baselines=("dt_init:DT / nobody's",))
-    except SystemExit as error:
-        assert "nobody's" in str(error) and "DT / GPT-2's" in str(error)
-    else:
-        raise AssertionError("an unknown ablation column was accepted")
+    with pytest.raises(SystemExit, match="no ablation 'dt_nothing'"):
+        script.whole_target(results=path, reps=200, baselines=("dt_nothing:DT / GPT-2's",))

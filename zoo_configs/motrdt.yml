@@ -35,9 +35,9 @@ default:
   aux_log_std_min: 0.0
   # How the auxiliary objectives' gradients meet the action objective's on the shared layers (README,
   # "Keeping the action objective first"): the paper's linear scalarization, never annealed (MOTRDT's default:
-  # `detached` holds hopper-medium-expert but is 1.7 IQM points below ODT-O over mini9; `-params
-  # aux_gradient:detached` holds it; `aux_gradient:detached_state_return`, J_3 kept on the shared layers, fell on
-  # a hopper-medium-expert seed in mini9's screen).
+  # `-params aux_gradient:detached` holds hopper-medium-expert but is 1.7 IQM points below ODT-O over mini9;
+  # `aux_gradient:detached_state_return`, J_3 kept on the shared layers, fell on a hopper-medium-expert seed in
+  # mini9's screen).
   aux_gradient: linear
   aux_anneal_updates: 0
   return_mode: predicted

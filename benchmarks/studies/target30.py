@@ -155,13 +155,19 @@ class TargetRow:
         return "meets" if gate == "meets" else f"out: gate {gate}"
 
 
+def _ablation(suite, name: str):
+    """The suite's ablation ``name``; an unknown name exits with the names there are."""
+    ablation = next((a for a in suite.ablations if a.name == name), None)
+    if ablation is None:
+        raise SystemExit(f"{suite.name} has no ablation {name!r}: {[a.name for a in suite.ablations]}")
+    return ablation
+
+
 def _ablation_baseline(frame: pd.DataFrame, suite, spec: str) -> pd.DataFrame:
     """The rows of the baseline ``"<ablation>:<column>"`` (e.g. ``"dt_init:DT / GPT-2's"``, the strongest DT),
     labelled by the column's name."""
     name, column = spec.split(":", 1)
-    ablation = next((a for a in suite.ablations if a.name == name), None)
-    if ablation is None:
-        raise SystemExit(f"baseline {spec!r}: {suite.name} has no ablation {name!r}")
+    ablation = _ablation(suite, name)
     rows, columns, _ = ablation_rows(label_runs(frame, suite.ablation_runs(ablation)), suite, ablation)
     if column not in columns:
         raise SystemExit(f"baseline {spec!r}: ablation {name!r} has no column {column!r}: {columns}")
@@ -180,9 +186,7 @@ def whole_target(
     on those seeds' runs alone (while a column is running, its first seeds weigh every dataset alike)."""
     suite = load_suite(suite_name)
     frame = load_results(results or ROOT / "benchmarks" / "results" / suite_name / "results.jsonl")
-    ablation = next((a for a in suite.ablations if a.name == ablation_name), None)
-    if ablation is None:
-        raise SystemExit(f"{suite_name} has no ablation {ablation_name!r}: {[a.name for a in suite.ablations]}")
+    ablation = _ablation(suite, ablation_name)
     rows, columns, datasets = ablation_rows(label_runs(frame, suite.ablation_runs(ablation)), suite, ablation)
     main = label_runs(frame, suite.main_runs())
     main = main[main["algorithm"].isin(baselines)].assign(column=lambda f: f["algorithm"])
