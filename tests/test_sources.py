@@ -456,7 +456,8 @@ def test_empty_file_and_empty_arrays_are_reported(tmp_path):
     ("key", "shape", "expected"),
     [
         ("rewards", (N, 2), r"key 'rewards' has shape \(12, 2\), expected \(N,\) or \(N, 1\)"),
-        ("observations", (N, 3, 2), r"key 'observations' has shape \(12, 3, 2\), expected \(N, obs_dim\)"),
+        ("observations", (N, 3, 2), r"key 'next_observations' has shape \(12, 3\), expected \(12, 3, 2\)"),
+        ("observations", (N,), r"key 'next_observations' has shape \(12, 3\), expected \(12,\)"),
         ("actions", (N, 2, 1), r"key 'actions' has shape \(12, 2, 1\), expected \(N, act_dim\)"),
         ("next_observations", (N, 4), r"key 'next_observations' has shape \(12, 4\), expected \(12, 3\)"),
         ("terminals", (N, 2), r"key 'terminals' has shape \(12, 2\)"),

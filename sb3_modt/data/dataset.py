@@ -85,7 +85,7 @@ def _structured(observations: Any, observation_space: Any) -> bool:
     return isinstance(observations, Mapping) or np.ndim(observations) > 2
 
 
-def _frame_space(array: np.ndarray) -> spaces.Box:
+def frame_space(array: np.ndarray) -> spaces.Box:
     """The space of frames given without one: their dtype's range (uint8 0..255: SB3's image), or unbounded floats."""
     shape = array.shape[1:]
     if array.dtype == bool:
@@ -115,7 +115,7 @@ def _checked_observations(name: str, value: Any, space: Any) -> tuple[Observatio
     array = np.asarray(value)
     if array.dtype == object or array.ndim < 2:
         raise ValueError(f"{name}: expected frames (N, *shape), got {array.dtype} of shape {array.shape}")
-    space = space if space is not None else _frame_space(array)
+    space = space if space is not None else frame_space(array)
     return _checked_entry(name, array, space), space
 
 

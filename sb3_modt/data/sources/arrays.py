@@ -10,14 +10,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
-from sb3_modt.data.dataset import TrajectoryDataset
+from sb3_modt.data.dataset import TrajectoryDataset, frame_space
 from sb3_modt.data.sources.base import DatasetError, _existing_file, _with_options
 from sb3_modt.data.storage import load_package_dataset
 
 # Keys of the flat (D4RL) layout; ``metadata/*`` and ``infos/*`` entries are not read as arrays.
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals")
 OPTIONAL_KEYS = ("timeouts", "next_observations")
+# The keys that may hold a Dict observation: one array per entry, as ``observations/<entry>`` in an HDF5 group
+# or an ``.npz``'s member names, or as a mapping in memory.
+OBSERVATION_KEYS = ("observations", "next_observations")
 
 # D4RL's episode limit for the gym locomotion tasks, used to split files that have no ``timeouts``.
 D4RL_MAX_EPISODE_STEPS = 1000
@@ -33,13 +37,19 @@ def dataset_from_flat_arrays(
 
     :param where: the file (or ``"arrays"``) named in error messages
     :param arrays: ``observations``, ``actions``, ``rewards``, ``terminals`` and optionally ``timeouts``
-        and ``next_observations``; other keys are ignored
+        and ``next_observations``; other keys are ignored. Observations are vectors ``(N, obs_dim)``, frames
+        ``(N, *shape)`` (kept in their dtype: uint8 images stay uint8), or a Dict: a mapping of entry name to
+        array, or ``observations/<entry>`` keys (an HDF5 group's or an ``.npz``'s layout). A Dict given without
+        ``observation_space`` gets one from its arrays (:func:`infer_dict_space`)
     :param max_episode_steps: when ``timeouts`` is missing, episodes are also cut every this many steps
         (D4RL's 1000-step limit); ``None`` cuts at terminals only
     """
+    arrays = group_observation_keys(where, arrays)
     present = [key for key in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if key in arrays]
-    check_flat_shapes(where, {key: np.shape(arrays[key]) for key in present})
-    check_flat_dtypes(where, {key: np.asarray(arrays[key]).dtype for key in present})
+    check_flat_shapes(where, {key: _shape(arrays[key]) for key in present})
+    check_flat_dtypes(where, {name: np.asarray(value).dtype for name, value in _entries(arrays, present)})
+    if isinstance(arrays["observations"], Mapping) and options.get("observation_space") is None:
+        options["observation_space"] = infer_dict_space(where, arrays["observations"], arrays.get("next_observations"))
     terminals = _flags(where, "terminals", arrays["terminals"])
     timeouts = _flags(where, "timeouts", arrays["timeouts"]) if "timeouts" in arrays else None
     if timeouts is None and max_episode_steps:
@@ -58,29 +68,84 @@ def dataset_from_flat_arrays(
         raise DatasetError(f"{where}: {error}") from error
 
 
-def check_flat_shapes(where: str, shapes: Mapping[str, tuple[int, ...]]) -> None:
-    """Raise a :class:`DatasetError` naming ``where`` and the key when the flat layout is wrong."""
+def group_observation_keys(where: str, arrays: Mapping[str, Any]) -> dict[str, Any]:
+    """``arrays`` with its ``observations/<entry>`` (and ``next_observations/<entry>``) keys gathered into one
+    mapping per observation key, the layout of a Dict observation in an HDF5 group or an ``.npz``; works on
+    any values (arrays, shapes, HDF5 nodes). A nested entry, or a key given both ways, is refused."""
+    grouped = {name: value for name, value in arrays.items() if name.split("/", 1)[0] not in OBSERVATION_KEYS}
+    for base in OBSERVATION_KEYS:
+        parts = {name[len(base) + 1 :]: value for name, value in arrays.items() if name.startswith(base + "/")}
+        if base in arrays and parts:
+            raise DatasetError(f"{where}: key {base!r} is given both as one array and as {base}/<entry> arrays")
+        nested = sorted(name for name in parts if "/" in name or not name)
+        if nested:
+            raise DatasetError(
+                f"{where}: key '{base}/{nested[0]}' is nested; a Dict observation is one array per entry "
+                f"('{base}/<entry>'), nested Dicts are not supported"
+            )
+        if base in arrays or parts:
+            grouped[base] = parts or arrays[base]
+    return grouped
+
+
+def infer_dict_space(
+    where: str, observations: Mapping[str, Any], following: Mapping[str, Any] | None = None
+) -> spaces.Dict:
+    """The ``spaces.Dict`` of a Dict observation's arrays given without one: a 1-D entry of non-negative integers
+    is ``Discrete(max + 1)`` (over ``observations`` and ``following``, MiniGrid's direction), integer or boolean
+    frames are a Box over their dtype's range (uint8: SB3's image), floats an unbounded float32 Box. Pass
+    ``observation_space=`` where that is not what the entries are."""
+    entries: dict[str, spaces.Space] = {}  # type: ignore[type-arg]
+    for key, value in observations.items():
+        array = np.asarray(value)
+        if array.dtype.kind in "iu" and array.ndim == 1:
+            values = [array, *([np.asarray(following[key])] if following is not None and key in following else [])]
+            low = min((int(v.min()) for v in values if v.size), default=0)
+            if low < 0:
+                raise DatasetError(
+                    f"{where}: key 'observations/{key}' holds negative integers ({low}); pass observation_space= "
+                    "(a gymnasium spaces.Dict) to say what they are"
+                )
+            entries[key] = spaces.Discrete(max((int(v.max()) for v in values if v.size), default=0) + 1)
+        elif array.dtype.kind in "biu":
+            entries[key] = frame_space(array if array.ndim > 1 else array[:, None])
+        else:
+            entries[key] = spaces.Box(-np.inf, np.inf, array.shape[1:] or (1,), dtype=np.float32)
+    return spaces.Dict(entries)
+
+
+def _shape(value: Any) -> Any:
+    """An array's shape, or a Dict observation's shapes entry by entry."""
+    return {key: np.shape(entry) for key, entry in value.items()} if isinstance(value, Mapping) else np.shape(value)
+
+
+def _entries(arrays: Mapping[str, Any], keys: Sequence[str]) -> list[tuple[str, Any]]:
+    """``(name, array)`` for ``keys`` of ``arrays``, a Dict observation's entries as ``observations/<entry>``."""
+    out: list[tuple[str, Any]] = []
+    for key in keys:
+        value = arrays[key]
+        out += [(f"{key}/{entry}", v) for entry, v in value.items()] if isinstance(value, Mapping) else [(key, value)]
+    return out
+
+
+def check_flat_shapes(where: str, shapes: Mapping[str, Any]) -> None:
+    """Raise a :class:`DatasetError` naming ``where`` and the key when the flat layout is wrong.
+
+    ``shapes`` maps each key to its array's shape; a Dict observation's key maps to its entries' shapes."""
     missing = [key for key in REQUIRED_KEYS if key not in shapes]
     if missing:
         raise DatasetError(f"{where}: missing required key {missing[0]!r} (found keys: {sorted(shapes)})")
-    n_obs = shapes["observations"]
-    if len(n_obs) not in (1, 2):
-        raise DatasetError(f"{where}: key 'observations' has shape {n_obs}, expected (N, obs_dim)")
-    n = n_obs[0]
-    if n == 0:
-        raise DatasetError(f"{where}: key 'observations' is empty (0 rows)")
-    for key in ("observations", "actions", "next_observations"):
-        if key in shapes and len(shapes[key]) == 2 and shapes[key][1] == 0:
-            raise DatasetError(f"{where}: key {key!r} has shape {tuple(shapes[key])}: 0 values per step")
+    n = _check_observation_shapes(where, shapes)
+    if "actions" in shapes and len(shapes["actions"]) == 2 and shapes["actions"][1] == 0:
+        raise DatasetError(f"{where}: key 'actions' has shape {tuple(shapes['actions'])}: 0 values per step")
     expected = {
         "actions": "(N, act_dim)",
         "rewards": "(N,) or (N, 1)",
         "terminals": "(N,) or (N, 1)",
         "timeouts": "(N,) or (N, 1)",
-        "next_observations": f"{(n, *n_obs[1:])}, like observations",
     }
     for key, shape in shapes.items():
-        if key == "observations":
+        if key in OBSERVATION_KEYS:
             continue
         if len(shape) == 0:
             raise DatasetError(f"{where}: key {key!r} is a scalar, expected shape {expected[key]}")
@@ -88,12 +153,42 @@ def check_flat_shapes(where: str, shapes: Mapping[str, tuple[int, ...]]) -> None
             raise DatasetError(f"{where}: key {key!r} has {shape[0]} rows but 'observations' has {n}")
         if key == "actions":
             ok = len(shape) in (1, 2)
-        elif key == "next_observations":
-            ok = tuple(shape[1:]) == tuple(n_obs[1:])
         else:
             ok = len(shape) == 1 or (len(shape) == 2 and shape[1] == 1)
         if not ok:
             raise DatasetError(f"{where}: key {key!r} has shape {tuple(shape)}, expected {expected[key]}")
+
+
+def _check_observation_shapes(where: str, shapes: Mapping[str, Any]) -> int:
+    """Check ``observations`` (vectors, frames or a Dict's entries, all of one length) and ``next_observations``
+    (the same entries and shapes); return the number of rows."""
+    observed = _entries(shapes, ["observations"])
+    if not observed:
+        raise DatasetError(f"{where}: key 'observations' is an empty Dict (no entry)")
+    first, rows = observed[0][0], observed[0][1][0] if len(observed[0][1]) else 0
+    for name, shape in observed:
+        if len(shape) == 0:
+            raise DatasetError(f"{where}: key {name!r} has shape (), expected (N, obs_dim) or frames (N, *shape)")
+        if shape[0] == 0:
+            raise DatasetError(f"{where}: key {name!r} is empty (0 rows)")
+        if 0 in shape[1:]:
+            raise DatasetError(f"{where}: key {name!r} has shape {tuple(shape)}: 0 values per step")
+        if shape[0] != rows:
+            raise DatasetError(f"{where}: key {name!r} has {shape[0]} rows but {first!r} has {rows}")
+    if "next_observations" in shapes:
+        following = dict(_entries(shapes, ["next_observations"]))
+        wanted = {name.replace("observations", "next_observations", 1): tuple(shape) for name, shape in observed}
+        if sorted(following) != sorted(wanted):
+            raise DatasetError(
+                f"{where}: key 'next_observations' has entries {sorted(following)}, expected {sorted(wanted)} "
+                "like 'observations'"
+            )
+        for name, shape in wanted.items():
+            if tuple(following[name]) != shape:
+                raise DatasetError(
+                    f"{where}: key {name!r} has shape {tuple(following[name])}, expected {shape}, like observations"
+                )
+    return int(rows)
 
 
 def check_flat_dtypes(where: str, dtypes: Mapping[str, np.dtype]) -> None:
@@ -180,7 +275,11 @@ def load_npz(
     try:
         with np.load(path, allow_pickle=False) as archive:
             found = list(archive.files)
-            wanted = [key for key in found if key in (*REQUIRED_KEYS, *OPTIONAL_KEYS)]
+            wanted = [
+                key
+                for key in found
+                if key in (*REQUIRED_KEYS, *OPTIONAL_KEYS) or key.split("/", 1)[0] in OBSERVATION_KEYS
+            ]
             _check_npy_sizes(path, archive.zip, wanted)
             arrays = {key: archive[key] for key in wanted}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError) as error:

@@ -13,12 +13,14 @@ from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.data.scores import D4RL_REFERENCE_SCORES, env_family
 from sb3_modt.data.sources.arrays import (
     D4RL_MAX_EPISODE_STEPS,
+    OBSERVATION_KEYS,
     OPTIONAL_KEYS,
     REQUIRED_KEYS,
     check_allocation,
     check_flat_dtypes,
     check_flat_shapes,
     dataset_from_flat_arrays,
+    group_observation_keys,
 )
 from sb3_modt.data.sources.base import DatasetError, DatasetNotFoundError, _existing_file, _require
 
@@ -97,7 +99,9 @@ def load_d4rl(name: str, max_episode_steps: int | None = D4RL_MAX_EPISODE_STEPS,
 def load_d4rl_hdf5(
     path: str | os.PathLike, max_episode_steps: int | None = D4RL_MAX_EPISODE_STEPS, **options: Any
 ) -> TrajectoryDataset:
-    """Read a D4RL-layout HDF5 file (read-only); floats are read straight into float32.
+    """Read a D4RL-layout HDF5 file (read-only); floats are read straight into float32, integer frames (uint8
+    images) stay in their dtype, and an ``observations`` group of one array per entry is a Dict observation
+    (``next_observations`` likewise); see :func:`~sb3_modt.data.sources.arrays.dataset_from_flat_arrays`.
 
     Scalars under ``metadata/`` go to ``dataset.metadata["d4rl"]``; ``infos/*`` is not read.
     """
@@ -109,19 +113,16 @@ def load_d4rl_hdf5(
         raise DatasetError(f"{path}: cannot open as HDF5, the file is truncated or corrupt ({error})") from error
     with handle:
         try:
-            nodes = {key: handle[key] for key in (*REQUIRED_KEYS, *OPTIONAL_KEYS) if key in handle}
+            nodes = _array_nodes(h5py, path, handle)
         except (OSError, KeyError, RuntimeError) as error:
             raise DatasetError(f"{path}: cannot read the file's index, it is truncated or corrupt ({error})") from error
-        for key, node in nodes.items():
-            if not isinstance(node, h5py.Dataset):
-                raise DatasetError(f"{path}: key {key!r} is an HDF5 group, expected an array")
         try:  # a damaged header can make h5py fail on the shape, the type or the storage of an array
             shapes = {key: node.shape for key, node in nodes.items()}
             dtypes = {key: node.dtype for key, node in nodes.items()}
             stored = {key: node.id.get_storage_size() for key, node in nodes.items()}
         except (OSError, RuntimeError, TypeError, ValueError, KeyError) as error:
             raise DatasetError(f"{path}: cannot read the arrays' shapes and types, it is corrupt ({error})") from error
-        check_flat_shapes(str(path), shapes)
+        check_flat_shapes(str(path), group_observation_keys(str(path), shapes))
         check_flat_dtypes(str(path), dtypes)
         # Floats are read as float32; the product in float64 cannot overflow on absurd shapes.
         declared = {
@@ -152,6 +153,31 @@ def load_d4rl_hdf5(
         card["d4rl"] = metadata
     options["metadata"] = {**card, **dict(options.get("metadata") or {})}
     return dataset_from_flat_arrays(str(path), arrays, max_episode_steps=max_episode_steps, name=name, **options)
+
+
+def _array_nodes(h5py: Any, path: Path, handle: Any) -> dict[str, Any]:
+    """The file's arrays of the flat layout by name; a Dict observation is an HDF5 group of one array per entry,
+    named ``observations/<entry>`` here. Any other group where an array belongs is refused, naming it."""
+    nodes: dict[str, Any] = {}
+    for key in (*REQUIRED_KEYS, *OPTIONAL_KEYS):
+        if key not in handle:
+            continue
+        node = handle[key]
+        if isinstance(node, h5py.Group) and key in OBSERVATION_KEYS:
+            if not len(node):
+                raise DatasetError(f"{path}: key {key!r} is an empty HDF5 group (a Dict observation with no entry)")
+            for entry, child in node.items():
+                if not isinstance(child, h5py.Dataset):
+                    raise DatasetError(
+                        f"{path}: key '{key}/{entry}' is an HDF5 group; a Dict observation is one array per entry, "
+                        "nested Dicts are not supported"
+                    )
+                nodes[f"{key}/{entry}"] = child
+        elif not isinstance(node, h5py.Dataset):
+            raise DatasetError(f"{path}: key {key!r} is an HDF5 group, expected an array")
+        else:
+            nodes[key] = node
+    return nodes
 
 
 def _d4rl_reference_scores(name: str, options: dict[str, Any]) -> None:

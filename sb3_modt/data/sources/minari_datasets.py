@@ -113,7 +113,8 @@ def _observation_space(data_path: Path, space: Any, drop_keys: Sequence[str]) ->
 
 
 def _episode_observations(where: Path, key: str, observations: Any, rows: int, space: spaces.Space) -> Any:
-    """An episode's ``rows`` observations: float32 ``(rows, obs_dim)`` for a Box, each kept key's array for a Dict."""
+    """An episode's ``rows`` observations: float32 ``(rows, obs_dim)`` for a vector Box, frames ``(rows, *shape)`` in
+    the space's dtype for an image Box (Minari's Atari layout: uint8 stays uint8), each kept key's array for a Dict."""
     if isinstance(space, spaces.Box):
         value = np.asarray(observations)
         if len(value) != rows:
@@ -121,6 +122,12 @@ def _episode_observations(where: Path, key: str, observations: Any, rows: int, s
                 f"{where}: {key}/observations has {len(value)} rows, expected {rows} "
                 f"({key}/rewards has {rows - 1} steps)"
             )
+        if len(space.shape) > 1:
+            if value.shape[1:] != space.shape:
+                raise DatasetError(
+                    f"{where}: {key}/observations has frames of shape {value.shape[1:]}, but the space is {space}"
+                )
+            return value.astype(space.dtype, copy=False)
         return value.astype(np.float32).reshape(rows, -1)
     assert isinstance(space, spaces.Dict)
     if not isinstance(observations, dict):

@@ -10,6 +10,7 @@ import numpy as np
 
 from sb3_modt.data.dataset import TrajectoryDataset
 from sb3_modt.data.scores import env_family
+from sb3_modt.data.sources.arrays import infer_dict_space
 from sb3_modt.data.sources.base import DatasetError, _existing_file, _require
 from sb3_modt.data.sources.d4rl import D4RL_EVAL_ENVS, _d4rl_reference_scores
 
@@ -21,7 +22,11 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
     ``dones`` (list; ``terminals`` is accepted too). The layout marks no timeouts: an episode counts
     as terminated when its last ``dones`` entry is true. ``path`` may be a folder of parquet files.
     Integer actions (a list of integers per trajectory, or of one-integer lists) are discrete actions,
-    ``Discrete(max + 1)`` unless ``action_space`` says otherwise.
+    ``Discrete(max + 1)`` unless ``action_space`` says otherwise. Observations nested deeper than a list of
+    lists per trajectory are frames ``(N, *shape)`` in their column type (uint8 images stay uint8); a struct
+    ``observations`` column (Hugging Face's ``Sequence`` of a dict: one list per entry) is a Dict observation,
+    its space inferred from its arrays unless ``observation_space`` is given
+    (:func:`~sb3_modt.data.sources.arrays.infer_dict_space`).
     """
     _require("pyarrow", "parquet files")
     import pyarrow as pa
@@ -51,19 +56,7 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
     if table.num_rows == 0:
         raise DatasetError(f"{where}: empty file (0 trajectories)")
     columns = {key: table.column(key).combine_chunks() for key in ("observations", "actions", "rewards", done_key)}
-    lengths = _list_lengths(where, "observations", columns["observations"])
-    for key in ("actions", "rewards", done_key):
-        other = _list_lengths(where, key, columns[key])
-        bad = np.flatnonzero(other != lengths)
-        if len(bad):
-            row = int(bad[0])
-            raise DatasetError(
-                f"{where}: row {row}: column {key!r} has {other[row]} steps but 'observations' has {lengths[row]}"
-            )
-    empty = np.flatnonzero(lengths == 0)
-    if len(empty):
-        raise DatasetError(f"{where}: row {int(empty[0])} is an empty trajectory (0 steps)")
-    observations = _steps(where, "observations", columns["observations"])
+    observations, lengths = _observations(where, columns, done_key, options)
     actions = _steps(where, "actions", columns["actions"])
     rewards = _steps(where, "rewards", columns["rewards"])
     dones = _steps(where, done_key, columns[done_key])
@@ -86,44 +79,92 @@ def load_parquet(path: str | os.PathLike, **options: Any) -> TrajectoryDataset:
 
 
 def _list_lengths(where: str, key: str, column: Any) -> np.ndarray:
-    import pyarrow as pa
     import pyarrow.compute as pc
 
-    if (
-        not pa.types.is_list(column.type)
-        and not pa.types.is_large_list(column.type)
-        and not pa.types.is_fixed_size_list(column.type)
-    ):
+    if not _is_list(column.type):
         raise DatasetError(f"{where}: column {key!r} has type {column.type}, expected one list per trajectory")
     if column.null_count:
         raise DatasetError(f"{where}: column {key!r} has {column.null_count} missing (null) trajectories")
     return pc.list_value_length(column).to_numpy(zero_copy_only=False).astype(np.int64)
 
 
+def _observations(where: str, columns: dict[str, Any], done_key: str, options: dict[str, Any]) -> tuple[Any, Any]:
+    """The observations (an array, or a Dict's arrays with its space put in ``options`` unless given) and every
+    trajectory's length, checking that every list column has the same number of steps per row."""
+    import pyarrow as pa
+
+    lists = {key: columns[key] for key in ("actions", "rewards", done_key)}
+    if pa.types.is_struct(columns["observations"].type):  # a Dict observation: one list column per entry
+        entries = _struct_entries(where, columns["observations"])
+        lists = {**entries, **lists}
+    else:
+        lists = {"observations": columns["observations"], **lists}
+    first = next(iter(lists))
+    lengths = _list_lengths(where, first, lists[first])
+    for key, column in lists.items():
+        other = _list_lengths(where, key, column)
+        bad = np.flatnonzero(other != lengths)
+        if len(bad):
+            row = int(bad[0])
+            raise DatasetError(
+                f"{where}: row {row}: column {key!r} has {other[row]} steps but {first!r} has {lengths[row]}"
+            )
+    empty = np.flatnonzero(lengths == 0)
+    if len(empty):
+        raise DatasetError(f"{where}: row {int(empty[0])} is an empty trajectory (0 steps)")
+    if pa.types.is_struct(columns["observations"].type):
+        observations: Any = {key.split(".", 1)[1]: _steps(where, key, entries[key]) for key in entries}
+        if options.get("observation_space") is None:
+            options["observation_space"] = infer_dict_space(where, observations)
+    else:
+        observations = _steps(where, "observations", columns["observations"])
+    return observations, lengths
+
+
+def _struct_entries(where: str, column: Any) -> dict[str, Any]:
+    """A struct ``observations`` column's entries (Hugging Face's ``Sequence`` of a dict: one list per entry and
+    trajectory), as ``observations.<entry>`` list columns."""
+    if column.null_count:
+        raise DatasetError(f"{where}: column 'observations' has {column.null_count} missing (null) trajectories")
+    if column.type.num_fields == 0:
+        raise DatasetError(f"{where}: column 'observations' is a struct with no entry")
+    return {f"observations.{column.type.field(i).name}": column.field(i) for i in range(column.type.num_fields)}
+
+
+def _is_list(kind: Any) -> bool:
+    import pyarrow as pa
+
+    return bool(pa.types.is_list(kind) or pa.types.is_large_list(kind) or pa.types.is_fixed_size_list(kind))
+
+
 def _steps(where: str, key: str, column: Any) -> np.ndarray:
-    """The per-step values of a list column, flattened across rows: ``(N,)`` or ``(N, dim)``."""
+    """The per-step values of a list column, flattened across rows: ``(N,)``, ``(N, dim)`` or, for lists nested
+    deeper (frames), ``(N, *shape)`` in the column's own type (uint8 stays uint8)."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
     inner = column.flatten()
-    nested = (
-        pa.types.is_list(inner.type) or pa.types.is_large_list(inner.type) or pa.types.is_fixed_size_list(inner.type)
-    )
-    values = inner.type.value_type if nested else inner.type
-    if not any(
-        check(values) for check in (pa.types.is_integer, pa.types.is_floating, pa.types.is_boolean, pa.types.is_null)
-    ):
-        raise DatasetError(f"{where}: column {key!r} holds {values} values, expected numbers")
-    if nested:
+    steps, shape = len(inner), list[int]()
+    while _is_list(inner.type):
         sizes = pc.list_value_length(inner).to_numpy(zero_copy_only=False)
         if len(sizes) and (sizes.min() != sizes.max() or inner.null_count):
-            step = int(np.flatnonzero(sizes != sizes[0])[0]) if sizes.min() != sizes.max() else 0
+            index = int(np.flatnonzero(sizes != sizes[0])[0]) if sizes.min() != sizes.max() else 0
+            if shape:  # inside a step: a frame's rows or pixels
+                raise DatasetError(
+                    f"{where}: column {key!r}: the steps' values are not of one shape (lists of {sizes[0]} "
+                    f"and of {sizes[index]} items at depth {len(shape) + 2})"
+                )
             raise DatasetError(
                 f"{where}: column {key!r}: steps have different sizes "
-                f"({sizes[0]} at step 0, {sizes[step]} at step {step})"
+                f"({sizes[0]} at step 0, {sizes[index]} at step {index})"
             )
-        values = inner.flatten().to_numpy(zero_copy_only=False)
-        return values.reshape(len(inner), int(sizes[0]) if len(sizes) else 0)
+        shape.append(int(sizes[0]) if len(sizes) else 0)
+        inner = inner.flatten()
+    if not any(
+        check(inner.type)
+        for check in (pa.types.is_integer, pa.types.is_floating, pa.types.is_boolean, pa.types.is_null)
+    ):
+        raise DatasetError(f"{where}: column {key!r} holds {inner.type} values, expected numbers")
     if inner.null_count:
         raise DatasetError(f"{where}: column {key!r} has missing (null) values")
-    return inner.to_numpy(zero_copy_only=False)
+    return inner.to_numpy(zero_copy_only=False).reshape(steps, *shape)
