@@ -73,7 +73,7 @@ def test_each_collected_level_keeps_the_dict_observations_key_by_key(tiny: dict[
     assert card["env_id"] == ENV and "minigrid" in card["versions"]
     assert dataset.observation_space == SPACE and dataset.action_space == spaces.Discrete(7)
     image, direction = dataset.observations["image"], dataset.observations["direction"]  # type: ignore[index]
-    assert image.dtype == np.uint8 and image.shape[1:] == (7, 7, 3) and image.max() <= 10  # MiniGrid's indices
+    assert image.dtype == np.uint8 and image.shape[1:] == (7, 7, 3) and is_minigrid_view(image)
     assert direction.dtype == np.int64 and set(np.unique(direction)) <= {0, 1, 2, 3}
     inside = np.ones(dataset.num_transitions, dtype=bool)
     inside[dataset.episode_ends - 1] = False
@@ -96,6 +96,23 @@ def test_the_collected_observations_are_the_env_s_own(tiny: dict[str, Path]) -> 
     assert arrays["observations"][0][0] == first["direction"]  # packed rows: direction first (the space's order)
     np.testing.assert_array_equal(arrays["observations"][0][1:].reshape(7, 7, 3), first["image"])
     assert dataset.num_transitions > 0
+
+
+def test_the_training_replay_keeps_the_env_s_channel_last_view(tiny: dict[str, Path]) -> None:
+    """SB3 gives PPO the view channel-first (VecTransposeImage); medium-replay records what the env returned: the
+    first recorded step of each training env is that env's reset view (make_vec_env seeds env i with seed + i)."""
+    run = _run(tiny["work"])
+    with np.load(run.dir / run.checkpoints[0]["transitions"]) as archive:
+        first = archive["observations"][0]  # (n_envs, packed dim) at the first step
+    for index in range(len(first)):
+        view, _ = gym.make(ENV).reset(seed=index)
+        assert first[index][0] == view["direction"]
+        np.testing.assert_array_equal(first[index][1:].reshape(7, 7, 3), view["image"])
+
+
+def is_minigrid_view(image: np.ndarray) -> bool:
+    """MiniGrid's encoding, channel last: object index 0..10, colour index 0..5, state 0..2."""
+    return bool(image[..., 0].max() <= 10 and image[..., 1].max() <= 5 and image[..., 2].max() <= 2)
 
 
 def test_interrupted_training_resumes_from_its_last_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -160,6 +177,7 @@ def test_each_loads_by_name_as_its_card_says(name: str) -> None:
     card = _card(name)
     assert dataset.name == name and dataset.env_id == card["env_id"] == ENV
     assert dataset.observation_space == SPACE and dataset.action_space == spaces.Discrete(7)
+    assert is_minigrid_view(dataset.observations["image"])  # type: ignore[index]
     assert dataset.num_transitions == card["n_transitions"] and dataset.num_episodes == card["n_episodes"]
     assert float(dataset.episode_returns.mean()) == pytest.approx(card["return_mean"], rel=1e-5)
     assert dataset.ref_min_score is None and dataset.ref_max_score is None  # no D4RL scores for MiniGrid

@@ -17,9 +17,9 @@ budgets: [1000, 2000]
 eval_episodes: 20
 eval_envs: 10
 datasets:
-  - {name: minigrid-doorkey-5x5-medium-mini, ref_min_score: 0.0234, ref_max_score: 0.9574}
-  - {name: minigrid-doorkey-5x5-medium-replay-mini, ref_min_score: 0.0234, ref_max_score: 0.9574}
-  - {name: minigrid-doorkey-5x5-medium-expert-mini, ref_min_score: 0.0234, ref_max_score: 0.9574}
+  - {name: minigrid-doorkey-5x5-medium-mini, ref_min_score: 0.0234, ref_max_score: 0.9593}
+  - {name: minigrid-doorkey-5x5-medium-replay-mini, ref_min_score: 0.0234, ref_max_score: 0.9593}
+  - {name: minigrid-doorkey-5x5-medium-expert-mini, ref_min_score: 0.0234, ref_max_score: 0.9593}
 defaults:
   transformer:
     batch_size: 64

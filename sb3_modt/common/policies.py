@@ -36,6 +36,7 @@ from torch import nn
 from sb3_modt.common.actions import ActionCoding
 from sb3_modt.common.context import DecisionContext
 from sb3_modt.common.extractors import (
+    NATURE_CNN_MIN_SIDE,
     MultiInputExtractor,
     NatureCNN,
     channel_first,
@@ -512,6 +513,13 @@ def make_features_extractor(
         cls = extractor_class(features_extractor_class)
     else:
         cls = default or default_extractor(space)
+    shape = getattr(space, "shape", None) or ()
+    if issubclass(cls, NatureCNN) and len(shape) == 3 and min(shape[1:]) < NATURE_CNN_MIN_SIDE:
+        raise ValueError(
+            f"NatureCNN (the 'CnnPolicy' extractor) needs frames of at least {NATURE_CNN_MIN_SIDE} x "
+            f"{NATURE_CNN_MIN_SIDE} pixels, the observations are {observation_space}; use 'TransformerPolicy' (its "
+            "default for smaller frames is MinAtarCNN) or policy_kwargs=dict(features_extractor_class=MinAtarCNN)"
+        )
     extractor = cls(space, **features_extractor_kwargs)
     return extractor, int(extractor.features_dim)
 

@@ -20,8 +20,10 @@ A dataset ``<stem>`` is two files side by side:
     A dataset of ``Dict`` observations (MiniGrid's ``image`` and ``direction``) stores each key as its own
     array in its own dtype, ``observations.<key>`` ``(N, *shape)`` and ``final_next_observations.<key>``
     ``(E, *shape)`` (an image uint8, a ``Discrete`` entry int64 ``(N,)``), in place of the two float32 arrays;
-    its card declares the space as ``observation_space`` (the model files' JSON layout,
-    :func:`sb3_modt.common.save_util.space_to_json`) and has ``format_version`` 2.
+    a dataset of frames (an image ``Box``: Atari's, MinAtar's) stores ``observations`` ``(N, *shape)`` and
+    ``final_next_observations`` ``(E, *shape)`` in the frames' dtype. Either card declares the space as
+    ``observation_space`` (the model files' JSON layout, :func:`sb3_modt.common.save_util.space_to_json`) and
+    has ``format_version`` 2.
 
     Episodes end where ``terminals | timeouts``; the file's last episode may end with neither flag
     (cut off by the collection budget, as in D4RL). Inside an episode the next observation of step
@@ -84,8 +86,13 @@ DISCRETE_ACTIONS = ("Discrete", "MultiDiscrete")
 OBSERVATION_KEYS = ("observations", "final_next_observations")  # one array per key of a Dict observation
 
 
+def _suffix(key: str) -> str:
+    """The stored name's suffix of a coding entry: ``.<key>`` for a Dict's, none for frames (their key is "")."""
+    return f".{key}" if key else ""
+
+
 def observation_coding(card: Mapping[str, Any], where: Path) -> ObservationCoding | None:
-    """The Dict observation space a card declares (its coding), None for a dataset of flat vectors."""
+    """The frames' or Dict observation space a card declares (its coding), None for a dataset of flat vectors."""
     data = card.get("observation_space")
     if data is None:
         return None
@@ -93,20 +100,24 @@ def observation_coding(card: Mapping[str, Any], where: Path) -> ObservationCodin
         coding = ObservationCoding.from_json(data)
     except (KeyError, TypeError, ValueError) as error:
         raise ValueError(f"{where}: observation_space {data!r:.120} cannot be read ({error})") from None
-    if coding.kind != "dict":
-        raise ValueError(f"{where}: observation_space is a {data.get('type')}; a card declares a Dict space only")
+    if coding.kind == "vector":
+        raise ValueError(
+            f"{where}: observation_space is a flat Box; a card declares only frames (a Box of 2 or more dimensions) "
+            "or a Dict space (flat vectors need none)"
+        )
     return coding
 
 
 def stored_layout(coding: ObservationCoding | None) -> dict[str, tuple[np.dtype, int]]:
-    """The arrays of a data file, key -> (dtype, ndim): :data:`ARRAY_KEYS`, a Dict's observations split by key."""
+    """The arrays of a data file, key -> (dtype, ndim): :data:`ARRAY_KEYS`, frames in their dtype, a Dict's
+    observations split by key."""
     if coding is None:
         return {key: (np.dtype(dtype), ndim) for key, (dtype, ndim) in ARRAY_KEYS.items()}
     layout: dict[str, tuple[np.dtype, int]] = {}
     for key, (dtype, ndim) in ARRAY_KEYS.items():
         if key in OBSERVATION_KEYS:
             for entry in coding.entries:
-                layout[f"{key}.{entry.key}"] = (entry.dtype, 1 + len(entry.shape))
+                layout[f"{key}{_suffix(entry.key)}"] = (entry.dtype, 1 + len(entry.shape))
         else:
             layout[key] = (np.dtype(dtype), ndim)
     return layout
@@ -228,20 +239,23 @@ def dataset_stats(rewards: np.ndarray, terminals: np.ndarray, timeouts: np.ndarr
 
 
 def _dict_entries(name: str, value: Any, coding: ObservationCoding, rows: int | None) -> dict[str, np.ndarray]:
-    """A Dict observation's arrays, one per key of ``coding``, in their stored dtype (a cast that changes a value
-    is refused) and of ``rows`` rows when given."""
-    if not isinstance(value, Mapping) or sorted(value) != sorted(coding.keys):
+    """A Dict observation's arrays, one per key of ``coding`` (frames: one, under the key ""), in their stored
+    dtype (a cast that changes a value is refused) and of ``rows`` rows when given."""
+    if coding.kind != "dict":
+        value = {"": value}
+    elif not isinstance(value, Mapping) or sorted(value) != sorted(coding.keys):
         got = sorted(value) if isinstance(value, Mapping) else type(value).__name__
         raise ValueError(f"save_dataset: {name} must be a dict with the keys {sorted(coding.keys)}, got {got}")
     out = {}
     for entry in coding.entries:
         given = np.asarray(value[entry.key])
+        label = f"{name}[{entry.key!r}]" if entry.key else name
         array = np.ascontiguousarray(given.astype(entry.dtype))
         if array.shape[1:] != entry.shape or (rows is not None and len(array) != rows):
             expected = (rows if rows is not None else "N", *entry.shape)
-            raise ValueError(f"save_dataset: {name}[{entry.key!r}] has shape {given.shape}, expected {expected}")
+            raise ValueError(f"save_dataset: {label} has shape {given.shape}, expected {expected}")
         if not np.array_equal(array, given):
-            raise ValueError(f"save_dataset: {name}[{entry.key!r}] holds values that {entry.dtype} cannot hold")
+            raise ValueError(f"save_dataset: {label} holds values that {entry.dtype} cannot hold")
         out[entry.key] = array
     return out
 
@@ -249,7 +263,8 @@ def _dict_entries(name: str, value: Any, coding: ObservationCoding, rows: int | 
 def _prepare_dict_observations(
     arrays: Mapping[str, Any], coding: ObservationCoding, out: dict[str, np.ndarray]
 ) -> None:
-    """Adds ``observations.<key>`` and ``final_next_observations.<key>`` to ``out`` (whose flags are set)."""
+    """Adds ``observations.<key>`` and ``final_next_observations.<key>`` to ``out`` (whose flags are set); for
+    frames ``observations`` and ``final_next_observations``."""
     observations = _dict_entries("observations", arrays["observations"], coding, None)
     n = len(observations[coding.keys[0]])
     ends = episode_ends(out["terminals"], out["timeouts"])
@@ -264,16 +279,17 @@ def _prepare_dict_observations(
             same = (array[rows] == observations[key][rows + 1]).reshape(len(rows), -1).all(axis=1)
             if not same.all():
                 bad = int(rows[np.flatnonzero(~same)[0]])
+                index = f"[{key!r}]" if key else ""
                 raise ValueError(
-                    f"next_observations[{key!r}]: row {bad} differs from observations[{key!r}][{bad + 1}] inside an "
+                    f"next_observations{index}: row {bad} differs from observations{index}[{bad + 1}] inside an "
                     "episode; episodes must be stored back to back, each ending at terminals | timeouts"
                 )
         final = {key: array[ends - 1] for key, array in following.items()}
     else:
         raise ValueError("save_dataset: need next_observations or final_next_observations")
     for key in coding.keys:
-        out[f"observations.{key}"] = observations[key]
-        out[f"final_next_observations.{key}"] = final[key]
+        out[f"observations{_suffix(key)}"] = observations[key]
+        out[f"final_next_observations{_suffix(key)}"] = final[key]
 
 
 def _prepare_arrays(arrays: Mapping[str, Any], coding: ObservationCoding | None = None) -> dict[str, np.ndarray]:
@@ -321,7 +337,7 @@ def _prepare_arrays(arrays: Mapping[str, Any], coding: ObservationCoding | None 
 
 
 def _prepare_structured(arrays: Mapping[str, Any], coding: ObservationCoding) -> dict[str, np.ndarray]:
-    """The stored arrays of a Dict-observation dataset (:func:`stored_layout`'s keys)."""
+    """The stored arrays of a dataset of frames or Dict observations (:func:`stored_layout`'s keys)."""
     actions = np.asarray(arrays["actions"])
     out = {
         "actions": actions.astype(np.int64 if np.issubdtype(actions.dtype, np.integer) else np.float32),
@@ -332,9 +348,9 @@ def _prepare_structured(arrays: Mapping[str, Any], coding: ObservationCoding) ->
     if out["actions"].ndim == 1:
         out["actions"] = out["actions"][:, None]
     _prepare_dict_observations(arrays, coding, out)
-    n = len(out[f"observations.{coding.keys[0]}"])
+    n = len(out[f"observations{_suffix(coding.keys[0])}"])
     for key, array in out.items():
-        if not key.startswith("final_next_observations.") and len(array) != n:
+        if not key.startswith("final_next_observations") and len(array) != n:
             raise ValueError(f"save_dataset: {key} has {len(array)} rows, observations has {n}")
     return {key: out[key] for key in stored_layout(coding)}
 
@@ -357,10 +373,11 @@ def save_dataset(path: str | os.PathLike[str], arrays: Mapping[str, Any], card: 
         actions need its ``action_space`` (:func:`discrete_space_to_json`)
     """
     card_path = card_path_for(path)
-    if isinstance(arrays["observations"], Mapping) and "observation_space" not in card:
-        raise ValueError(
-            f"save_dataset: {card_path.name}: Dict observations need the card's observation_space (space_to_json)"
-        )
+    if "observation_space" not in card and (
+        isinstance(arrays["observations"], Mapping) or np.ndim(arrays["observations"]) > 2
+    ):
+        kind = "Dict observations" if isinstance(arrays["observations"], Mapping) else "frames"
+        raise ValueError(f"save_dataset: {card_path.name}: {kind} need the card's observation_space (space_to_json)")
     coding = observation_coding(card, card_path)
     stored = _prepare_arrays(arrays, coding)
     if (stored["actions"].dtype == np.int64) != (discrete_space_from_card(card, card_path) is not None):
@@ -497,7 +514,7 @@ def _expanded_observations(
     after checking their row counts."""
     ends = episode_ends(stored["terminals"], stored["timeouts"])
     n = len(stored["rewards"])
-    suffixes = [""] if coding is None else [f".{key}" for key in coding.keys]
+    suffixes = [""] if coding is None else [_suffix(key) for key in coding.keys]
     for suffix in suffixes:
         observations, final = stored[f"observations{suffix}"], stored[f"final_next_observations{suffix}"]
         if len(final) != len(ends):
@@ -510,7 +527,7 @@ def _expanded_observations(
         )
         for suffix in suffixes
     }
-    if coding is None:
+    if coding is None or coding.kind != "dict":
         return {"observations": stored["observations"], "next_observations": expanded[""]}
     return {
         "observations": {key: stored[f"observations.{key}"] for key in coding.keys},

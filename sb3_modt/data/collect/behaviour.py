@@ -22,7 +22,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecTransposeImage, unwrap_vec_wrapper
 from tqdm.auto import tqdm
 
 from sb3_modt.files import atomic_write, atomic_write_json
@@ -69,58 +71,67 @@ def check_algo_fits(algo: str, env_id: str, space: gym.spaces.Space) -> None:  #
 
 
 class PackedObservations:
-    """Dict observations as one float32 row a step in the collector's buffers (each key raveled, in the space's key
-    order), so that recording, replay and thinning handle them as they handle vectors; :meth:`unpack` gives each
-    key's array back in its dtype before a dataset is saved. Exact for the values such spaces hold: uint8 images,
-    integer entries below 2**24 (MiniGrid's image and direction).
+    """Frames or Dict observations as one float32 row a step in the collector's buffers (a frame raveled; a Dict's
+    keys each raveled, in the space's key order), so that recording, replay and thinning handle them as they
+    handle vectors; :meth:`unpack` gives the frames, or each key's array, back in their dtype and shape before a
+    dataset is saved. Exact for the values such spaces hold: uint8 images, 0/1 frames, integer entries below
+    2**24 (MiniGrid's image and direction, MinAtar's and Atari's frames).
 
-    :param space: a Dict of Box, Discrete, MultiDiscrete and MultiBinary entries (no Text: drop it first)
+    :param space: an image Box (2 or more dimensions), or a Dict of Box, Discrete, MultiDiscrete and MultiBinary
+        entries (no Text: drop it first)
     """
 
-    def __init__(self, space: gym.spaces.Dict) -> None:
+    def __init__(self, space: gym.spaces.Dict | gym.spaces.Box) -> None:
         from sb3_modt.common.observations import ObservationCoding
 
         self.space = space
         self.entries = ObservationCoding.from_space(space).entries
+        parts = space.spaces if isinstance(space, gym.spaces.Dict) else {"": space}
         for entry in self.entries:
-            sub = space.spaces[entry.key]
+            sub = parts[entry.key]
             if np.issubdtype(entry.dtype, np.integer) and isinstance(sub, gym.spaces.Box):
                 if max(abs(float(np.min(sub.low))), float(np.max(sub.high))) >= 2**24:
-                    raise ValueError(
-                        f"observation key {entry.key!r}: integers beyond 2**24 ({sub}) cannot be collected"
-                    )
+                    name = f"observation key {entry.key!r}" if entry.key else "the observations"
+                    raise ValueError(f"{name}: integers beyond 2**24 ({sub}) cannot be collected")
         self.sizes = [int(np.prod(entry.shape)) for entry in self.entries]
         self.dim = sum(self.sizes)
 
+    def _parts(self, observation: Any) -> list[np.ndarray]:
+        if isinstance(self.space, gym.spaces.Dict):
+            return [np.asarray(observation[entry.key]) for entry in self.entries]
+        return [np.asarray(observation)]
+
     def pack(self, observation: Any) -> np.ndarray:
-        """float32 ``(n, dim)`` of a batch of Dict observations (``{key: (n, *shape)}``), or ``(dim,)`` of one."""
-        single = np.asarray(observation[self.entries[0].key]).shape == self.entries[0].shape
-        rows = [
-            np.asarray(observation[entry.key], dtype=np.float32).reshape(-1 if not single else 1, size)
-            for entry, size in zip(self.entries, self.sizes)
-        ]
+        """float32 ``(n, dim)`` of a batch of observations (frames ``(n, *shape)``, or ``{key: (n, *shape)}``),
+        or ``(dim,)`` of one."""
+        parts = self._parts(observation)
+        single = parts[0].shape == self.entries[0].shape
+        rows = [part.astype(np.float32).reshape(-1 if not single else 1, size) for part, size in zip(parts, self.sizes)]
         packed = np.concatenate(rows, axis=1)
         return packed[0] if single else packed
 
-    def unpack(self, packed: np.ndarray) -> dict[str, np.ndarray]:
-        """Each key's array ``(n, *shape)`` in its stored dtype, from rows of :meth:`pack`."""
+    def unpack(self, packed: np.ndarray) -> np.ndarray | dict[str, np.ndarray]:
+        """The frames ``(n, *shape)``, or each key's array, in the stored dtype, from rows of :meth:`pack`."""
         out, start = {}, 0
         for entry, size in zip(self.entries, self.sizes):
             values = packed[:, start : start + size].reshape(len(packed), *entry.shape)
             out[entry.key] = values.astype(entry.dtype)
             start += size
-        return out
+        return out if isinstance(self.space, gym.spaces.Dict) else out[""]
 
 
 def observation_packer(env_id: str, space: gym.spaces.Space) -> PackedObservations | None:  # type: ignore[type-arg]
-    """The packing of a Dict observation space (None for a Box); an entry it cannot hold is refused, naming it."""
-    if not isinstance(space, gym.spaces.Dict):
+    """The packing of frames (a Box of 2 or more dimensions) or of a Dict observation space, None for a flat Box;
+    a Dict entry it cannot hold is refused, naming it."""
+    if isinstance(space, gym.spaces.Box) and len(space.shape) < 2:
         return None
+    if not isinstance(space, (gym.spaces.Dict, gym.spaces.Box)):
+        raise ValueError(f"{env_id}: collection needs a Box or Dict observation space, got {space}")
     entries = (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)
-    other = [key for key, sub in space.spaces.items() if not isinstance(sub, entries)]
+    other = [key for key, sub in getattr(space, "spaces", {}).items() if not isinstance(sub, entries)]
     if other:
         raise ValueError(
-            f"{env_id}: the observation key {other[0]!r} is a {type(space.spaces[other[0]]).__name__} space, which has "
+            f"{env_id}: the observation key {other[0]!r} is a {type(space.spaces[other[0]]).__name__} space, which has "  # type: ignore[union-attr]
             "no array layout (a Dict's entries may be Box, Discrete, MultiDiscrete or MultiBinary); drop it with a "
             "wrapper (MiniGrid's Text mission: sb3_modt.envs.DropMission, or the ids it registers, e.g. "
             "'sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0')"
@@ -262,6 +273,12 @@ def _save_through_path(target: Path, save: Callable[[Path], object]) -> None:
         raise
 
 
+def _channel_last(image: Any) -> np.ndarray:
+    """Undo ``VecTransposeImage.transpose_image``: ``(C, H, W)`` -> ``(H, W, C)``, batched or not."""
+    image = np.asarray(image)
+    return np.transpose(image, (1, 2, 0) if image.ndim == 3 else (0, 2, 3, 1))
+
+
 class _RecordAndCheckpoint(BaseCallback):
     """SB3 callback that records every transition the behaviour policy generates, and every
     ``eval_freq`` steps evaluates the policy, saves a checkpoint and flushes the transitions."""
@@ -272,10 +289,14 @@ class _RecordAndCheckpoint(BaseCallback):
         self.progress = progress
         self.pending: dict[str, np.ndarray] | None = None
         self.normalizers: list[RunningObsNormalizer] = []
+        self.transposer: VecTransposeImage | None = None
         self._reset_buffers()
 
     def _init_callback(self) -> None:
         self.normalizers = _normalizers(self.model)
+        env = self.model.get_env()
+        found = unwrap_vec_wrapper(env, VecTransposeImage) if env is not None else None
+        self.transposer = found if isinstance(found, VecTransposeImage) else None
 
     def _reset_buffers(self) -> None:
         self.obs: list[np.ndarray] = []
@@ -287,9 +308,23 @@ class _RecordAndCheckpoint(BaseCallback):
         self.next_obs_last: np.ndarray | None = None
 
     def _flat(self, observation: Any) -> np.ndarray:
-        """float32 rows of observations: as they are for a Box, packed for a Dict (:class:`PackedObservations`)."""
-        packer = self.run.packer
+        """float32 rows of observations in the env's own layout: as they are for a Box, packed for a Dict
+        (:class:`PackedObservations`)."""
+        packer, observation = self.run.packer, self._env_layout(observation)
         return np.asarray(observation if packer is None else packer.pack(observation), dtype=np.float32)
+
+    def _env_layout(self, observation: Any) -> Any:
+        """``observation`` as the env returns it. SB3 wraps the learner's env in ``VecTransposeImage`` where
+        the observations hold a channel-last uint8 image (MiniGrid's view), so what the learner sees (its last,
+        new and terminal observations) is channel-first; the datasets keep the env's layout, as the levels
+        rolled out from the env do."""
+        transposer = self.transposer
+        if transposer is None or transposer.skip:
+            return observation
+        if isinstance(observation, dict):
+            keys = transposer.image_space_keys
+            return {key: _channel_last(value) if key in keys else value for key, value in observation.items()}
+        return _channel_last(observation)
 
     def _on_step(self) -> bool:
         obs = self._flat(self.model._last_obs)  # (n_envs, obs_dim), before the step
@@ -559,7 +594,15 @@ class _TrainingRun:
             # SB3's default size, grown so that the first run's history never wraps (D4RL kept all of it)
             kwargs.setdefault("buffer_size", max(1_000_000, train_steps))
         policy = "MlpPolicy"
-        if self.packer is not None:
+        if isinstance(self.packer.space if self.packer else None, gym.spaces.Box):
+            # Frames: SB3's CnnPolicy (NatureCNN) where its convolutions fit an image (Atari's 84 x 84), else SB3
+            # flattens them (MinAtar's 10 x 10 x n of 0/1, whose channels SB3 would not transpose for a CNN).
+            from sb3_modt.common.extractors import NATURE_CNN_MIN_SIDE, channel_first
+
+            space = channel_first(env.observation_space)  # as SB3's VecTransposeImage will give it
+            if is_image_space(space) and min(space.shape[1:]) >= NATURE_CNN_MIN_SIDE:  # type: ignore[index]
+                policy = "CnnPolicy"
+        elif self.packer is not None:
             # SB3's CombinedExtractor gives every image NatureCNN, whose convolutions need 36 pixels a side:
             # MiniGrid's 7 x 7 view gets the small MinAtarCNN of this package's MultiInputExtractor instead.
             from sb3_modt.common.extractors import MultiInputExtractor

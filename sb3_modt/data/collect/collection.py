@@ -213,7 +213,7 @@ def _collect_level(settings: _Settings, level: str, overwrite: bool) -> Path:
         arrays = _trained_level(settings, level, card)
     card.update(_data_fields(settings.env_id, arrays, card))
     packer = observation_packer(settings.env_id, _observation_space(settings.env_id))
-    if packer is not None:  # each key of a Dict observation back in its own array and dtype
+    if packer is not None:  # frames, or each key of a Dict observation, back in their own shape and dtype
         for key in ("observations", "next_observations"):
             arrays[key] = packer.unpack(arrays[key])  # type: ignore[assignment]
     if level == "random":
@@ -258,10 +258,9 @@ def _card_header(settings: _Settings, level: str, options: dict[str, Any]) -> di
     spec_env = gym.make(settings.env_id)
     space, observation_space = spec_env.action_space, spec_env.observation_space
     spec_env.close()
-    if isinstance(observation_space, gym.spaces.Dict):
+    if observation_packer(settings.env_id, observation_space) is not None:  # frames or a Dict (a Text entry refused)
         from sb3_modt.common.save_util import space_to_json
 
-        observation_packer(settings.env_id, observation_space)  # refuses a Text entry, naming it
         card["observation_space"] = space_to_json(observation_space)
     if is_discrete(space):
         card["action_space"] = discrete_space_to_json(space)  # type: ignore[arg-type]
