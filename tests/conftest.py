@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch as th
@@ -24,6 +26,20 @@ TINY_COLLECT = dict(
     algo_kwargs={"n_steps": 64},
     progress=False,
 )
+
+
+def collect_levels(
+    tmp_path_factory: pytest.TempPathFactory, folder: str, env_id: str, levels: tuple[str, ...], **settings: object
+) -> dict[str, Path]:
+    """Collect ``levels`` of ``env_id`` into a fresh ``folder`` (one training run, ``settings`` as ``collect``'s):
+    ``{"out": datasets, "work": training runs, level: card path, ...}``, for a module-scoped fixture."""
+    from sb3_modt.data.collect import collect
+
+    th.set_num_threads(1)
+    root = tmp_path_factory.mktemp(folder)
+    out, work = root / "datasets", root / "work"
+    cards = {level: collect(env_id, level, out=out, work_dir=work, **settings) for level in levels}  # type: ignore[arg-type]
+    return {"out": out, "work": work, **cards}
 
 
 def model_list() -> list[type]:

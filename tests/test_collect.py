@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TINY_COLLECT, interrupted_then_resumed
+from conftest import TINY_COLLECT, collect_levels, interrupted_then_resumed
 
 from sb3_modt.data import collect as collect_module
 from sb3_modt.data.collect import LEVELS, _TrainingRun, collect, replay_transitions, run_dir_for, thin_episodes
@@ -23,10 +23,7 @@ STEPS = TINY["steps"]
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("collect")
-    out, work = root / "datasets", root / "work"
-    cards = {level: collect(ENV, level, out=out, work_dir=work, **TINY) for level in LEVELS}
-    return {"out": out, "work": work, **cards}
+    return collect_levels(tmp_path_factory, "collect", ENV, LEVELS, **TINY)
 
 
 def _run(work: Path) -> _TrainingRun:

@@ -9,13 +9,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
-from conftest import TINY_COLLECT
+from conftest import TINY_COLLECT, collect_levels
 from gymnasium import spaces
 
 from sb3_modt import DT
 from sb3_modt.data import load_dataset
-from sb3_modt.data.collect import _TrainingRun, collect
+from sb3_modt.data.collect import _TrainingRun
 from sb3_modt.data.storage import load_arrays
 
 LEVELS = ("medium", "medium-replay", "expert")
@@ -56,11 +55,7 @@ gym.register("sb3_modt_test/LargeFrames-v0", entry_point=FrameEnv, kwargs={"side
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    th.set_num_threads(1)
-    root = tmp_path_factory.mktemp("collect_frames")
-    out, work = root / "datasets", root / "work"
-    cards = {level: collect(ENV, level, out=out, work_dir=work, **TINY) for level in LEVELS}  # type: ignore[arg-type]
-    return {"out": out, "work": work, **cards}
+    return collect_levels(tmp_path_factory, "collect_frames", ENV, LEVELS, **TINY)
 
 
 def _run(work: Path, env_id: str = ENV) -> _TrainingRun:

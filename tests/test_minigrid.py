@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_COLLECT, interrupted_then_resumed
+from conftest import TINY_COLLECT, collect_levels, interrupted_then_resumed
 from gymnasium import spaces
 
 from sb3_modt import BC, DT, MODT, MOTRDT, ODTO
@@ -58,11 +58,7 @@ def test_the_registered_env_is_minigrid_without_its_mission() -> None:
 # ---------------------------------------------------------------------- collection
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    th.set_num_threads(1)
-    root = tmp_path_factory.mktemp("collect_minigrid")
-    out, work = root / "datasets", root / "work"
-    cards = {level: collect(ENV, level, out=out, work_dir=work, **TINY) for level in LEVELS}  # type: ignore[arg-type]
-    return {"out": out, "work": work, **cards}
+    return collect_levels(tmp_path_factory, "collect_minigrid", ENV, LEVELS, **TINY)
 
 
 @pytest.mark.parametrize("level", LEVELS)
