@@ -17,7 +17,7 @@ def _script():
     return module
 
 
-@pytest.mark.parametrize("suite", ["mini9", "mini_baselines"])
+@pytest.mark.parametrize("suite", ["mini9", "mini_baselines", "spaces32_lunarlander"])
 def test_the_readme_block_matches_the_committed_results(suite: str) -> None:
     assert _script().main([suite, "--check"]) == 0, f"run `python benchmarks/studies/readme_study.py {suite}`"
 
@@ -79,3 +79,31 @@ def test_the_glance_says_whether_the_study_is_complete() -> None:
     assert script.runs_phrase(251, 270) == "251 of 270 runs so far"
     assert script.runs_phrase(270, 270) == "all 270 runs"
     assert script.runs_phrase(1234, 2000) == "1,234 of 2,000 runs so far"
+
+
+def test_an_own_scale_suite_shows_its_runs_raw_returns_beside_the_data_s() -> None:
+    """LunarLander has no D4RL scores: its block adds each algorithm's mean raw return after the largest budget and
+    the dataset's own mean episode return; a D4RL-scaled suite (mini9) has no such table."""
+    from sb3_modt.benchmark.budgets import at_budget
+    from sb3_modt.benchmark.suite import load_suite
+    from sb3_modt.benchmark.tables import label_runs, load_results
+    from sb3_modt.data import load_dataset
+
+    script = _script()
+    suite = load_suite("spaces32_lunarlander")
+    frame = load_results(script.ROOT / "benchmarks" / "results" / suite.name / "results.jsonl")
+    lines = script.raw_returns_table(suite, frame, 2000).splitlines()
+    assert lines[0] == "| dataset | data | " + " | ".join(suite.algorithms) + " |"
+    rows = at_budget(label_runs(frame, suite.main_runs()), 2000)
+    datasets = [d.name for d in suite.datasets]
+    assert len(lines) == 2 + len(datasets)
+    for line, dataset in zip(lines[2:], datasets):
+        cells = [cell.strip().strip("*") for cell in line.strip("| ").split("|")]
+        assert cells[0] == dataset
+        assert float(cells[1]) == pytest.approx(float(load_dataset(dataset).episode_returns.mean()), abs=0.05)
+        for algorithm, cell in zip(suite.algorithms, cells[2:]):
+            runs = rows[(rows["dataset"] == dataset) & (rows["algorithm"] == algorithm)]
+            assert len(runs) == 5
+            assert float(cell.split(" ± ")[0]) == pytest.approx(float(runs["return_mean"].mean()), abs=0.05)
+    mini9 = (script.ROOT / "benchmarks" / "results" / "mini9" / "README.md").read_text()
+    assert "Raw returns after" not in mini9

@@ -28,10 +28,10 @@ from pathlib import Path
 import pandas as pd
 
 from sb3_modt.benchmark.budgets import at_budget, difference_cell
-from sb3_modt.benchmark.report import _status, render_suite
+from sb3_modt.benchmark.report import _status, render_suite, score_scale
 from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
-from sb3_modt.benchmark.tables import label_runs, load_results, render_markdown, score_table
+from sb3_modt.benchmark.tables import TOTAL, label_runs, load_results, render_markdown, score_table
 from sb3_modt.files import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -65,6 +65,26 @@ def beside_table(suite: Suite, frame: pd.DataFrame, other_name: str, updates: in
     return render_markdown(table)
 
 
+def raw_returns_table(suite: Suite, frame: pd.DataFrame, updates: int) -> str:
+    """The main runs' raw episode returns after ``updates`` updates (mean ± std over seeds, the best of each row in
+    bold), with the mean episode return of each dataset's own episodes (its behaviour) in a ``data`` column: the
+    table of a suite scored on its datasets' own scale, where no D4RL normalization exists."""
+    from sb3_modt.data import load_dataset
+
+    datasets = [d.name for d in suite.datasets]
+    rows = at_budget(label_runs(frame, suite.main_runs()), updates)
+    table = score_table(rows, datasets, list(suite.algorithms), value="return_mean")
+    table = type(table)(*(part.drop(index=TOTAL) for part in (table.mean, table.std, table.count)))
+    behaviour = {name: float(load_dataset(name).episode_returns.mean()) for name in datasets}
+    digits = 3 if max(abs(v) for v in behaviour.values()) < 10 else 1
+    lines = render_markdown(table, digits=digits).strip().splitlines()
+    head, rule, body = lines[0], lines[1], lines[2:]
+    out = [head.replace("| dataset |", "| dataset | data |", 1), rule.replace("|---|", "|---|---:|", 1)]
+    for line, name in zip(body, datasets):
+        out.append(line.replace(f"| {name} |", f"| {name} | {behaviour[name]:.{digits}f} |", 1))
+    return "\n".join(out)
+
+
 def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> str:
     """The README block for ``suite`` from its rows ``frame`` and the rendered files in ``results``, which the
     README names ``relative`` (the committed folder, relative to the repository)."""
@@ -88,6 +108,14 @@ def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> st
             "",
             f"![{suite_name}: score against training budget]({relative}/budget_curve.png)",
         ]
+        if "own reference returns" in score_scale(suite):
+            lines += [
+                "",
+                f"Raw returns after {largest:,} updates (mean ± std over seeds; `data`: the mean return of the "
+                "dataset's own episodes):",
+                "",
+                raw_returns_table(suite, frame, largest),
+            ]
     else:
         lines.append((results / "table.md").read_text().strip())
     if suite.name in BESIDE:
