@@ -290,7 +290,7 @@ WRONG_TYPES = {
     "record": ("observations", np.zeros(N, dtype=[("a", "f4"), ("b", "f4")])),
     "string_flags": ("terminals", np.array(["yes"] * N)),
     "scalar": ("rewards", np.float32(1.0)),
-    "three_dims": ("observations", np.zeros((N, 3, 2), np.float32)),
+    "three_dim_actions": ("actions", np.zeros((N, 2, 1), np.float32)),  # 3-D observations are frames
     "zero_width": ("observations", np.zeros((N, 0), np.float32)),
     "zero_width_actions": ("actions", np.zeros((N, 0), np.float32)),
     "wrong_rows": ("actions", np.zeros((N - 1, 2), np.float32)),
