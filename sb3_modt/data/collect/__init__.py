@@ -1,9 +1,12 @@
 """D4RL-style dataset collection on any Gymnasium environment with a Box action space, or a Discrete /
 MultiDiscrete one (collected with PPO, the one behaviour algorithm here that acts in it; the datasets keep the
-env's integer actions and their card its ``action_space``), and flat Box or Dict observations (a Dict of Box,
-Discrete, MultiDiscrete and MultiBinary entries, MiniGrid's without its Text mission: ``sb3_modt.envs``; PPO
-acts with ``MultiInputPolicy``, the recorded observations are packed into float32 rows while collecting and
-saved key by key, each in its dtype, with the card's ``observation_space``).
+env's integer actions and their card its ``action_space``), and flat Box, frame (an image Box: Atari's,
+MinAtar's) or Dict observations (a Dict of Box, Discrete, MultiDiscrete and MultiBinary entries, MiniGrid's
+without its Text mission: ``sb3_modt.envs``). PPO acts on frames with SB3's ``CnnPolicy`` where NatureCNN fits
+them, else its ``MlpPolicy``, and on a Dict with ``MultiInputPolicy``; frames and Dicts are packed into float32
+rows while collecting, in the env's own layout (SB3 hands its learner channel-first frames: the recorder
+transposes them back), and saved in their shape and dtype (a Dict key by key) with the card's
+``observation_space``.
 
 The recipe follows D4RL (Fu et al. 2020, section 5): train one behaviour policy, evaluate it
 periodically, keep checkpoints, then roll out fixed policies to make the levels:
