@@ -39,3 +39,16 @@ algorithms:
   DT: {class: DT}
   ODT-O: {class: ODTO}
   MO-DT: {class: MODT}
+ablations:
+  timestep:  # ODT-O's and MO-DT's transformers have no positional input (the paper's and ODT's choice). In a
+             # MiniGrid state that the chosen action does not change (forward into a wall, toggle with nothing
+             # to toggle) the context fills with identical tokens, and a deterministic policy repeats that action
+             # to the step limit: their main runs on medium and medium-replay end every episode at 250 steps with
+             # return 0. DT's timestep embedding is an input that still changes there. This gives them DT's.
+             #   python benchmarks/suite_cost.py spaces32_minigrid --only timestep --from benchmarks/results/spaces32_minigrid
+             #   nice -n 10 sb3-modt benchmark spaces32_minigrid --only timestep --threads 1 --workers 1 --out benchmarks/results/spaces32_minigrid
+    algorithms: [ODT-O, MO-DT]
+    settings:
+      no positional input (default): {}
+      timestep embedding: {policy_kwargs: {timestep_embedding: true}}
+    datasets: [minigrid-doorkey-5x5-medium-mini, minigrid-doorkey-5x5-medium-replay-mini]
