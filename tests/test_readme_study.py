@@ -17,7 +17,7 @@ def _script():
     return module
 
 
-@pytest.mark.parametrize("suite", ["mini9", "mini_baselines", "spaces32_lunarlander"])
+@pytest.mark.parametrize("suite", ["mini9", "mini_baselines", "spaces32_lunarlander", "spaces32_minigrid"])
 def test_the_readme_block_matches_the_committed_results(suite: str) -> None:
     assert _script().main([suite, "--check"]) == 0, f"run `python benchmarks/studies/readme_study.py {suite}`"
 
