@@ -44,11 +44,33 @@ ablations:
              # MiniGrid state that the chosen action does not change (forward into a wall, toggle with nothing
              # to toggle) the context fills with identical tokens, and a deterministic policy repeats that action
              # to the step limit: their main runs on medium and medium-replay end every episode at 250 steps with
-             # return 0. DT's timestep embedding is an input that still changes there. This gives them DT's.
+             # return 0. DT's timestep embedding is an input that still changes there. This gives them DT's;
+             # screened on 2 seeds (it did not help: every run still ends at the step limit).
              #   python benchmarks/suite_cost.py spaces32_minigrid --only timestep --from benchmarks/results/spaces32_minigrid
              #   nice -n 10 sb3-modt benchmark spaces32_minigrid --only timestep --threads 1 --workers 1 --out benchmarks/results/spaces32_minigrid
     algorithms: [ODT-O, MO-DT]
     settings:
       no positional input (default): {}
       timestep embedding: {policy_kwargs: {timestep_embedding: true}}
+    seeds: [0, 1]
+    datasets: [minigrid-doorkey-5x5-medium-mini, minigrid-doorkey-5x5-medium-replay-mini]
+  optimizer:  # The other settings in which ODT-O differs from DT here: LAMB with weight decay 5e-4 (ODT's; MO-DT's
+              # is the paper's LAMB with 1e-3) against DT's AdamW with 1e-4. This gives ODT-O and MO-DT DT's
+              # optimizer; 2 seeds, as the timestep screen.
+              #   nice -n 10 sb3-modt benchmark spaces32_minigrid --only optimizer --threads 1 --workers 1 --out benchmarks/results/spaces32_minigrid
+    algorithms: [ODT-O, MO-DT]
+    settings:
+      LAMB (default): {}
+      DT's AdamW, weight decay 1e-4: {optimizer: adamw, weight_decay: 0.0001}
+    seeds: [0, 1]
+    datasets: [minigrid-doorkey-5x5-medium-mini, minigrid-doorkey-5x5-medium-replay-mini]
+  dt_settings:  # Neither DT's timestep embedding nor its optimizer alone gets ODT-O or MO-DT off the step limit;
+                # ODT-O with both is DT, bit for bit (the same parameters after 20 updates: the same code, the
+                # categorical head of every discrete action). This gives MO-DT both; 2 seeds, as the screens above.
+                #   nice -n 10 sb3-modt benchmark spaces32_minigrid --only dt_settings --threads 1 --workers 1 --out benchmarks/results/spaces32_minigrid
+    algorithms: [MO-DT]
+    settings:
+      MO-DT (default): {}
+      DT's timestep embedding, AdamW and weight decay 1e-4: {optimizer: adamw, weight_decay: 0.0001, policy_kwargs: {timestep_embedding: true}}
+    seeds: [0, 1]
     datasets: [minigrid-doorkey-5x5-medium-mini, minigrid-doorkey-5x5-medium-replay-mini]
