@@ -217,6 +217,11 @@ lunarlander-medium-expert-mini:
 # object, colour and state indices (0..10), not pixels: normalize_images=False feeds them as they are, where
 # SB3's 1/255 scaling left BC at an action NLL of 0.60 and a return of 0 after 2,000 updates at lr 1e-4 (raw
 # indices: 0.03 and 0.86; README, "Dict observations: MiniGrid-DoorKey-5x5").
+# On the medium and medium-replay sets MO-DT takes DT's timestep embedding and AdamW (weight decay 1e-4): with
+# the paper's settings (no positional input, LAMB) every spaces32_minigrid run ended each episode at the step
+# limit with return 0, repeating an action that changes nothing; with these, 0.269 / 0.190 (medium, seeds 0-1)
+# and 0.281 / 0.124 (medium-replay), DT 0.499 / 0.750 and 0.271 / 0.632 (README, "The study of the new
+# spaces"; the suite's dt_settings screen, 2,000 updates).
 minigrid-doorkey-5x5-medium-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
   policy: MultiInputPolicy
@@ -225,7 +230,9 @@ minigrid-doorkey-5x5-medium-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False, normalize_images=False)"
+  optimizer: adamw
+  weight_decay: !!float 1e-4
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 minigrid-doorkey-5x5-medium-replay-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
@@ -235,7 +242,9 @@ minigrid-doorkey-5x5-medium-replay-mini:
   n_timesteps: !!float 5e3
   batch_size: 64
   warmup_steps: 500
-  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=False, normalize_images=False)"
+  optimizer: adamw
+  weight_decay: !!float 1e-4
+  policy_kwargs: "dict(embed_dim=64, n_layer=2, n_head=2, dropout=0.1, activation='relu', timestep_embedding=True, normalize_images=False)"
 
 minigrid-doorkey-5x5-expert-mini:
   env: sb3_modt.envs:MiniGrid-DoorKey-5x5-NoMission-v0
