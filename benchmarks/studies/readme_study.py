@@ -28,7 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from sb3_modt.benchmark.budgets import at_budget, difference_cell
-from sb3_modt.benchmark.report import _status, render_suite, score_scale
+from sb3_modt.benchmark.report import _status, own_reference_returns, render_suite
 from sb3_modt.benchmark.statistics import complete_datasets, fewest_runs
 from sb3_modt.benchmark.suite import Suite, load_suite
 from sb3_modt.benchmark.tables import TOTAL, label_runs, load_results, render_markdown, score_table
@@ -108,7 +108,7 @@ def block(suite: Suite, frame: pd.DataFrame, results: Path, relative: str) -> st
             "",
             f"![{suite_name}: score against training budget]({relative}/budget_curve.png)",
         ]
-        if "own reference returns" in score_scale(suite):
+        if own_reference_returns(suite):
             lines += [
                 "",
                 f"Raw returns after {largest:,} updates (mean ± std over seeds; `data`: the mean return of the "

@@ -215,14 +215,19 @@ def _status(frame: pd.DataFrame, suite: Suite) -> str:
     return text + " " + score_scale(suite) + "\n"
 
 
-def score_scale(suite: Suite, short: bool = False) -> str:
-    """What the suite's normalized scores are: D4RL's, or, where every dataset names its own reference returns
-    (``ref_min_score`` and ``ref_max_score`` options: envs D4RL has no scores for), those; ``short``: the
-    adjective alone, for a caption."""
-    own = bool(suite.datasets) and all(
+def own_reference_returns(suite: Suite) -> bool:
+    """Whether every dataset of the suite names its own reference returns (``ref_min_score`` and
+    ``ref_max_score`` options: envs D4RL has no scores for), so that its scores are on that scale, not D4RL's."""
+    return bool(suite.datasets) and all(
         d.options.get("ref_min_score") is not None and d.options.get("ref_max_score") is not None
         for d in suite.datasets
     )
+
+
+def score_scale(suite: Suite, short: bool = False) -> str:
+    """What the suite's normalized scores are: D4RL's, or, where every dataset names its own reference returns
+    (:func:`own_reference_returns`), those; ``short``: the adjective alone, for a caption."""
+    own = own_reference_returns(suite)
     if short:
         return "normalized" if own else "D4RL-normalized"
     if own:
